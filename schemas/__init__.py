@@ -1,0 +1,1 @@
+"""Message contract between tmsbot services: pydantic models and the key registry."""

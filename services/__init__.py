@@ -1,0 +1,1 @@
+"""tmsbot services: the bus runtime, the service base and one subpackage per service."""

@@ -1,0 +1,1 @@
+"""ik_solver service."""
