@@ -1,0 +1,115 @@
+"""The key registry: every key on the bus, the model that travels on it and who publishes it.
+
+Keys are ``tmsbot/<rig>/<producer>/<topic>``, lowercase, general to specific. Services name keys
+by their registry name (``"head_tracker/pose"``) and resolve them for a rig with :func:`key`.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Literal
+
+from tmsbot.schemas.base import Message
+from tmsbot.schemas.geometry import Transform
+from tmsbot.schemas.robot import JointCommand, JointState, ServoCommand
+from tmsbot.schemas.sensors import CameraIntrinsics, DepthFrame, InfraredFrame
+from tmsbot.schemas.system import EStop, Health, OperatorRequest, SafetyEvent
+from tmsbot.schemas.tracking import CalibrationResult, CoilGoal, HeadPose, SimTruth, Target
+
+DEFAULT_RIG = "bench"
+ROOT = "tmsbot"
+_CHUNK = re.compile(r"^[a-z0-9_]+$")
+
+
+@dataclass(frozen=True)
+class KeySpec:
+    """One key: ``name`` is ``<producer>/<topic>``; ``kind`` says how subscribers treat it.
+
+    ``stream``: keep the newest value (frames, poses, state). ``command``: queue every message.
+    ``truth``: simulator ground truth, for the recorder and the report only.
+    """
+
+    name: str
+    model: type[Message]
+    kind: Literal["stream", "command", "truth"]
+    description: str
+
+    @property
+    def producer(self) -> str:
+        return self.name.split("/", 1)[0]
+
+
+SERVICES = (
+    "sim",
+    "camera",
+    "head_tracker",
+    "calibrator",
+    "ik_solver",
+    "motion_compensator",
+    "robot_driver",
+    "recorder",
+    "supervisor",
+)
+
+_SPECS = [
+    KeySpec("sim/depth", DepthFrame, "stream", "rendered Kinect v2 depth, 16UC1 mm, 30 Hz"),
+    KeySpec("sim/ir", InfraredFrame, "stream", "rendered infrared amplitude, same grid as depth"),
+    KeySpec("sim/joint_state", JointState, "stream", "the simulated arm's measured joints"),
+    KeySpec("sim/safety", SafetyEvent, "command", "protective stops and contact in the sim"),
+    KeySpec("sim/truth/state", SimTruth, "truth", "ground truth poses and coil error"),
+    KeySpec("camera/depth", DepthFrame, "stream", "depth frames with intrinsics, any source"),
+    KeySpec("camera/ir", InfraredFrame, "stream", "infrared frames, any source"),
+    KeySpec("camera/intrinsics", CameraIntrinsics, "stream", "the camera's intrinsics"),
+    KeySpec("head_tracker/pose", HeadPose, "stream", "T_cam_head per depth frame + state"),
+    KeySpec("calibrator/result", CalibrationResult, "stream", "current calibration (queryable)"),
+    KeySpec("calibrator/goal", CoilGoal, "stream", "flange goals while collecting poses"),
+    KeySpec("motion_compensator/goal", CoilGoal, "stream", "T_base_coil per head pose"),
+    KeySpec("motion_compensator/target", Target, "stream", "taught target T_head_coil"),
+    KeySpec("motion_compensator/safety", SafetyEvent, "command", "why the compensator holds"),
+    KeySpec("ik_solver/joint_command", JointCommand, "stream", "chosen joint angles per goal"),
+    KeySpec("robot_driver/servo", ServoCommand, "stream", "controller-rate set-points"),
+    KeySpec("robot_driver/joint_state", JointState, "stream", "the arm's joint state"),
+    KeySpec("robot_driver/flange_pose", Transform, "stream", "T_base_flange by forward kin."),
+    KeySpec("robot_driver/coil_pose", Transform, "stream", "T_base_coil by forward kinematics"),
+    KeySpec("robot_driver/safety", SafetyEvent, "command", "why the driver holds or stops"),
+    KeySpec("operator/estop", EStop, "command", "emergency stop: engage / release"),
+    KeySpec("operator/request", OperatorRequest, "command", "teach, approach, track, hold"),
+] + [
+    KeySpec(f"{service}/health", Health, "stream", f"heartbeat of {service}")
+    for service in SERVICES
+]
+
+REGISTRY: dict[str, KeySpec] = {spec.name: spec for spec in _SPECS}
+
+
+def key(name: str, rig: str = DEFAULT_RIG) -> str:
+    """Full key expression of a registered key, e.g. ``tmsbot/bench/head_tracker/pose``.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not registered or ``rig`` is not a lowercase key chunk.
+    """
+    if name not in REGISTRY:
+        raise ValueError(f"unknown key {name!r}; known: {', '.join(sorted(REGISTRY))}")
+    check_rig(rig)
+    return f"{ROOT}/{rig}/{name}"
+
+
+def check_rig(rig: str) -> str:
+    if not _CHUNK.match(rig):
+        raise ValueError(f"rig must match [a-z0-9_]+, got {rig!r}")
+    return rig
+
+
+def spec_for_key(full_key: str) -> KeySpec | None:
+    """The registry entry for a full key (``tmsbot/<rig>/<name>``), or None if unregistered."""
+    parts = full_key.split("/", 2)
+    if len(parts) != 3 or parts[0] != ROOT:
+        return None
+    return REGISTRY.get(parts[2])
+
+
+def all_keys(rig: str = DEFAULT_RIG) -> list[str]:
+    return [key(name, rig) for name in REGISTRY]

@@ -1,0 +1,66 @@
+"""System messages: service health, safety events, the e-stop and operator requests."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+from tmsbot.schemas.base import Header, Message, NonNegativeFinite
+
+SafetyKind = Literal[
+    "stale",  # input older than allowed
+    "lost",  # head tracker lost the head
+    "speed",  # head moving faster than allowed
+    "workspace",  # goal outside the workspace box
+    "proximity",  # goal closer to the head surface than the coil allows
+    "step",  # goal jumps further than the step limit
+    "estop",  # emergency stop engaged
+    "protective_stop",  # the arm's controller refused a command
+    "contact",  # coil touches the head (simulator)
+    "unreachable",  # no inverse-kinematics solution
+    "invalid",  # a message failed validation
+    "no_calibration",  # nothing to compute a goal with
+    "no_target",
+]
+
+
+class Health(Message):
+    """Heartbeat of a service, published about once a second on ``<service>/health``."""
+
+    header: Header
+    service: str = Field(max_length=64)
+    pid: int = Field(ge=0)
+    state: Literal["starting", "running", "degraded", "stopping"]
+    uptime_s: NonNegativeFinite
+    rss_bytes: int = Field(default=0, ge=0)
+    received: dict[str, int] = Field(default_factory=dict)
+    published: dict[str, int] = Field(default_factory=dict)
+    invalid: dict[str, int] = Field(default_factory=dict)
+    last_error: str = Field(default="", max_length=512)
+    detail: dict[str, str] = Field(default_factory=dict)
+
+
+class SafetyEvent(Message):
+    """Why motion was held, retracted or stopped (or resumed)."""
+
+    header: Header
+    source: str = Field(max_length=64)
+    kind: SafetyKind | Literal["resume"]
+    action: Literal["hold", "retract", "stop", "resume", "refuse"]
+    detail: str = Field(default="", max_length=512)
+
+
+class EStop(Message):
+    """Emergency stop: while ``engaged`` nothing moves; released only by an explicit message."""
+
+    header: Header
+    engaged: bool
+    reason: str = Field(default="", max_length=256)
+
+
+class OperatorRequest(Message):
+    """A request from the operator (CLI, demo, GUI) to a service."""
+
+    header: Header
+    action: Literal["teach_target", "approach", "track", "hold", "rebuild_reference", "home"]
+    detail: str = Field(default="", max_length=256)

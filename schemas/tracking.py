@@ -1,0 +1,105 @@
+"""Head tracking, coil goals, targets, calibration results and simulator ground truth."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+from tmsbot.schemas.base import Finite, Header, Message, NonNegativeFinite
+from tmsbot.schemas.geometry import Pose
+from tmsbot.schemas.sensors import CameraIntrinsics
+
+TrackingState = Literal["INITIALISING", "TRACKING", "LOST"]
+
+
+class HeadPose(Message):
+    """The head tracker's estimate ``T_cam_head`` for one depth frame.
+
+    ``T_cam_head`` is present, and may be acted on, only when ``state == "TRACKING"``.
+    """
+
+    header: Header
+    state: TrackingState
+    T_cam_head: Pose | None = None
+    fitness: NonNegativeFinite = 0.0
+    inlier_rmse_m: NonNegativeFinite = 0.0
+    n_points: int = Field(default=0, ge=0)
+    reason: str = Field(default="", max_length=256)
+    #: Time the tracker spent on this frame, ns (for the report's per-stage figures).
+    compute_ns: int = Field(default=0, ge=0)
+
+    @model_validator(mode="after")
+    def _pose_when_tracking(self):
+        if self.state == "TRACKING" and self.T_cam_head is None:
+            raise ValueError("T_cam_head is required when state is 'TRACKING'")
+        return self
+
+
+class CoilGoal(Message):
+    """Where the coil should be: ``T_base_coil`` in the robot base frame.
+
+    ``T_flange_coil`` is the tool offset, so the ik-solver can solve for the flange.
+    ``mode``: ``track`` follow the head; ``approach`` a waypoint of the approach path;
+    ``calibrate`` a calibration pose (``T_flange_coil`` then is the board offset, usually identity).
+    """
+
+    header: Header
+    T_base_coil: Pose
+    T_flange_coil: Pose
+    mode: Literal["track", "approach", "calibrate", "retract"] = "track"
+
+
+class Target(Message):
+    """The stimulation target ``T_head_coil`` in the tracker's head frame H."""
+
+    header: Header
+    T_head_coil: Pose
+    name: str = Field(default="target", max_length=64)
+
+
+class ResidualStats(Message):
+    """Residuals of a fit over a set of poses: RMS and max in millimetres and degrees."""
+
+    n: int = Field(ge=0)
+    rms_mm: NonNegativeFinite
+    max_mm: NonNegativeFinite
+    rms_deg: NonNegativeFinite
+    max_deg: NonNegativeFinite
+
+
+class CalibrationResult(Message):
+    """A versioned hand-eye (and intrinsics) calibration, as served on the calibration key."""
+
+    header: Header
+    version: int = Field(default=1, ge=1)
+    created_iso: str = Field(max_length=64)
+    robot_id: str = Field(max_length=64)
+    camera_id: str = Field(max_length=64)
+    T_base_cam: Pose
+    T_flange_marker: Pose
+    #: Predicted 1-sigma of T_base_cam: translation x, y, z (mm), rotation x, y, z (deg).
+    sigma_T_base_cam: tuple[Finite, Finite, Finite, Finite, Finite, Finite]
+    sigma_T_flange_marker: tuple[Finite, Finite, Finite, Finite, Finite, Finite]
+    train: ResidualStats
+    test: ResidualStats
+    rss: NonNegativeFinite
+    n_poses: int = Field(ge=0)
+    intrinsics: CameraIntrinsics | None = None
+    method: str = Field(default="qr24+refine", max_length=64)
+    data_file: str = Field(default="", max_length=512)
+
+
+class SimTruth(Message):
+    """Ground truth from the simulator, for evaluation only (recorder and report)."""
+
+    header: Header
+    T_base_head: Pose
+    T_base_cam: Pose
+    T_base_flange: Pose
+    T_base_coil: Pose
+    T_cam_head: Pose
+    #: Coil-to-target error against the simulator's own target (when one is set).
+    coil_error_mm: NonNegativeFinite | None = None
+    coil_error_deg: NonNegativeFinite | None = None
+    #: Smallest distance coil <-> head surface (negative: penetration), mm.
+    coil_clearance_mm: Finite | None = None

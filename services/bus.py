@@ -1,0 +1,335 @@
+"""The bus runtime: a zenoh session bridged into asyncio, with typed publish and subscribe.
+
+zenoh-python calls subscriber callbacks on its own threads. A callback here only copies the
+payload and hands it to the event loop (``loop.call_soon_threadsafe``); decoding and validation
+happen in the loop, lazily for streams (only the newest sample of a stream is ever decoded).
+A payload that fails validation is counted, logged once per key and kind of error, and dropped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import json
+import logging
+import time
+from collections.abc import AsyncIterator, Callable
+from pathlib import Path
+from typing import Generic, Literal, TypeVar
+
+import zenoh
+from pydantic import Field, ValidationError
+from pydantic_settings import BaseSettings, SettingsConfigDict
+from tmsbot.schemas.base import Header, Message, now_ns
+from tmsbot.schemas.keys import DEFAULT_RIG, REGISTRY, check_rig, key
+
+log = logging.getLogger("tmsbot.bus")
+
+M = TypeVar("M", bound=Message)
+
+#: The default one-machine bus: every process connects to a router on loopback.
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+class BusSettings(BaseSettings):
+    """How a process joins the bus (env prefix ``TMSBOT_BUS_``; lists as JSON)."""
+
+    model_config = SettingsConfigDict(env_prefix="TMSBOT_BUS_", extra="forbid")
+
+    rig: str = DEFAULT_RIG
+    mode: Literal["peer", "client", "router"] = "peer"
+    connect: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER])
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:0"])
+    multicast_scouting: bool = False
+    #: A zenoh JSON5 config file; its settings apply first, the fields above override them.
+    config_file: Path | None = None
+    #: Username and password for zenoh's usrpwd authentication (secured deployments).
+    user: str | None = None
+    password: str | None = None
+
+
+def zenoh_config(settings: BusSettings) -> zenoh.Config:
+    """Translate settings into a ``zenoh.Config`` (config file first, then explicit fields)."""
+    conf = (
+        zenoh.Config.from_file(str(settings.config_file))
+        if settings.config_file
+        else zenoh.Config()
+    )
+    conf.insert_json5("mode", json.dumps(settings.mode))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
+    if settings.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
+    if settings.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    if settings.user is not None:
+        conf.insert_json5(
+            "transport/auth/usrpwd",
+            json.dumps({"user": settings.user, "password": settings.password or ""}),
+        )
+    return conf
+
+
+class Counters:
+    """Per-key message counts, the figures a heartbeat reports."""
+
+    def __init__(self) -> None:
+        self.received: collections.Counter[str] = collections.Counter()
+        self.published: collections.Counter[str] = collections.Counter()
+        self.invalid: collections.Counter[str] = collections.Counter()
+        self.dropped: collections.Counter[str] = collections.Counter()
+        self._logged: set[tuple[str, str]] = set()
+
+    def record_invalid(self, key_expr: str, error: Exception) -> None:
+        self.invalid[key_expr] += 1
+        kind = _error_kind(error)
+        if (key_expr, kind) not in self._logged:
+            self._logged.add((key_expr, kind))
+            log.warning(
+                "event=invalid_message key=%s kind=%s detail=%r (further ones counted only)",
+                key_expr,
+                kind,
+                str(error).splitlines()[:3],
+            )
+
+
+def _error_kind(error: Exception) -> str:
+    if isinstance(error, ValidationError):
+        first = error.errors()[0]
+        loc = ".".join(str(p) for p in first.get("loc", ()))
+        return f"{first.get('type', 'invalid')}@{loc}"
+    return type(error).__name__
+
+
+class Publisher(Generic[M]):
+    """Typed publisher for one key: stamps ``sent_ns`` and numbers headers."""
+
+    def __init__(self, bus: Bus, key_expr: str, model: type[M], reliable: bool) -> None:
+        self.key_expr = key_expr
+        self.model = model
+        self._bus = bus
+        self._seq = 0
+        self._zpub = bus.session.declare_publisher(
+            key_expr,
+            congestion_control=zenoh.CongestionControl.BLOCK
+            if reliable
+            else zenoh.CongestionControl.DROP,
+            express=True,
+        )
+
+    def header(self, stamp_ns: int, frame_id: str, source_stamp_ns: int = 0) -> Header:
+        """A header with this publisher's next sequence number."""
+        header = Header(
+            stamp_ns=stamp_ns, seq=self._seq, frame_id=frame_id, source_stamp_ns=source_stamp_ns
+        )
+        self._seq += 1
+        return header
+
+    def put(self, message: M) -> None:
+        """Publish ``message`` (its header's ``sent_ns`` is set to now)."""
+        header = getattr(message, "header", None)
+        if isinstance(header, Header):
+            header.sent_ns = now_ns()
+        self._zpub.put(message.to_json())
+        self._bus.counters.published[self.key_expr] += 1
+
+    def put_raw(self, payload: bytes) -> None:
+        """Publish bytes as they are (fault injection, playback)."""
+        self._zpub.put(payload)
+        self._bus.counters.published[self.key_expr] += 1
+
+    def close(self) -> None:
+        self._zpub.undeclare()
+
+
+class Subscription(Generic[M]):
+    """Typed subscription to one key.
+
+    ``latest=True`` (streams): only the newest sample is kept; ``await get()`` returns the newest
+    valid message not yet returned. ``latest=False`` (commands): every sample is queued (up to
+    ``maxsize``; past that the oldest is dropped and counted).
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        key_expr: str,
+        model: type[M],
+        latest: bool,
+        maxsize: int = 1024,
+    ) -> None:
+        self.key_expr = key_expr
+        self.model = model
+        self.latest_mode = latest
+        self._bus = bus
+        self._pending: collections.deque[tuple[bytes, int]] = collections.deque(
+            maxlen=1 if latest else maxsize
+        )
+        self._event = asyncio.Event()
+        self._last: M | None = None
+        self._last_recv_ns = 0
+        self._closed = False
+        loop = bus.loop
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            # zenoh thread: copy and hand over, nothing else.
+            payload = sample.payload.to_bytes()
+            loop.call_soon_threadsafe(self._push, payload, time.time_ns())
+
+        self._zsub = bus.session.declare_subscriber(key_expr, on_sample)
+
+    def _push(self, payload: bytes, recv_ns: int) -> None:
+        self._bus.counters.received[self.key_expr] += 1
+        if not self.latest_mode and len(self._pending) == self._pending.maxlen:
+            self._bus.counters.dropped[self.key_expr] += 1
+        self._pending.append((payload, recv_ns))
+        self._event.set()
+
+    def _decode_pending(self) -> M | None:
+        """Decode queued payloads (newest only in latest mode); None if none was valid."""
+        while self._pending:
+            payload, recv_ns = self._pending.popleft()
+            try:
+                message = self.model.from_json(payload)
+            except (ValidationError, ValueError) as error:
+                self._bus.counters.record_invalid(self.key_expr, error)
+                continue
+            self._last, self._last_recv_ns = message, recv_ns
+            return message
+        self._event.clear()
+        return None
+
+    async def get(self, timeout: float | None = None) -> M:
+        """Wait for the next valid message; raises TimeoutError after ``timeout`` seconds."""
+        async with asyncio.timeout(timeout):
+            while True:
+                message = self._decode_pending()
+                if message is not None:
+                    return message
+                await self._event.wait()
+
+    def poll(self) -> M | None:
+        """The next valid message if one has arrived, else None (never waits)."""
+        return self._decode_pending()
+
+    def peek(self) -> M | None:
+        """Newest valid message seen so far (decoding what has arrived), or None."""
+        if self.latest_mode:
+            self._decode_pending()
+        return self._last
+
+    @property
+    def last_recv_ns(self) -> int:
+        """Receive time of :meth:`peek`'s message (0 if none)."""
+        return self._last_recv_ns
+
+    async def __aiter__(self) -> AsyncIterator[M]:
+        while not self._closed:
+            yield await self.get()
+
+    def close(self) -> None:
+        self._closed = True
+        self._zsub.undeclare()
+
+
+RawCallback = Callable[[str, bytes, int], None]
+
+
+class Bus:
+    """One zenoh session for one process, bridged into the running asyncio loop.
+
+    Use as ``async with Bus(settings, service="ik_solver") as bus``; names passed to
+    :meth:`publisher` and :meth:`subscribe` are registry names (``"head_tracker/pose"``),
+    resolved for the configured rig.
+    """
+
+    def __init__(self, settings: BusSettings | None = None, service: str = "tool") -> None:
+        self.settings = settings or BusSettings()
+        check_rig(self.settings.rig)
+        self.service = service
+        self.counters = Counters()
+        self._closables: list[Publisher | Subscription | object] = []
+        self.session: zenoh.Session | None = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+
+    async def __aenter__(self) -> Bus:
+        self.open()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> Bus:
+        self.loop = asyncio.get_running_loop()
+        self.session = zenoh.open(zenoh_config(self.settings))
+        log.info(
+            "event=bus_open service=%s rig=%s mode=%s zid=%s",
+            self.service,
+            self.settings.rig,
+            self.settings.mode,
+            self.session.zid(),
+        )
+        return self
+
+    def key(self, name: str) -> str:
+        return key(name, self.settings.rig)
+
+    def publisher(self, name: str, model: type[M] | None = None) -> Publisher[M]:
+        """Typed publisher for a registered key (``model`` defaults to the registry's)."""
+        spec = REGISTRY.get(name)
+        if spec is None:
+            raise ValueError(f"unknown key {name!r}")
+        pub = Publisher(self, self.key(name), model or spec.model, reliable=spec.kind == "command")
+        self._closables.append(pub)
+        return pub
+
+    def subscribe(
+        self,
+        name: str,
+        model: type[M] | None = None,
+        *,
+        latest: bool | None = None,
+        maxsize: int = 1024,
+    ) -> Subscription[M]:
+        """Typed subscription to a registered key; streams keep the newest, commands queue."""
+        if name not in REGISTRY:
+            raise ValueError(f"unknown key {name!r}")
+        spec = REGISTRY[name]
+        if latest is None:
+            latest = spec.kind != "command"
+        sub = Subscription(self, self.key(name), model or spec.model, latest, maxsize)
+        self._closables.append(sub)
+        return sub
+
+    def subscribe_raw(self, key_expr: str, callback: RawCallback, in_loop: bool = True) -> object:
+        """Raw samples on any key expression: ``callback(key, payload, recv_ns)``.
+
+        ``in_loop=False`` calls back on zenoh's thread: the callback must only enqueue.
+        """
+        loop = self.loop
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            args = (str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+            if in_loop:
+                loop.call_soon_threadsafe(callback, *args)
+            else:
+                callback(*args)
+
+        zsub = self.session.declare_subscriber(key_expr, on_sample)
+        self._closables.append(zsub)
+        return zsub
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (idempotent)."""
+        for item in reversed(self._closables):
+            try:
+                if isinstance(item, Publisher | Subscription):
+                    item.close()
+                else:
+                    item.undeclare()
+            except Exception:  # noqa: BLE001 - closing must go on
+                pass
+        self._closables.clear()
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+            log.info("event=bus_closed service=%s", self.service)

@@ -1,0 +1,314 @@
+"""The ``tmsbot`` command line: run services, look at the bus, and the tools built on them.
+
+Heavy libraries are imported inside the command that needs them, so ``tmsbot --help`` is quick.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+app = typer.Typer(
+    help="tmsbot: keep a TMS coil on target while the head moves.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+
+RigOpt = Annotated[str | None, typer.Option("--rig", help="Rig name: the second key chunk.")]
+ModeOpt = Annotated[str | None, typer.Option("--mode", help="zenoh mode: peer, client, router.")]
+ConnectOpt = Annotated[
+    list[str] | None, typer.Option("--connect", "-e", help="Endpoint to connect to (repeat).")
+]
+ListenOpt = Annotated[
+    list[str] | None, typer.Option("--listen", "-l", help="Endpoint to listen on (repeat).")
+]
+ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="zenoh JSON5 config.")]
+
+
+def bus_settings(
+    rig: str | None = None,
+    mode: str | None = None,
+    connect: list[str] | None = None,
+    listen: list[str] | None = None,
+    config: Path | None = None,
+):
+    """BusSettings from env, with any flag given overriding it."""
+    from tmsbot.services.bus import BusSettings
+
+    overrides = {
+        "rig": rig,
+        "mode": mode,
+        "connect": connect or None,
+        "listen": listen or None,
+        "config_file": config,
+    }
+    return BusSettings(**{k: v for k, v in overrides.items() if v is not None})
+
+
+def parse_sets(pairs: list[str] | None) -> dict[str, object]:
+    """``["name=value", ...]`` -> dict; values parsed as JSON when they are JSON."""
+    result: dict[str, object] = {}
+    for pair in pairs or []:
+        if "=" not in pair:
+            raise typer.BadParameter(f"--set takes name=value, got {pair!r}")
+        name, value = pair.split("=", 1)
+        try:
+            result[name.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            result[name.strip()] = value
+    return result
+
+
+def resolve_key(name_or_key: str, rig: str | None) -> str:
+    """A registry name (``head_tracker/pose``) or a full key expression -> key expression."""
+    from tmsbot.schemas.keys import DEFAULT_RIG, REGISTRY, key
+
+    if name_or_key.startswith("tmsbot/"):
+        return name_or_key
+    if name_or_key in REGISTRY:
+        return key(name_or_key, rig or DEFAULT_RIG)
+    raise typer.BadParameter(f"{name_or_key!r} is neither a key expression nor a registered key")
+
+
+@app.command()
+def run(
+    service: Annotated[str, typer.Argument(help="Service to run, e.g. ik-solver.")],
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", "-s", help="Setting override name=value.")
+    ] = None,
+    rig: RigOpt = None,
+    mode: ModeOpt = None,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    config: ConfigOpt = None,
+    log_level: Annotated[str, typer.Option(help="DEBUG, INFO, WARNING.")] = "INFO",
+) -> None:
+    """Run one service as this process until SIGINT/SIGTERM."""
+    from tmsbot.services.service import configure_logging, load_service, make_settings, serve
+
+    configure_logging(log_level)
+    try:
+        cls = load_service(service)
+    except ValueError as error:
+        raise typer.BadParameter(str(error)) from error
+    settings = make_settings(cls, parse_sets(set_))
+    code = asyncio.run(serve(cls, settings, bus_settings(rig, mode, connect, listen, config)))
+    raise typer.Exit(code)
+
+
+@app.command("config")
+def show_config(
+    service: str,
+    set_: Annotated[list[str] | None, typer.Option("--set", "-s")] = None,
+) -> None:
+    """Print a service's effective settings (defaults, env, overrides) as JSON."""
+    from tmsbot.services.service import load_service, make_settings
+
+    cls = load_service(service)
+    settings = make_settings(cls, parse_sets(set_))
+    bus = bus_settings()
+    typer.echo(
+        json.dumps(
+            {
+                "service": json.loads(settings.model_dump_json()),
+                "bus": json.loads(bus.model_dump_json()),
+            },
+            indent=2,
+        )
+    )
+
+
+@app.command()
+def keys(rig: RigOpt = None) -> None:
+    """Print the key registry: key, model, kind, description (one JSON line each)."""
+    from tmsbot.schemas.keys import DEFAULT_RIG, REGISTRY, key
+
+    for name, spec in REGISTRY.items():
+        typer.echo(
+            json.dumps(
+                {
+                    "key": key(name, rig or DEFAULT_RIG),
+                    "model": spec.model.schema_name,
+                    "kind": spec.kind,
+                    "description": spec.description,
+                }
+            )
+        )
+
+
+@app.command()
+def router(
+    listen: ListenOpt = None,
+    config: ConfigOpt = None,
+) -> None:
+    """Run a zenoh router (the meeting point of every process) until SIGINT/SIGTERM."""
+    import signal
+
+    import zenoh
+
+    conf = zenoh.Config.from_file(str(config)) if config else zenoh.Config()
+    conf.insert_json5("mode", '"router"')
+    if listen or not config:
+        conf.insert_json5("listen/endpoints", json.dumps(listen or ["tcp/127.0.0.1:7447"]))
+    if not config:
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    stop = {"flag": False}
+
+    def on_signal(*_: object) -> None:
+        stop["flag"] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    with zenoh.open(conf) as session:
+        typer.echo(f"event=router_up zid={session.zid()}", err=True)
+        while not stop["flag"]:
+            time.sleep(0.1)
+
+
+def _watch(key_expr: str, settings, on_sample, seconds: float | None, count: int | None) -> None:
+    """Subscribe with plain zenoh and call ``on_sample(key, payload, recv_ns)`` until done."""
+    import queue
+
+    import zenoh
+    from tmsbot.services.bus import zenoh_config
+
+    samples: queue.Queue = queue.Queue()
+    deadline = None if seconds is None else time.monotonic() + seconds
+    seen = 0
+    with zenoh.open(zenoh_config(settings)) as session:
+        session.declare_subscriber(
+            key_expr,
+            lambda s: samples.put((str(s.key_expr), s.payload.to_bytes(), time.time_ns())),
+        )
+        try:
+            while (deadline is None or time.monotonic() < deadline) and (
+                count is None or seen < count
+            ):
+                try:
+                    item = samples.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                on_sample(*item)
+                seen += 1
+        except KeyboardInterrupt:
+            pass
+
+
+@app.command("list")
+def list_keys(
+    seconds: Annotated[float, typer.Option(help="How long to listen.")] = 2.0,
+    rig: RigOpt = None,
+    connect: ConnectOpt = None,
+    config: ConfigOpt = None,
+) -> None:
+    """List the keys seen on the bus (``tmsbot/**``) with count and rate."""
+    from tmsbot.schemas.keys import spec_for_key
+
+    settings = bus_settings(rig, None, connect, None, config)
+    seen: dict[str, int] = {}
+    _watch(
+        "tmsbot/**",
+        settings,
+        lambda k, p, t: seen.__setitem__(k, seen.get(k, 0) + 1),
+        seconds,
+        None,
+    )
+    for k in sorted(seen):
+        spec = spec_for_key(k)
+        typer.echo(
+            json.dumps(
+                {
+                    "key": k,
+                    "count": seen[k],
+                    "rate_hz": round(seen[k] / seconds, 2),
+                    "model": spec.model.schema_name if spec else None,
+                }
+            )
+        )
+
+
+@app.command()
+def echo(
+    key_name: Annotated[str, typer.Argument(metavar="KEY", help="Registered name or key expr.")],
+    count: Annotated[int | None, typer.Option("--count", "-n")] = None,
+    seconds: Annotated[float | None, typer.Option()] = None,
+    bulk: Annotated[bool, typer.Option(help="Print bulk data fields (base64) too.")] = False,
+    rig: RigOpt = None,
+    connect: ConnectOpt = None,
+    config: ConfigOpt = None,
+) -> None:
+    """Print decoded messages on KEY, one JSON line each (bulk ``data`` elided unless --bulk)."""
+    from tmsbot.schemas.keys import spec_for_key
+
+    settings = bus_settings(rig, None, connect, None, config)
+
+    def on_sample(k: str, payload: bytes, recv_ns: int) -> None:
+        spec = spec_for_key(k)
+        try:
+            obj = json.loads(payload)
+            if spec is not None:
+                spec.model.from_json(payload)
+            valid = spec is not None
+        except Exception as error:  # noqa: BLE001 - shown, not raised
+            obj, valid = {"error": str(error).splitlines()[0]}, False
+        if isinstance(obj, dict) and not bulk and "data" in obj:
+            obj["data"] = f"<{len(obj['data'])} base64 chars>"
+        typer.echo(json.dumps({"key": k, "recv_ns": recv_ns, "valid": valid, "message": obj}))
+        sys.stdout.flush()
+
+    _watch(resolve_key(key_name, rig), settings, on_sample, seconds, count)
+
+
+@app.command()
+def hz(
+    key_name: Annotated[str, typer.Argument(metavar="KEY")],
+    seconds: Annotated[float, typer.Option(help="Measuring window.")] = 5.0,
+    rig: RigOpt = None,
+    connect: ConnectOpt = None,
+    config: ConfigOpt = None,
+) -> None:
+    """Measure the rate and jitter of KEY over a window; prints one JSON object."""
+    import numpy as np
+
+    settings = bus_settings(rig, None, connect, None, config)
+    stamps: list[int] = []
+    _watch(resolve_key(key_name, rig), settings, lambda k, p, t: stamps.append(t), seconds, None)
+    result: dict[str, object] = {"key": resolve_key(key_name, rig), "count": len(stamps)}
+    if len(stamps) >= 2:
+        dt = np.diff(np.asarray(stamps, dtype=np.int64)) / 1e6
+        result |= {
+            "rate_hz": round(1000.0 / float(dt.mean()), 3),
+            "period_ms_mean": round(float(dt.mean()), 3),
+            "jitter_ms_std": round(float(dt.std()), 3),
+            "period_ms_min": round(float(dt.min()), 3),
+            "period_ms_max": round(float(dt.max()), 3),
+        }
+    typer.echo(json.dumps(result))
+
+
+def _mount_optional() -> None:
+    """Sub-apps owned by services (kinematics, recorder, calibrator...), when present."""
+    import importlib
+
+    for module_name, attr, name in [
+        ("tmsbot.services.ik_solver.cli", "kin_app", "kin"),
+        ("tmsbot.services.calibrator.cli", "calibrate_app", "calibrate"),
+    ]:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError:
+            continue
+        app.add_typer(getattr(module, attr), name=name)
+
+
+_mount_optional()
+
+
+def main() -> None:  # pragma: no cover - console entry
+    app()
