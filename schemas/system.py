@@ -6,6 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 from tmsbot.schemas.base import Header, Message, NonNegativeFinite
+from tmsbot.schemas.geometry import Pose
 
 SafetyKind = Literal[
     "stale",  # input older than allowed
@@ -64,3 +65,7 @@ class OperatorRequest(Message):
     header: Header
     action: Literal["teach_target", "approach", "track", "hold", "rebuild_reference", "home"]
     detail: str = Field(default="", max_length=256)
+    #: For ``teach_target``: the coil pose to hold, in the base frame, at ``header.stamp_ns``
+    #: (the compensator turns it into ``T_head_coil`` with the head pose of that moment);
+    #: absent: the coil's current pose.
+    T_base_coil: Pose | None = None

@@ -305,6 +305,11 @@ def _mount_optional() -> None:
         except ModuleNotFoundError:
             continue
         app.add_typer(getattr(module, attr), name=name)
+    try:
+        recorder_cli = importlib.import_module("tmsbot.services.recorder.cli")
+    except ModuleNotFoundError:
+        return
+    recorder_cli.register(app)
 
 
 _mount_optional()
