@@ -317,3 +317,7 @@ _mount_optional()
 
 def main() -> None:  # pragma: no cover - console entry
     app()
+
+
+if __name__ == "__main__":
+    main()

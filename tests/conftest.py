@@ -1,0 +1,35 @@
+"""Shared fixtures: a free loopback port, bus settings for it, processes always reaped."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+from support import Processes, connect_bus, free_port, listen_bus
+from tmsbot.services.bus import BusSettings
+
+
+@pytest.fixture
+def port() -> int:
+    return free_port()
+
+
+@pytest.fixture
+def listen_settings(port: int) -> BusSettings:
+    """Bus settings of the session that listens on ``port`` (multicast off, loopback only)."""
+    return listen_bus(port)
+
+
+@pytest.fixture
+def connect_settings(port: int) -> BusSettings:
+    """Bus settings of a session that connects to ``port``."""
+    return connect_bus(port)
+
+
+@pytest.fixture
+def processes() -> Iterator[Processes]:
+    procs = Processes()
+    try:
+        yield procs
+    finally:
+        procs.reap()

@@ -1,0 +1,76 @@
+"""Helpers for tests: free loopback ports, the tmsbot command, processes that are always reaped."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def tmsbot_command() -> list[str]:
+    """The tmsbot CLI of this interpreter (works without the console script on PATH)."""
+    return [sys.executable, "-m", "tmsbot.services.cli"]
+
+
+class Processes:
+    """Starts processes in their own process group and kills every one of them at teardown."""
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, args: list[str], **kwargs) -> subprocess.Popen:
+        kwargs.setdefault("stdout", subprocess.PIPE)
+        kwargs.setdefault("stderr", subprocess.STDOUT)
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **kwargs.pop("env", {}))
+        proc = subprocess.Popen(args, start_new_session=True, env=env, **kwargs)
+        self.procs.append(proc)
+        return proc
+
+    def tmsbot(self, *args: str, **kwargs) -> subprocess.Popen:
+        return self.start([*tmsbot_command(), *args], **kwargs)
+
+    def reap(self) -> None:
+        for proc in self.procs:
+            if proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=5)
+
+
+def wait_until(predicate, timeout_s: float, period_s: float = 0.05) -> bool:
+    """Poll ``predicate`` until it is true or ``timeout_s`` passes; returns its last value."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(period_s)
+    return bool(predicate())
+
+
+def listen_bus(port: int):
+    """Bus settings of the session that listens (multicast off, loopback only)."""
+    from tmsbot.services.bus import BusSettings
+
+    return BusSettings(connect=[], listen=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False)
+
+
+def connect_bus(port: int):
+    """Bus settings of a session that connects to :func:`listen_bus`."""
+    from tmsbot.services.bus import BusSettings
+
+    return BusSettings(connect=[f"tcp/127.0.0.1:{port}"], listen=[], multicast_scouting=False)
