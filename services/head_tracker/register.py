@@ -1,0 +1,287 @@
+"""Register a cropped head cloud to the reference model: robust point-to-plane ICP (pose only).
+
+Two back ends, both always to the reference (never frame to frame), so there is no drift:
+
+- ``"projective"`` (default, numpy only): the reference is an organised, noise-averaged depth
+  image seen from the reference camera. Each live point, mapped into H_track, is projected into
+  that image and paired with the bilinearly interpolated reference surface point at the same
+  pixel (projective data association, as in KinectFusion, Newcombe et al. 2011); the
+  point-to-plane residual is Tukey-weighted and one Gauss-Newton step solves the 6x6 normal
+  equations. Association is O(1) per point, so an iteration over ~5k points costs ~0.2 ms.
+- ``"open3d"``: ``o3d.pipelines.registration.registration_icp`` point-to-plane with a
+  ``TukeyLoss`` kernel against the flat reference cloud (k-d tree association). Kept for
+  comparison; measured slower in tests/bench/head_tracking.py.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .reference import ReferenceModel
+
+
+@dataclass(frozen=True)
+class RegisterSettings:
+    """ICP parameters; lengths in metres.
+
+    Attributes
+    ----------
+    max_corr_m : float
+        Pairs farther apart than this are ignored.
+    tukey_k_m : float
+        Tukey biweight scale of the point-to-plane residual (~3 sigma of the live noise).
+    max_iterations : int
+        Gauss-Newton iterations at most.
+    tol_m : float
+        Stop when an update moves the reference radius by less than this.
+    inlier_m : float
+        Pairs within this distance count for ``fitness`` and ``inlier_rmse_m``.
+    backend : str
+        ``"projective"`` or ``"open3d"``.
+    """
+
+    max_corr_m: float = 0.012
+    tukey_k_m: float = 0.005
+    max_iterations: int = 20
+    tol_m: float = 1e-5
+    inlier_m: float = 0.005
+    backend: str = "projective"
+
+    def __post_init__(self) -> None:
+        if self.backend not in ("projective", "open3d"):
+            raise ValueError(f"backend must be 'projective' or 'open3d', got {self.backend!r}")
+        if min(self.max_corr_m, self.tukey_k_m, self.inlier_m) <= 0 or self.max_iterations < 1:
+            raise ValueError("ICP distances must be > 0 and max_iterations >= 1")
+
+
+@dataclass(frozen=True)
+class Registration:
+    """Result of one registration.
+
+    Attributes
+    ----------
+    T_cam_head : (4, 4) float64
+        Pose of H_track in the camera.
+    fitness : float
+        Fraction of live points paired within ``inlier_m`` of the reference surface.
+    inlier_rmse_m : float
+        RMS point-to-plane residual of those pairs, metres.
+    iterations : int
+        Iterations run.
+    n_points : int
+        Live points given.
+    """
+
+    T_cam_head: np.ndarray
+    fitness: float
+    inlier_rmse_m: float
+    iterations: int
+    n_points: int
+
+
+def check_transform(T: np.ndarray, name: str = "T") -> np.ndarray:
+    """Return ``T`` as float64 (4, 4) rigid transform, or raise ValueError naming the fault."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{name} must be (4, 4), got {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{name} must be finite")
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        raise ValueError(f"{name} rotation must be orthonormal with det +1")
+    return T
+
+
+def se3_exp(xi: np.ndarray) -> np.ndarray:
+    """(4, 4) transform of a twist ``xi = (omega (rad), t (m))`` (rotation by Rodrigues)."""
+    w, t = xi[:3], xi[3:]
+    theta = float(np.linalg.norm(w))
+    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    if theta < 1e-12:
+        R = np.eye(3) + K
+    else:
+        R = np.eye(3) + np.sin(theta) / theta * K + (1 - np.cos(theta)) / theta**2 * (K @ K)
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+def rigid_inverse(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid (4, 4) transform."""
+    Ti = np.eye(4)
+    Ti[:3, :3] = T[:3, :3].T
+    Ti[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return Ti
+
+
+class HeadRegistrar:
+    """Registers live camera-frame clouds to one ReferenceModel.
+
+    Parameters
+    ----------
+    reference : ReferenceModel
+    settings : RegisterSettings, optional
+    """
+
+    def __init__(self, reference: ReferenceModel, settings: RegisterSettings | None = None):
+        self.ref = reference
+        self.s = settings or RegisterSettings()
+        fx, fy, cx, cy = reference.intrinsics
+        self._k = (fx, fy, cx, cy)
+        self._c0 = reference.T_cam_head0[:3, 3].copy()
+        z = reference.depth_grid_m
+        h, w = z.shape
+        # Pad by one pixel of zeros so bilinear lookups never index outside.
+        self._z = np.zeros((h + 2, w + 2))
+        self._z[1:-1, 1:-1] = z
+        self._n = np.zeros((h + 2, w + 2, 3))
+        self._n[1:-1, 1:-1] = reference.normal_grid
+        self._zf = self._z.ravel()
+        self._nf = self._n.reshape(-1, 3)
+        self._u0 = reference.origin_px[0] - 1
+        self._v0 = reference.origin_px[1] - 1
+        self._o3d_target = None
+
+    # ------------------------------------------------------------------ projective back end
+    def _associate(self, q_head: np.ndarray):
+        """Pairs of points ``q_head`` (n, 3) with the reference surface.
+
+        Returns the indices of the paired points, their offsets ``q - r`` (m, H_track axes) from
+        the paired reference point r, and the reference normals there. Because r is taken on
+        the reference ray through q's own projection, ``q - r = q_cam0 * (1 - z_r / z_q)``.
+        """
+        fx, fy, cx, cy = self._k
+        q = q_head + self._c0  # reference-camera coordinates (H_track axes = camera axes)
+        z = q[:, 2]
+        ok = z > 1e-3
+        inv_z = 1.0 / np.where(ok, z, 1.0)
+        u = (fx * q[:, 0]) * inv_z + (cx - self._u0)
+        v = (fy * q[:, 1]) * inv_z + (cy - self._v0)
+        h, w = self._z.shape
+        ok &= (u >= 0) & (v >= 0) & (u < w - 1) & (v < h - 1)
+        idx = np.flatnonzero(ok)
+        u, v = u[idx], v[idx]
+        iu, iv = u.astype(np.intp), v.astype(np.intp)
+        au, av = u - iu, v - iv
+        i = iv * w + iu
+        zf = self._zf
+        z00, z01, z10, z11 = zf[i], zf[i + 1], zf[i + w], zf[i + w + 1]
+        full = (z00 > 0) & (z01 > 0) & (z10 > 0) & (z11 > 0)
+        zr = (z00 + au * (z01 - z00)) + av * ((z10 + au * (z11 - z10)) - (z00 + au * (z01 - z00)))
+        # Nearest-pixel normal: it varies slowly, interpolation buys nothing measurable.
+        inear = i + (av > 0.5) * w + (au > 0.5)
+        idx, inear = idx[full], inear[full]
+        d = q[idx] * (1.0 - zr[full] * inv_z[idx])[:, None]
+        return idx, d, self._nf[inear]
+
+    def _register_projective(self, p_cam, T_head_cam, max_corr, tukey_k, max_iterations):
+        R, t = T_head_cam[:3, :3], T_head_cam[:3, 3]
+        it = 0
+        for it in range(1, max_iterations + 1):  # noqa: B007 (returned)
+            q = p_cam @ R.T + t
+            idx, d, n = self._associate(q)
+            close = np.einsum("ij,ij->i", d, d) < max_corr * max_corr
+            qi, n, d = q[idx[close]], n[close], d[close]
+            if qi.shape[0] < 6:
+                break
+            e = np.einsum("ij,ij->i", d, n)
+            wgt = np.clip(1.0 - (e / tukey_k) ** 2, 0.0, None) ** 2
+            J = np.empty((qi.shape[0], 6))
+            J[:, 0] = qi[:, 1] * n[:, 2] - qi[:, 2] * n[:, 1]
+            J[:, 1] = qi[:, 2] * n[:, 0] - qi[:, 0] * n[:, 2]
+            J[:, 2] = qi[:, 0] * n[:, 1] - qi[:, 1] * n[:, 0]
+            J[:, 3:] = n
+            Jw = J * wgt[:, None]
+            H = Jw.T @ J
+            g = Jw.T @ e
+            try:
+                xi = -np.linalg.solve(H + 1e-12 * np.eye(6), g)
+            except np.linalg.LinAlgError:
+                break
+            dT = se3_exp(xi)
+            R = dT[:3, :3] @ R
+            t = dT[:3, :3] @ t + dT[:3, 3]
+            step = np.linalg.norm(xi[3:]) + np.linalg.norm(xi[:3]) * self.ref.radius_m
+            if step < self.s.tol_m:
+                break
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t
+        return T, it
+
+    def _quality(self, p_cam: np.ndarray, T_head_cam: np.ndarray) -> tuple[float, float]:
+        q = p_cam @ T_head_cam[:3, :3].T + T_head_cam[:3, 3]
+        idx, d, n = self._associate(q)
+        inl = np.einsum("ij,ij->i", d, d) < self.s.inlier_m**2
+        if not inl.any():
+            return 0.0, float("inf")
+        e = np.einsum("ij,ij->i", d[inl], n[inl])
+        return float(inl.sum() / max(1, p_cam.shape[0])), float(np.sqrt(np.mean(e * e)))
+
+    # ------------------------------------------------------------------ open3d back end
+    def _register_open3d(self, p_cam, T_head_cam, max_corr, tukey_k, max_iterations):
+        import open3d as o3d
+
+        reg = o3d.pipelines.registration
+        if self._o3d_target is None:
+            tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.ref.points_head))
+            tgt.normals = o3d.utility.Vector3dVector(self.ref.normals_head)
+            self._o3d_target = tgt
+        src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p_cam.astype(np.float64)))
+        res = reg.registration_icp(
+            src,
+            self._o3d_target,
+            max_corr,
+            T_head_cam,
+            reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=tukey_k)),
+            reg.ICPConvergenceCriteria(1e-7, 1e-7, max_iterations),
+        )
+        return np.asarray(res.transformation).copy(), -1
+
+    # ------------------------------------------------------------------ public
+    def register(
+        self,
+        points_cam: np.ndarray,
+        T_cam_head_init: np.ndarray,
+        max_corr_m: float | None = None,
+        tukey_k_m: float | None = None,
+        max_iterations: int | None = None,
+    ) -> Registration:
+        """Refine the pose of H_track in the camera from an initial guess.
+
+        Parameters
+        ----------
+        points_cam : (n, 3) float
+            Live head points, camera frame, metres.
+        T_cam_head_init : (4, 4) float64
+            Initial guess (e.g. constant-velocity prediction).
+        max_corr_m, tukey_k_m, max_iterations : optional
+            Override the settings (wider for re-initialisation).
+
+        Returns
+        -------
+        Registration
+            ``iterations`` is -1 for the open3d back end (it does not report them).
+
+        Raises
+        ------
+        ValueError
+            When ``points_cam`` is not (n, 3) or the transform is not rigid.
+        """
+        p = np.asarray(points_cam, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise ValueError(f"points_cam must be (n, 3), got {p.shape}")
+        T0 = rigid_inverse(check_transform(T_cam_head_init, "T_cam_head_init"))
+        mc = self.s.max_corr_m if max_corr_m is None else max_corr_m
+        tk = self.s.tukey_k_m if tukey_k_m is None else tukey_k_m
+        mi = self.s.max_iterations if max_iterations is None else max_iterations
+        if p.shape[0] < 6:
+            return Registration(rigid_inverse(T0), 0.0, float("inf"), 0, p.shape[0])
+        if self.s.backend == "open3d":
+            T_head_cam, it = self._register_open3d(p, T0, mc, tk, mi)
+        else:
+            T_head_cam, it = self._register_projective(p, T0, mc, tk, mi)
+        fitness, rmse = self._quality(p, T_head_cam)
+        return Registration(rigid_inverse(T_head_cam), fitness, rmse, it, p.shape[0])

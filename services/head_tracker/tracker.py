@@ -1,0 +1,327 @@
+"""Head tracking state machine: localise, build the reference, register every frame, judge loss.
+
+Pure: ``HeadTracker.update(depth_mm, stamp_ns)`` takes a frame and its stamp and returns a
+TrackResult; no clock, no bus. States:
+
+- ``INITIALISING``: a head is seen; still frames are being averaged into the reference model,
+  which defines the tracked head frame H_track once for the whole session (see reference.py).
+- ``TRACKING``: the head cloud, cropped around the constant-velocity prediction, is registered
+  to the reference (never to the previous frame, so there is no drift).
+- ``LOST``: no head, too few head points, a poor fit, or an impossible jump. Every LOST frame
+  re-localises the head and tries to re-register it to the SAME reference from several rotation
+  hypotheses, so after recovery the pose is again of H_track, not of a new frame.
+
+Frames that are empty, all invalid or show no head give LOST (or keep INITIALISING from
+restarting), never an exception; only malformed inputs (not a 2-D uint16 image, stamps going
+backwards is tolerated) raise ValueError.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .cloud import check_depth, depth_to_points
+from .localise import HeadBox, LocaliseSettings, localise_head
+from .reference import ReferenceBuilder, ReferenceModel, ReferenceSettings
+from .register import HeadRegistrar, RegisterSettings, Registration, rigid_inverse, se3_exp
+
+INITIALISING = "INITIALISING"
+TRACKING = "TRACKING"
+LOST = "LOST"
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """Tracker parameters (lengths metres, angles radians, speeds per second).
+
+    Attributes
+    ----------
+    localise, reference, register : settings of the three stages.
+    stride : int
+        Pixel stride of the live cloud (1 = every pixel; accuracy grows with point count).
+    crop_margin_m : float
+        Live points farther than ``reference.radius_m + crop_margin_m`` from the predicted
+        H_track origin are dropped (background, shoulders).
+    min_points : int
+        Fewer live head points than this is LOST.
+    min_fitness : float
+        Fitness (fraction of live points within ``register.inlier_m`` of the reference)
+        below this is LOST. Lower than 1 because surface turned into view since the reference
+        has no partner.
+    max_rmse_m : float
+        Point-to-plane RMS residual above this is LOST.
+    max_speed_m_s, max_angular_speed_rad_s : float
+        A pose change faster than this between consecutive frames is an impossible jump.
+    reacquire_yaw_deg, reacquire_pitch_deg : tuple of float
+        Rotation hypotheses (about H_track's vertical and horizontal camera axes, applied to
+        the last good and the reference rotation) tried when re-acquiring a lost head.
+    reacquire_min_fitness : float
+        Fitness a re-acquisition must reach (stricter than ``min_fitness``).
+    """
+
+    localise: LocaliseSettings = field(default_factory=LocaliseSettings)
+    reference: ReferenceSettings = field(default_factory=ReferenceSettings)
+    register: RegisterSettings = field(default_factory=RegisterSettings)
+    stride: int = 1
+    crop_margin_m: float = 0.015
+    min_points: int = 600
+    min_fitness: float = 0.45
+    max_rmse_m: float = 0.003
+    max_speed_m_s: float = 0.5
+    max_angular_speed_rad_s: float = np.radians(180.0)
+    reacquire_yaw_deg: tuple[float, ...] = (0.0, -25.0, 25.0)
+    reacquire_pitch_deg: tuple[float, ...] = (0.0, -15.0, 15.0)
+    reacquire_min_fitness: float = 0.55
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """Outcome of one frame.
+
+    Attributes
+    ----------
+    state : str
+        ``"INITIALISING"``, ``"TRACKING"`` or ``"LOST"``.
+    T_cam_head : (4, 4) float64 or None
+        Pose of H_track in the camera; None unless TRACKING.
+    fitness : float
+        Registration fitness (0 when none ran).
+    inlier_rmse_m : float
+        Registration point-to-plane RMS residual, metres (inf when none ran).
+    n_points : int
+        Live head points used.
+    reason : str
+        Why the state is what it is (``"ok"``, ``"no head"``, ``"few points"``, ...).
+    """
+
+    state: str
+    T_cam_head: np.ndarray | None
+    fitness: float
+    inlier_rmse_m: float
+    n_points: int
+    reason: str
+
+
+def rotation_angle_rad(R: np.ndarray) -> float:
+    """Angle (rad) of a (3, 3) rotation matrix."""
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) * 0.5, -1.0, 1.0)))
+
+
+def head_offset(T_est0: np.ndarray, T_true0: np.ndarray) -> np.ndarray:
+    """Constant offset ``X = inv(T_true0) @ T_est0`` between the true and the tracked head frame.
+
+    Both are ``T_cam_head`` (4, 4) at the same instant (reference time).
+    """
+    return rigid_inverse(np.asarray(T_true0, float)) @ np.asarray(T_est0, float)
+
+
+def pose_error(
+    T_est: np.ndarray, T_true: np.ndarray, X: np.ndarray | None = None
+) -> tuple[float, float]:
+    """Translation (mm) and rotation (deg) error of a tracked pose against the truth.
+
+    Parameters
+    ----------
+    T_est : (4, 4)
+        Tracked ``T_cam_head`` (of H_track).
+    T_true : (4, 4)
+        True ``T_cam_head`` (of the true head frame) at the same instant.
+    X : (4, 4), optional
+        ``head_offset(T_est0, T_true0)`` fixed at reference time; identity when None.
+
+    Returns
+    -------
+    (float, float)
+        ``|t|`` in mm and angle in degrees of ``inv(T_true @ X) @ T_est``.
+    """
+    pred = np.asarray(T_true, float) @ (np.eye(4) if X is None else X)
+    E = rigid_inverse(pred) @ np.asarray(T_est, float)
+    return float(np.linalg.norm(E[:3, 3]) * 1e3), float(np.degrees(rotation_angle_rad(E[:3, :3])))
+
+
+def _log_rotation(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (rad) of a rotation matrix."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+class HeadTracker:
+    """Tracks one head through depth frames.
+
+    Parameters
+    ----------
+    intrinsics : object
+        Anything with ``fx, fy, cx, cy`` (pixels), e.g. ``tmsbot.sim.kinect.Intrinsics``.
+    settings : TrackerSettings, optional
+    """
+
+    def __init__(self, intrinsics, settings: TrackerSettings | None = None) -> None:
+        self.s = settings or TrackerSettings()
+        self.k = (float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx),
+                  float(intrinsics.cy))  # fmt: skip
+        self._builder = ReferenceBuilder(*self.k, self.s.reference)
+        self.reference: ReferenceModel | None = None
+        self._registrar: HeadRegistrar | None = None
+        self.state = INITIALISING
+        self._last: tuple[int, np.ndarray] | None = None  # (stamp_ns, T_cam_head)
+        self._prev: tuple[int, np.ndarray] | None = None
+        self._good_R: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _result(self, state, T=None, reg: Registration | None = None, n=0, reason="ok"):
+        self.state = state
+        return TrackResult(
+            state,
+            None if T is None else T.copy(),
+            0.0 if reg is None else reg.fitness,
+            float("inf") if reg is None else reg.inlier_rmse_m,
+            n if reg is None else reg.n_points,
+            reason,
+        )
+
+    def _lose(self, reason: str, reg: Registration | None = None, n: int = 0) -> TrackResult:
+        self._last = self._prev = None
+        return self._result(LOST, None, reg, n, reason)
+
+    def _predict(self, stamp_ns: int) -> np.ndarray:
+        """Constant-velocity prediction of T_cam_head at ``stamp_ns`` (camera-frame twist)."""
+        t1, T1 = self._last
+        if self._prev is None:
+            return T1
+        t0, T0 = self._prev
+        dt0, dt1 = t1 - t0, stamp_ns - t1
+        if dt0 <= 0 or dt1 <= 0:
+            return T1
+        a = dt1 / dt0
+        w = _log_rotation(T1[:3, :3] @ T0[:3, :3].T) * a
+        D = se3_exp(np.concatenate([w, np.zeros(3)]))
+        T = np.eye(4)
+        T[:3, :3] = D[:3, :3] @ T1[:3, :3]
+        T[:3, 3] = T1[:3, 3] + a * (T1[:3, 3] - T0[:3, 3])
+        return T
+
+    def _cloud_near(self, depth_mm: np.ndarray, centre_cam: np.ndarray, radius_m: float):
+        """Live points within ``radius_m`` of ``centre_cam``, from its projected bounding box."""
+        fx, fy, cx, cy = self.k
+        z = max(float(centre_cam[2]), 0.1)
+        u = fx * centre_cam[0] / z + cx
+        v = fy * centre_cam[1] / z + cy
+        hu, hv = fx * radius_m / max(z - radius_m, 0.05), fy * radius_m / max(z - radius_m, 0.05)
+        roi = (int(u - hu), int(v - hv), int(np.ceil(u + hu)) + 1, int(np.ceil(v + hv)) + 1)
+        p = depth_to_points(depth_mm, fx, fy, cx, cy, roi=roi, stride=self.s.stride)
+        d = p - centre_cam.astype(np.float32)
+        return p[np.einsum("ij,ij->i", d, d) < radius_m * radius_m]
+
+    def _accept(self, stamp_ns: int, T: np.ndarray, reg: Registration) -> TrackResult:
+        self._prev = self._last
+        self._last = (stamp_ns, T)
+        self._good_R = T[:3, :3].copy()
+        return self._result(TRACKING, T, reg)
+
+    def _fit_ok(self, reg: Registration, min_fitness: float) -> str | None:
+        if reg.fitness < min_fitness:
+            return "poor fit"
+        if reg.inlier_rmse_m > self.s.max_rmse_m:
+            return "high residual"
+        return None
+
+    # ------------------------------------------------------------------ states
+    def _initialise(self, depth_mm: np.ndarray, stamp_ns: int) -> TrackResult:
+        box = localise_head(depth_mm, *self.k, self.s.localise)
+        if box is None:
+            self._builder.reset()
+            return self._result(LOST, reason="no head")
+        if not self._builder.add(depth_mm, box):
+            return self._result(INITIALISING, n=self._builder.n, reason="building reference")
+        try:
+            self.reference = self._builder.build()
+        except ValueError as exc:
+            self._builder.reset()
+            return self._result(LOST, reason=f"reference failed: {exc}")
+        self._registrar = HeadRegistrar(self.reference, self.s.register)
+        return self._track(depth_mm, stamp_ns, self.reference.T_cam_head0.copy(), check_jump=False)
+
+    def _track(
+        self, depth_mm: np.ndarray, stamp_ns: int, T_pred: np.ndarray, check_jump: bool = True
+    ) -> TrackResult:
+        ref = self.reference
+        p = self._cloud_near(depth_mm, T_pred[:3, 3], ref.radius_m + self.s.crop_margin_m)
+        if p.shape[0] < self.s.min_points:
+            return self._lose("few points", n=p.shape[0])
+        reg = self._registrar.register(p, T_pred)
+        bad = self._fit_ok(reg, self.s.min_fitness)
+        if bad:
+            return self._lose(bad, reg)
+        T = reg.T_cam_head
+        if check_jump and self._last is not None:
+            t1, T1 = self._last
+            dt = (stamp_ns - t1) * 1e-9
+            if dt > 0:
+                v = np.linalg.norm(T[:3, 3] - T1[:3, 3]) / dt
+                w = rotation_angle_rad(T[:3, :3] @ T1[:3, :3].T) / dt
+                if v > self.s.max_speed_m_s or w > self.s.max_angular_speed_rad_s:
+                    return self._lose("impossible jump", reg)
+        return self._accept(stamp_ns, T, reg)
+
+    def _reacquire(self, depth_mm: np.ndarray, stamp_ns: int) -> TrackResult:
+        box: HeadBox | None = localise_head(depth_mm, *self.k, self.s.localise)
+        if box is None:
+            return self._result(LOST, reason="no head")
+        ref = self._registrar.ref
+        centre = box.centre_cam(*self.k)
+        p = self._cloud_near(depth_mm, centre, ref.radius_m + 0.05)
+        if p.shape[0] < self.s.min_points:
+            return self._result(LOST, n=p.shape[0], reason="few points")
+        p_mean = p.mean(axis=0).astype(np.float64)
+        bases = [np.eye(3)] if self._good_R is None else [self._good_R, np.eye(3)]
+        best: Registration | None = None
+        for R0 in bases:
+            for yaw in self.s.reacquire_yaw_deg:
+                for pitch in self.s.reacquire_pitch_deg:
+                    dR = se3_exp(np.radians([pitch, yaw, 0.0] + [0.0, 0.0, 0.0]))[:3, :3]
+                    R = dR @ R0
+                    T0 = np.eye(4)
+                    T0[:3, :3] = R
+                    # Match the live cloud's centroid to the reference's (at the H origin).
+                    T0[:3, 3] = p_mean
+                    coarse = self._registrar.register(
+                        p, T0, max_corr_m=0.04, tukey_k_m=0.02, max_iterations=15
+                    )
+                    if best is None or coarse.fitness > best.fitness:
+                        best = coarse
+        fine = self._registrar.register(p, best.T_cam_head, max_iterations=30)
+        if self._fit_ok(fine, self.s.reacquire_min_fitness):
+            return self._result(LOST, reg=fine, reason="re-acquisition failed")
+        # Re-track from the re-acquired pose with the normal crop, so the gate is consistent.
+        return self._track(depth_mm, stamp_ns, fine.T_cam_head, check_jump=False)
+
+    # ------------------------------------------------------------------ public
+    def update(self, depth_mm: np.ndarray, stamp_ns: int) -> TrackResult:
+        """Process one depth frame.
+
+        Parameters
+        ----------
+        depth_mm : (H, W) uint16
+            Depth in millimetres, 0 = invalid.
+        stamp_ns : int
+            Measurement time of the frame, nanoseconds.
+
+        Returns
+        -------
+        TrackResult
+
+        Raises
+        ------
+        ValueError
+            When ``depth_mm`` is not a 2-D uint16 array.
+        """
+        check_depth(depth_mm)
+        stamp_ns = int(stamp_ns)
+        if self.reference is None:
+            return self._initialise(depth_mm, stamp_ns)
+        if self._last is not None:
+            return self._track(depth_mm, stamp_ns, self._predict(stamp_ns))
+        return self._reacquire(depth_mm, stamp_ns)
