@@ -1,0 +1,510 @@
+"""Kinect-v2-like depth and IR rendering of rigid meshes and a checkerboard by ray casting.
+
+Camera convention is OpenCV's: x right, y down, z forward; pixel (u, v) has its centre at
+integer coordinates, so the ray through it is ``((u - cx) / fx, (v - cy) / fy, 1)``. Depth is
+the z coordinate of the hit (not the ray length), as a Kinect reports it.
+
+Rendering: each mesh lives in its own static open3d ``RaycastingScene`` in its own object frame.
+Per frame and per object, only the pixels inside the image rectangle bounding the projection of
+the object's bounding sphere are cast, with the rays transformed into the object frame; the
+nearest hit over objects wins. Moving a rigid object therefore costs nothing (no BVH rebuild),
+and a head 1 m away costs ~7k rays instead of 217k. The checkerboard plate is intersected
+analytically and its IR albedo super-sampled, so corner detection sees anti-aliased edges.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def check_transform(T: np.ndarray, name: str = "T") -> np.ndarray:
+    """Return ``T`` as a float64 (4, 4) rigid transform or raise ValueError."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{name} must be (4, 4), got {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{name} must be finite")
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0.0:
+        raise ValueError(f"{name} rotation must be orthonormal with det +1")
+    if np.abs(T[3] - np.array([0.0, 0.0, 0.0, 1.0])).max() > 1e-12:
+        raise ValueError(f"{name} last row must be [0, 0, 0, 1]")
+    return T
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics (pixels), OpenCV convention, no distortion."""
+
+    width: int = 512
+    height: int = 424
+    fx: float = 365.0
+    fy: float = 365.0
+    cx: float = 255.5
+    cy: float = 211.5
+
+    def matrix(self) -> np.ndarray:
+        """(3, 3) camera matrix K."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+KINECT_V2 = Intrinsics()
+
+
+@dataclass(frozen=True)
+class KinectNoise:
+    """Kinect-v2-like depth errors; all lengths in metres.
+
+    Attributes
+    ----------
+    sigma_at_1m_m : float
+        Standard deviation of the Gaussian depth noise at 1 m; it scales as
+        ``(z / 1 m) ** sigma_exponent``.
+    sigma_exponent : float
+        Growth of the noise with depth (2 = quadratic, as for time-of-flight/structured light).
+    max_incidence_deg : float
+        Pixels whose surface is seen at a larger angle from its normal return no depth.
+    edge_jump_m : float
+        A valid pixel with a 4-neighbour farther away by more than this, or with an invalid
+        4-neighbour, is dropped (the Kinect's flying-pixel filter at depth edges).
+    dropout_prob : float
+        Probability that any valid pixel is randomly missing.
+    min_range_m, max_range_m : float
+        Depth outside this range reads 0.
+    ir_noise_rel : float
+        Relative Gaussian noise of the IR amplitude.
+    """
+
+    sigma_at_1m_m: float = 0.0015
+    sigma_exponent: float = 2.0
+    max_incidence_deg: float = 78.0
+    edge_jump_m: float = 0.02
+    dropout_prob: float = 0.002
+    min_range_m: float = 0.5
+    max_range_m: float = 4.5
+    ir_noise_rel: float = 0.01
+
+    @classmethod
+    def off(cls) -> KinectNoise:
+        """No noise, no dropouts, no incidence or edge filtering; range limits still apply."""
+        return cls(
+            sigma_at_1m_m=0.0,
+            max_incidence_deg=90.0,
+            edge_jump_m=np.inf,
+            dropout_prob=0.0,
+            ir_noise_rel=0.0,
+        )
+
+    def sigma_m(self, z_m: np.ndarray) -> np.ndarray:
+        """Depth noise standard deviation (m) at depth ``z_m`` (m)."""
+        return self.sigma_at_1m_m * np.abs(np.asarray(z_m)) ** self.sigma_exponent
+
+
+@dataclass
+class Frame:
+    """One rendered frame.
+
+    Attributes
+    ----------
+    depth_mm : np.ndarray
+        (H, W) uint16 depth in millimetres, 0 = no measurement.
+    ir : np.ndarray
+        (H, W) uint16 IR amplitude (Lambertian albedo * cos(incidence) / z^2, scaled).
+    truth_depth_m : np.ndarray | None
+        (H, W) float32 noise-free depth (m) of the nearest surface, 0 where nothing was hit.
+    object_ids : np.ndarray | None
+        (H, W) int16 index (in insertion order) of the object hit, -1 where nothing was hit.
+    """
+
+    depth_mm: np.ndarray
+    ir: np.ndarray
+    truth_depth_m: np.ndarray | None = None
+    object_ids: np.ndarray | None = None
+
+
+@dataclass
+class _Mesh:
+    scene: object
+    centre: np.ndarray  # bounding sphere centre, object frame
+    radius: float
+    albedo: float
+    T_world_obj: np.ndarray = field(default_factory=lambda: np.eye(4))
+    visible: bool = True
+
+
+@dataclass
+class _Board:
+    cols: int
+    rows: int
+    square_m: float
+    margin_m: float
+    albedo_black: float
+    albedo_white: float
+    albedo_back: float
+    T_world_obj: np.ndarray = field(default_factory=lambda: np.eye(4))
+    visible: bool = True
+
+    @property
+    def half_size(self) -> tuple[float, float]:
+        return (
+            0.5 * self.cols * self.square_m + self.margin_m,
+            0.5 * self.rows * self.square_m + self.margin_m,
+        )
+
+
+def board_inner_corners(board_cols: int, board_rows: int, square_m: float) -> np.ndarray:
+    """Inner checkerboard corners in the board frame, row-major (x fastest).
+
+    The board frame has its origin at the centre of the plate, x along the ``board_cols``
+    squares, y along the ``board_rows`` squares, z out of the printed face.
+
+    Returns
+    -------
+    np.ndarray
+        ((board_cols - 1) * (board_rows - 1), 3) float64, metres.
+    """
+    nx, ny = board_cols - 1, board_rows - 1
+    xs = (np.arange(nx) - 0.5 * (nx - 1)) * square_m
+    ys = (np.arange(ny) - 0.5 * (ny - 1)) * square_m
+    gx, gy = np.meshgrid(xs, ys)
+    return np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
+
+
+class DepthRenderer:
+    """Renders depth and IR frames of named rigid objects seen from a moving camera.
+
+    Parameters
+    ----------
+    intrinsics : Intrinsics
+        Camera model.
+    noise : KinectNoise
+        Error model; ``KinectNoise.off()`` for exact depth (still quantised to 1 mm).
+    seed : int
+        Noise seed; frame ``k`` (k-th call of ``render``) uses ``default_rng([seed, k])``, so a
+        run is repeatable call by call.
+    nthreads : int
+        Threads open3d may use per cast (0 = all cores). Default 1 keeps a core free.
+    ir_supersample : int
+        Sub-rays per pixel side for the board's IR albedo (anti-aliasing).
+    ir_gain : float
+        IR amplitude of a white Lambertian surface seen frontally at 1 m.
+    """
+
+    def __init__(
+        self,
+        intrinsics: Intrinsics = KINECT_V2,
+        noise: KinectNoise | None = None,
+        seed: int = 0,
+        nthreads: int = 1,
+        ir_supersample: int = 4,
+        ir_gain: float = 20000.0,
+    ) -> None:
+        self.intrinsics = intrinsics
+        self.noise = KinectNoise() if noise is None else noise
+        self.seed = int(seed)
+        self.nthreads = int(nthreads)
+        self.ir_supersample = int(ir_supersample)
+        self.ir_gain = float(ir_gain)
+        self._objects: dict[str, _Mesh | _Board] = {}
+        self._frame_index = 0
+        k = intrinsics
+        u, v = np.meshgrid(np.arange(k.width), np.arange(k.height))
+        d = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u, dtype=float)], -1)
+        self._dirs_z1 = d  # (H, W, 3): rays with z = 1, so t along them is depth
+        self._dirs_unit = d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+    # ----- scene content -------------------------------------------------------------------
+    def add_mesh(
+        self, name: str, vertices: np.ndarray, triangles: np.ndarray, albedo: float = 0.6
+    ) -> None:
+        """Add a rigid triangle mesh in its own frame (vertices (V, 3) m, triangles (F, 3))."""
+        import open3d as o3d
+
+        vertices = np.asarray(vertices, dtype=np.float64)
+        triangles = np.asarray(triangles)
+        if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
+            raise ValueError(f"vertices must be (V, 3), got {vertices.shape}")
+        if triangles.ndim != 2 or triangles.shape[1] != 3 or len(triangles) == 0:
+            raise ValueError(f"triangles must be (F, 3), got {triangles.shape}")
+        if triangles.min() < 0 or triangles.max() >= len(vertices):
+            raise ValueError("triangles index outside vertices")
+        if name in self._objects:
+            raise ValueError(f"object {name!r} already exists")
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(
+            o3d.core.Tensor(vertices.astype(np.float32)),
+            o3d.core.Tensor(triangles.astype(np.uint32)),
+        )
+        lo, hi = vertices.min(0), vertices.max(0)
+        centre = 0.5 * (lo + hi)
+        radius = float(np.linalg.norm(vertices - centre, axis=1).max()) * 1.001 + 1e-6
+        self._objects[name] = _Mesh(scene, centre, radius, float(albedo))
+
+    def add_plane_board(
+        self,
+        name: str,
+        board_cols: int,
+        board_rows: int,
+        square_m: float,
+        margin_m: float,
+        albedo_black: float = 0.05,
+        albedo_white: float = 0.9,
+        albedo_back: float = 0.5,
+    ) -> None:
+        """Add a checkerboard plate (zero thickness) in its own frame.
+
+        ``board_cols`` x ``board_rows`` squares (so ``(cols - 1) x (rows - 1)`` inner corners,
+        see ``board_inner_corners``) of ``square_m`` metres, with a white margin of
+        ``margin_m`` around them. The square at the most negative x and y is black. The back
+        face (seen from -z) is uniform grey.
+        """
+        if board_cols < 2 or board_rows < 2:
+            raise ValueError(f"board needs >= 2 x 2 squares, got {board_cols} x {board_rows}")
+        if not square_m > 0.0 or not margin_m >= 0.0:
+            raise ValueError(f"square_m must be > 0 and margin_m >= 0, got {square_m}, {margin_m}")
+        if name in self._objects:
+            raise ValueError(f"object {name!r} already exists")
+        self._objects[name] = _Board(
+            int(board_cols),
+            int(board_rows),
+            float(square_m),
+            float(margin_m),
+            albedo_black,
+            albedo_white,
+            albedo_back,
+        )
+
+    def set_pose(self, name: str, T_world_obj: np.ndarray) -> None:
+        """Place object ``name`` at ``T_world_obj`` (4, 4)."""
+        self._get(name).T_world_obj = check_transform(T_world_obj, "T_world_obj").copy()
+
+    def set_visible(self, name: str, visible: bool) -> None:
+        """Show or hide object ``name``."""
+        self._get(name).visible = bool(visible)
+
+    @property
+    def names(self) -> list[str]:
+        """Object names in insertion order (the ``Frame.object_ids`` indices)."""
+        return list(self._objects)
+
+    def _get(self, name: str) -> _Mesh | _Board:
+        if name not in self._objects:
+            raise ValueError(f"unknown object {name!r}; known: {list(self._objects)}")
+        return self._objects[name]
+
+    # ----- rendering -----------------------------------------------------------------------
+    def _bbox(self, centre_cam: np.ndarray, radius: float) -> tuple[int, int, int, int] | None:
+        """Conservative pixel rectangle (u0, u1, v0, v1) (exclusive ends) of a sphere."""
+        k = self.intrinsics
+        x, y, z = centre_cam
+        if z + radius <= 1e-6:
+            return None  # entirely behind the camera
+        if z - radius <= 1e-3:
+            return 0, k.width, 0, k.height
+        zs = np.array([z - radius, z + radius])
+        xs = np.array([x - radius, x + radius])
+        ys = np.array([y - radius, y + radius])
+        ratio_x = (xs[:, None] / zs[None, :]).ravel()
+        ratio_y = (ys[:, None] / zs[None, :]).ravel()
+        u0 = int(np.floor(k.cx + k.fx * ratio_x.min()))
+        u1 = int(np.ceil(k.cx + k.fx * ratio_x.max())) + 1
+        v0 = int(np.floor(k.cy + k.fy * ratio_y.min()))
+        v1 = int(np.ceil(k.cy + k.fy * ratio_y.max())) + 1
+        u0, v0 = max(u0, 0), max(v0, 0)
+        u1, v1 = min(u1, k.width), min(v1, k.height)
+        if u0 >= u1 or v0 >= v1:
+            return None
+        return u0, u1, v0, v1
+
+    def render(self, T_world_cam: np.ndarray, with_truth: bool = True) -> Frame:
+        """Render one frame from camera pose ``T_world_cam`` (4, 4).
+
+        Returns
+        -------
+        Frame
+            Noisy ``depth_mm`` and ``ir``; ``truth_depth_m`` and ``object_ids`` when
+            ``with_truth``.
+        """
+        import open3d as o3d
+
+        T_world_cam = check_transform(T_world_cam, "T_world_cam")
+        k = self.intrinsics
+        H, W = k.height, k.width
+        depth = np.full((H, W), np.inf)
+        normal_cam = np.zeros((H, W, 3))
+        albedo = np.zeros((H, W))
+        ids = np.full((H, W), -1, dtype=np.int16)
+        T_cam_world = np.linalg.inv(T_world_cam)
+        union = [W, 0, H, 0]  # pixel rectangle holding every hit
+
+        boards: list[tuple[int, _Board, np.ndarray, tuple[int, int, int, int]]] = []
+        for index, obj in enumerate(self._objects.values()):
+            if not obj.visible:
+                continue
+            T_cam_obj = T_cam_world @ obj.T_world_obj
+            if isinstance(obj, _Board):
+                box = self._board_bbox(obj, T_cam_obj)
+            else:
+                centre_cam = T_cam_obj[:3, :3] @ obj.centre + T_cam_obj[:3, 3]
+                box = self._bbox(centre_cam, obj.radius)
+            if box is None:
+                continue
+            u0, u1, v0, v1 = box
+            d_cam = self._dirs_z1[v0:v1, u0:u1]
+            if isinstance(obj, _Board):
+                t, n_cam, a = self._board_hits(obj, T_cam_obj, d_cam)
+            else:
+                T_obj_cam = np.linalg.inv(T_cam_obj)
+                rays = np.empty(d_cam.shape[:2] + (6,), dtype=np.float32)
+                rays[..., :3] = T_obj_cam[:3, 3]
+                rays[..., 3:] = d_cam @ T_obj_cam[:3, :3].T
+                hit = obj.scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
+                t = hit["t_hit"].numpy()  # in units of the z = 1 ray: depth directly
+            win = depth[v0:v1, u0:u1]
+            closer = t < win
+            if not closer.any():
+                continue
+            win[closer] = t[closer]
+            if isinstance(obj, _Board):
+                normal_cam[v0:v1, u0:u1][closer] = n_cam
+                albedo[v0:v1, u0:u1][closer] = a[closer]
+                boards.append((index, obj, T_cam_obj, box))
+            else:
+                n_obj = hit["primitive_normals"].numpy()[closer]
+                normal_cam[v0:v1, u0:u1][closer] = n_obj @ T_cam_obj[:3, :3].T
+                albedo[v0:v1, u0:u1][closer] = obj.albedo
+            ids[v0:v1, u0:u1][closer] = index
+            union = [min(union[0], u0), max(union[1], u1), min(union[2], v0), max(union[3], v1)]
+
+        for index, board, T_cam_obj, box in boards:
+            self._supersample_board_albedo(index, board, T_cam_obj, box, ids, albedo)
+
+        rng = np.random.default_rng([self.seed, self._frame_index])
+        self._frame_index += 1
+        depth_mm = np.zeros((H, W), dtype=np.uint16)
+        ir = np.zeros((H, W), dtype=np.uint16)
+        truth = np.zeros((H, W))
+        if union[0] < union[1]:
+            u0, u1, v0, v1 = union
+            z = depth[v0:v1, u0:u1]
+            hit_mask = np.isfinite(z)
+            z = np.where(hit_mask, z, 0.0)
+            truth[v0:v1, u0:u1] = z
+            cos_inc = np.abs(
+                np.einsum("hwc,hwc->hw", normal_cam[v0:v1, u0:u1], self._dirs_unit[v0:v1, u0:u1])
+            )
+            depth_mm[v0:v1, u0:u1] = self._noisy_depth(z, hit_mask, cos_inc, rng)
+            ir[v0:v1, u0:u1] = self._ir(z, hit_mask, cos_inc, albedo[v0:v1, u0:u1], rng)
+        if not with_truth:
+            return Frame(depth_mm, ir)
+        return Frame(depth_mm, ir, truth.astype(np.float32), ids)
+
+    def _board_bbox(self, board: _Board, T_cam_obj: np.ndarray):
+        hx, hy = board.half_size
+        corners = np.array([[-hx, -hy, 0.0], [hx, -hy, 0.0], [hx, hy, 0.0], [-hx, hy, 0.0]])
+        pc = corners @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
+        k = self.intrinsics
+        if np.all(pc[:, 2] <= 1e-6):
+            return None
+        if np.any(pc[:, 2] <= 1e-3):
+            return 0, k.width, 0, k.height
+        u = k.cx + k.fx * pc[:, 0] / pc[:, 2]
+        v = k.cy + k.fy * pc[:, 1] / pc[:, 2]
+        u0, u1 = max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())) + 1, k.width)
+        v0, v1 = max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())) + 1, k.height)
+        if u0 >= u1 or v0 >= v1:
+            return None
+        return u0, u1, v0, v1
+
+    def _board_hits(self, board: _Board, T_cam_obj: np.ndarray, d: np.ndarray):
+        """Depth (inf = miss), camera-frame normal (3,) and centre albedo for rays ``d``."""
+        n = T_cam_obj[:3, 2]
+        p0 = T_cam_obj[:3, 3]
+        denom = d @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (p0 @ n) / denom  # depth, since rays have z = 1
+        ok = np.isfinite(t) & (t > 1e-6)
+        pts = d * np.where(ok, t, 0.0)[..., None] - p0
+        lx = pts @ T_cam_obj[:3, 0]
+        ly = pts @ T_cam_obj[:3, 1]
+        hx, hy = board.half_size
+        ok &= (np.abs(lx) <= hx) & (np.abs(ly) <= hy)
+        if p0 @ n < 0.0:  # camera on the printed (+z) side
+            a = self._board_albedo(board, lx, ly)
+        else:
+            a = np.full(t.shape, board.albedo_back)
+        return np.where(ok, t, np.inf), n, a
+
+    @staticmethod
+    def _board_albedo(board: _Board, lx: np.ndarray, ly: np.ndarray) -> np.ndarray:
+        ix = np.floor((lx + 0.5 * board.cols * board.square_m) / board.square_m)
+        iy = np.floor((ly + 0.5 * board.rows * board.square_m) / board.square_m)
+        inside = (ix >= 0) & (ix < board.cols) & (iy >= 0) & (iy < board.rows)
+        black = inside & ((ix + iy) % 2 == 0)
+        return np.where(black, board.albedo_black, board.albedo_white)
+
+    def _supersample_board_albedo(self, index, board, T_cam_obj, box, ids, albedo):
+        """Replace the albedo of board pixels near an albedo edge by a s x s sub-ray mean."""
+        s = self.ir_supersample
+        n, p0 = T_cam_obj[:3, 2], T_cam_obj[:3, 3]
+        if s <= 1 or p0 @ n >= 0.0:
+            return  # back face towards the camera: uniform, nothing to anti-alias
+        u0, u1, v0, v1 = box
+        mask = ids[v0:v1, u0:u1] == index
+        a = np.pad(albedo[v0:v1, u0:u1], 1, mode="edge")
+        m = np.pad(mask, 1, constant_values=False)
+        centre = a[1:-1, 1:-1]
+        edge = np.zeros_like(mask)
+        for dv in (-1, 0, 1):
+            for du in (-1, 0, 1):
+                sl = (slice(1 + dv, a.shape[0] - 1 + dv), slice(1 + du, a.shape[1] - 1 + du))
+                edge |= (a[sl] != centre) | ~m[sl]
+        edge &= mask
+        if not edge.any():
+            return
+        k = self.intrinsics
+        vs, us = np.nonzero(edge)
+        vs, us = vs + v0, us + u0
+        offs = (np.arange(s) + 0.5) / s - 0.5
+        ou, ov = np.meshgrid(offs, offs)
+        uu = us[:, None] + ou.ravel()[None, :]
+        vv = vs[:, None] + ov.ravel()[None, :]
+        d = np.stack([(uu - k.cx) / k.fx, (vv - k.cy) / k.fy, np.ones_like(uu)], -1)
+        t = (p0 @ n) / (d @ n)
+        pts = d * t[..., None] - p0
+        lx = pts @ T_cam_obj[:3, 0]
+        ly = pts @ T_cam_obj[:3, 1]
+        hx, hy = board.half_size
+        sub = self._board_albedo(board, lx, ly)
+        # Sub-rays off the plate see whatever lies behind; approximate it by the background (0).
+        sub = np.where((np.abs(lx) <= hx) & (np.abs(ly) <= hy), sub, 0.0)
+        albedo[vs, us] = sub.mean(axis=1)
+
+    def _noisy_depth(self, truth, hit_mask, cos_inc, rng) -> np.ndarray:
+        nz = self.noise
+        valid = hit_mask.copy()
+        if nz.max_incidence_deg < 90.0:
+            valid &= cos_inc >= np.cos(np.radians(nz.max_incidence_deg))
+        if np.isfinite(nz.edge_jump_m):
+            z = np.where(valid, truth, 1e9)
+            pad = np.pad(z, 1, constant_values=1e9)
+            edge = np.zeros_like(valid)
+            for neighbour in (pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]):
+                edge |= neighbour - z > nz.edge_jump_m  # invalid neighbours (1e9) count too
+            valid &= ~edge
+        if nz.dropout_prob > 0.0:
+            valid &= rng.random(truth.shape) >= nz.dropout_prob
+        z = truth
+        if nz.sigma_at_1m_m > 0.0:
+            z = truth + rng.standard_normal(truth.shape) * nz.sigma_m(truth)
+        valid &= (z >= nz.min_range_m) & (z <= nz.max_range_m)
+        return np.where(valid, np.rint(z * 1000.0), 0.0).astype(np.uint16)
+
+    def _ir(self, truth, hit_mask, cos_inc, albedo, rng) -> np.ndarray:
+        z2 = np.where(hit_mask, truth, 1.0) ** 2
+        amp = np.where(hit_mask, self.ir_gain * albedo * cos_inc / z2, 0.0)
+        if self.noise.ir_noise_rel > 0.0:
+            amp = amp * (1.0 + self.noise.ir_noise_rel * rng.standard_normal(amp.shape))
+        return np.clip(np.rint(amp), 0, 65535).astype(np.uint16)
