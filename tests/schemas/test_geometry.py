@@ -1,0 +1,78 @@
+"""Tests of schemas/geometry.py: poses round-trip and reject what is not a rigid pose."""
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+from scipy.spatial.transform import Rotation
+from tmsbot.schemas.base import Header
+from tmsbot.schemas.geometry import Pose, Transform, quaternion_from_rotation
+
+
+def random_T(rng):
+    T = np.eye(4)
+    T[:3, :3] = Rotation.random(random_state=rng.integers(1 << 31)).as_matrix()
+    T[:3, 3] = rng.uniform(-1, 1, 3)
+    return T
+
+
+def test_pose_matrix_round_trip():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        T = random_T(rng)
+        pose = Pose.from_json(Pose.from_matrix(T).to_json())
+        np.testing.assert_allclose(pose.to_matrix(), T, atol=1e-12)
+
+
+def test_quaternion_matches_scipy():
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        R = Rotation.random(random_state=rng.integers(1 << 31))
+        q = quaternion_from_rotation(R.as_matrix())
+        q_ref = R.as_quat()
+        q_ref = q_ref if q_ref[3] >= 0 else -q_ref
+        np.testing.assert_allclose(q, q_ref, atol=1e-12)
+
+
+def test_near_unit_quaternion_is_normalised():
+    pose = Pose(position_m=(0, 0, 0), orientation_xyzw=(0, 0, 0, 1.0005))
+    assert pose.orientation_xyzw == (0.0, 0.0, 0.0, 1.0)
+
+
+@pytest.mark.parametrize(
+    "payload, field, message",
+    [
+        ('{"position_m":[0,0,NaN],"orientation_xyzw":[0,0,0,1]}', "position_m", "finite"),
+        ('{"position_m":[0,0,Infinity],"orientation_xyzw":[0,0,0,1]}', "position_m", "finite"),
+        ('{"position_m":[0,0],"orientation_xyzw":[0,0,0,1]}', "position_m", "required"),
+        ('{"position_m":[0,0,0],"orientation_xyzw":[0,0,0,0.5]}', "orientation_xyzw", "unit"),
+        ('{"position_m":[0,0,0],"orientation_xyzw":[0,0,NaN,1]}', "orientation_xyzw", "finite"),
+        ('{"position_m":[0,0,0],"orientation_xyzw":[0,0,0,1],"scale":2}', "scale", "Extra"),
+    ],
+)
+def test_pose_rejects_bad_input(payload, field, message):
+    with pytest.raises(ValidationError, match=message) as info:
+        Pose.from_json(payload)
+    assert field in str(info.value)
+
+
+def test_from_matrix_rejects_non_rigid():
+    with pytest.raises(ValueError, match=r"T must be \(4, 4\), got \(3, 4\)"):
+        Pose.from_matrix(np.eye(4)[:3])
+    T = np.eye(4)
+    T[0, 0] = 2.0
+    with pytest.raises(ValueError, match="rotation"):
+        Pose.from_matrix(T)
+
+
+def test_transform_names_both_frames():
+    header = Header(stamp_ns=5, seq=0, frame_id="base")
+    t = Transform(
+        header=header, parent_frame="base", child_frame="cam", pose=Pose.from_matrix(np.eye(4))
+    )
+    back = Transform.from_json(t.to_json())
+    assert (back.parent_frame, back.child_frame) == ("base", "cam")
+    with pytest.raises(ValidationError, match="child_frame"):
+        Transform.from_json(
+            b'{"header":{"stamp_ns":1,"seq":0,"frame_id":"b"},"parent_frame":"b",'
+            b'"child_frame":"","pose":{"position_m":[0,0,0],"orientation_xyzw":[0,0,0,1]}}'
+        )

@@ -1,0 +1,68 @@
+"""Tests of schemas/sensors.py: images and clouds travel as raw bytes of a checked length."""
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+from tmsbot.schemas.base import Header
+from tmsbot.schemas.sensors import CameraIntrinsics, DepthFrame, InfraredFrame, PointCloud
+
+H = Header(stamp_ns=1, seq=0, frame_id="cam", source_stamp_ns=1)
+K = CameraIntrinsics(width=512, height=424, fx=365.0, fy=365.0, cx=255.5, cy=211.5)
+
+
+def test_depth_frame_round_trip_uint16():
+    rng = np.random.default_rng(0)
+    depth = rng.integers(0, 4500, (424, 512), dtype=np.uint16)
+    frame = DepthFrame.from_array(H, depth, intrinsics=K)
+    back = DepthFrame.from_json(frame.to_json())
+    np.testing.assert_array_equal(back.to_array(), depth)
+    assert back.encoding == "16UC1" and back.intrinsics == K
+    depth_m = back.depth_m()
+    assert np.isnan(depth_m[depth == 0]).all()
+    np.testing.assert_allclose(depth_m[depth > 0], depth[depth > 0] / 1000.0, rtol=1e-6)
+
+
+def test_depth_frame_float32_metres():
+    depth = np.full((4, 6), 1.25, dtype=np.float32)
+    frame = DepthFrame.from_json(DepthFrame.from_array(H, depth).to_json())
+    assert frame.encoding == "32FC1"
+    np.testing.assert_array_equal(frame.depth_m(), depth)
+
+
+def test_data_is_little_endian_bytes():
+    depth = np.array([[1, 258]], dtype=np.uint16)
+    assert DepthFrame.from_array(H, depth).data == b"\x01\x00\x02\x01"
+
+
+def test_wrong_length_is_rejected_with_sizes():
+    with pytest.raises(ValidationError, match="must hold 2x2 16UC1 = 8 bytes, got 6"):
+        DepthFrame(header=H, width=2, height=2, encoding="16UC1", data=b"\0" * 6)
+
+
+def test_wrong_encoding_and_dtype_rejected():
+    with pytest.raises(ValidationError, match="encoding"):
+        InfraredFrame(header=H, width=1, height=1, encoding="RGB8", data=b"\0")
+    with pytest.raises(ValueError, match="dtype must be"):
+        DepthFrame.from_array(H, np.zeros((2, 2), dtype=np.int64))
+    with pytest.raises(ValueError, match=r"image must be \(H, W\)"):
+        DepthFrame.from_array(H, np.zeros((2, 2, 3), dtype=np.uint16))
+
+
+def test_intrinsics_validation():
+    with pytest.raises(ValidationError, match="fx"):
+        CameraIntrinsics(width=512, height=424, fx=-1.0, fy=365.0, cx=0, cy=0)
+    with pytest.raises(ValidationError, match="finite"):
+        CameraIntrinsics.from_json('{"width":512,"height":424,"fx":365,"fy":365,"cx":NaN,"cy":0}')
+    np.testing.assert_allclose(K.matrix()[0], [365.0, 0, 255.5])
+
+
+def test_point_cloud_round_trip_and_rejection():
+    points = np.random.default_rng(2).normal(size=(100, 3)).astype(np.float32)
+    cloud = PointCloud.from_json(PointCloud.from_array(H, points).to_json())
+    np.testing.assert_array_equal(cloud.to_array(), points)
+    with pytest.raises(ValidationError, match="100 x 3 float32 = 1200 bytes"):
+        PointCloud(header=H, count=100, data=b"\0" * 1199)
+    with pytest.raises(ValueError, match=r"points must be \(N, 3\)"):
+        PointCloud.from_array(H, points[:, :2])
+    with pytest.raises(ValueError, match="finite"):
+        PointCloud.from_array(H, np.array([[0, 0, np.nan]]))
