@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 from pydantic import Field, field_validator
+
 from tmsbot.schemas.base import Header, Message, Vector3
 
 #: A quaternion whose norm is further than this from 1 is rejected, not silently normalised.

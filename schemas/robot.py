@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Literal
 
 from pydantic import Field, model_validator
+
 from tmsbot.schemas.base import Header, Message, Vector6
 
 RobotModel = Literal["ur3", "ur5", "ur10"]

@@ -6,6 +6,7 @@ from typing import Literal
 
 import numpy as np
 from pydantic import Field, model_validator
+
 from tmsbot.schemas.base import Finite, Header, Message
 
 #: Image encodings: numpy dtype (little-endian) of one pixel.

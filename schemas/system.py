@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Literal
 
 from pydantic import Field
+
 from tmsbot.schemas.base import Header, Message, NonNegativeFinite
 from tmsbot.schemas.geometry import Pose
 

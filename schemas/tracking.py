@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Literal
 
 from pydantic import Field, model_validator
+
 from tmsbot.schemas.base import Finite, Header, Message, NonNegativeFinite
 from tmsbot.schemas.geometry import Pose
 from tmsbot.schemas.sensors import CameraIntrinsics

@@ -20,6 +20,7 @@ from typing import Generic, Literal, TypeVar
 import zenoh
 from pydantic import Field, ValidationError
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
 from tmsbot.schemas.base import Header, Message, now_ns
 from tmsbot.schemas.keys import DEFAULT_RIG, REGISTRY, check_rig, key
 

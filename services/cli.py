@@ -176,6 +176,7 @@ def _watch(key_expr: str, settings, on_sample, seconds: float | None, count: int
     import queue
 
     import zenoh
+
     from tmsbot.services.bus import zenoh_config
 
     samples: queue.Queue = queue.Queue()

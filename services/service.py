@@ -17,6 +17,7 @@ from typing import ClassVar
 
 import psutil
 from pydantic_settings import BaseSettings
+
 from tmsbot.schemas.base import now_ns
 from tmsbot.schemas.system import Health
 from tmsbot.services.bus import Bus, BusSettings

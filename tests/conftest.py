@@ -5,8 +5,10 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-from support import Processes, connect_bus, free_port, listen_bus
+
 from tmsbot.services.bus import BusSettings
+
+from support import Processes, connect_bus, free_port, listen_bus
 
 
 @pytest.fixture

@@ -2,6 +2,7 @@
 
 import pytest
 from pydantic import ValidationError
+
 from tmsbot.schemas.base import Header, now_ns
 
 

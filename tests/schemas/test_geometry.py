@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 from scipy.spatial.transform import Rotation
+
 from tmsbot.schemas.base import Header
 from tmsbot.schemas.geometry import Pose, Transform, quaternion_from_rotation
 

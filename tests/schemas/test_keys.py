@@ -4,6 +4,7 @@ import json
 
 import pytest
 import zenoh
+
 from tmsbot.schemas.keys import DEFAULT_RIG, REGISTRY, SERVICES, all_keys, key, spec_for_key
 
 

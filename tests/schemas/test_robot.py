@@ -2,6 +2,7 @@
 
 import pytest
 from pydantic import ValidationError
+
 from tmsbot.schemas.base import Header
 from tmsbot.schemas.robot import JointCommand, JointState, ServoCommand
 

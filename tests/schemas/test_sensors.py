@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from pydantic import ValidationError
+
 from tmsbot.schemas.base import Header
 from tmsbot.schemas.sensors import CameraIntrinsics, DepthFrame, InfraredFrame, PointCloud
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from pydantic import ValidationError
+
 from tmsbot.schemas.base import Header
 from tmsbot.schemas.geometry import Pose
 from tmsbot.schemas.tracking import (

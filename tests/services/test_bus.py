@@ -5,6 +5,7 @@ import time
 
 import numpy as np
 import pytest
+
 from tmsbot.schemas import DepthFrame, Header, Pose, SafetyEvent, Target
 from tmsbot.services.bus import Bus, BusSettings, zenoh_config
 

@@ -5,6 +5,7 @@ import signal
 import time
 
 import pytest
+
 from tmsbot.schemas import Health
 from tmsbot.services.bus import Bus
 from tmsbot.services.service import SERVICES, load_service
