@@ -36,8 +36,9 @@ class IkSolverService(Service):
     async def run(self) -> None:
         self.state_sub = self.bus.subscribe("robot_driver/joint_state", JointState)
         self.pub = self.bus.publisher("ik_solver/joint_command", JointCommand)
-        goal_subs = [self.bus.subscribe(name, CoilGoal) for name in GOAL_KEYS]
-        await asyncio.gather(*(self._serve(name, sub) for name, sub in zip(GOAL_KEYS, goal_subs)))
+        await asyncio.gather(
+            *(self._serve(name, self.bus.subscribe(name, CoilGoal)) for name in GOAL_KEYS)
+        )
 
     async def _serve(self, name: str, sub) -> None:
         source = name.split("/")[0]
