@@ -176,10 +176,12 @@ def localise_head(
     k = s.ring_factor
     ou0, ou1 = clip_u(us - k * hw), clip_u(us + k * hw + 1)
     ov0, ov1 = clip_v(vs - k * hh), iv1
-    a_out = (2 * k * hw + 1) * (k * hh + hh + 1)
     s_out = _box_sum(ii, ou0, ov0, ou1, ov1).astype(np.float32)
     fill_in = s_in / a_in
-    fill_ring = np.clip(s_out - s_in, 0, None) / np.maximum(a_out - a_in, 1.0)
+    # The ring's fill is taken over its in-image part only, so a wall cut by the image edge
+    # is not mistaken for an isolated blob.
+    a_ring = (ou1 - ou0) * (ov1 - ov0) - (iu1 - iu0) * (iv1 - iv0)
+    fill_ring = np.clip(s_out - s_in, 0, None) / np.maximum(a_ring, 1).astype(np.float32)
     score = fill_in - fill_ring
     best = int(np.argmax(score))
     if score[best] < s.min_score or s_in[best] < s.min_pixels:

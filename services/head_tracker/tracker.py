@@ -106,7 +106,9 @@ class TrackResult:
 
 def rotation_angle_rad(R: np.ndarray) -> float:
     """Angle (rad) of a (3, 3) rotation matrix."""
-    return float(np.arccos(np.clip((np.trace(R) - 1.0) * 0.5, -1.0, 1.0)))
+    # atan2 of sin and cos stays accurate near 0 where arccos of the trace loses digits.
+    s = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return float(np.arctan2(s, 0.5 * (np.trace(R) - 1.0)))
 
 
 def head_offset(T_est0: np.ndarray, T_true0: np.ndarray) -> np.ndarray:

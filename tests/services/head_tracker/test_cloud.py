@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from tmsbot.services.head_tracker.cloud import depth_to_points, pixel_to_point, point_to_pixel
 
 FX, FY, CX, CY = 365.0, 365.0, 255.5, 211.5

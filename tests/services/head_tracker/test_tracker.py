@@ -1,0 +1,151 @@
+"""Tests for services/head_tracker/tracker.py (with reference.py and register.py end to end)."""
+
+import numpy as np
+import pytest
+
+from tmsbot.services.head_tracker.register import rigid_inverse
+from tmsbot.services.head_tracker.tracker import (
+    LOST,
+    TRACKING,
+    HeadTracker,
+    head_offset,
+    pose_error,
+)
+from tmsbot.sim.head_model import head_mesh
+from tmsbot.sim.kinect import DepthRenderer, Intrinsics, KinectNoise
+from tmsbot.sim.motion import make_profile
+
+K = Intrinsics()
+R_CAM_FACING = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
+HOLD = 10  # still frames before the motion starts (the reference needs 8)
+
+
+def sequence(profile, n, dist=1.0, hide=None, seed=1):
+    """Yield (k, stamp_ns, depth_mm, T_cam_head_true) at 30 Hz; head hidden for k in hide."""
+    V, F = head_mesh()
+    r = DepthRenderer(K, KinectNoise(), seed=seed)
+    r.add_mesh("head", V, F)
+    T0 = np.eye(4)
+    T0[:3, :3] = R_CAM_FACING
+    T0[:3, 3] = [0.02, -0.03, dist]
+    for k in range(n):
+        T = T0 @ profile.pose(max(0.0, (k - HOLD) / 30.0))
+        r.set_pose("head", T)
+        r.set_visible("head", not (hide is not None and hide[0] <= k < hide[1]))
+        yield k, k * 33_333_333, r.render(np.eye(4), with_truth=False).depth_mm, T
+
+
+def run(profile, n, **kw):
+    tracker = HeadTracker(K)
+    X, errs, states = None, {}, []
+    for k, stamp, depth, T in sequence(profile, n, **kw):
+        res = tracker.update(depth, stamp)
+        states.append(res.state)
+        if res.state == TRACKING:
+            if X is None:
+                X = head_offset(res.T_cam_head, T)
+            errs[k] = pose_error(res.T_cam_head, T, X)
+    return states, errs
+
+
+def rms(values):
+    return np.sqrt(np.mean(np.square(np.asarray(values)), axis=0))
+
+
+def test_pose_error_of_offset_and_perturbation():
+    rng = np.random.default_rng(0)
+    from scipy.spatial.transform import Rotation
+
+    T_true = np.eye(4)
+    T_true[:3, :3] = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+    T_true[:3, 3] = rng.normal(size=3)
+    X = np.eye(4)
+    X[:3, 3] = [0.01, 0.02, -0.03]
+    np.testing.assert_allclose(pose_error(T_true @ X, T_true, X), (0.0, 0.0), atol=1e-6)
+    D = np.eye(4)
+    D[:3, :3] = Rotation.from_rotvec([0.0, 0.0, np.radians(0.5)]).as_matrix()
+    D[:3, 3] = [0.001, 0.0, 0.0]
+    mm, deg = pose_error(T_true @ X @ D, T_true, X)
+    np.testing.assert_allclose((mm, deg), (1.0, 0.5), atol=1e-9)
+    np.testing.assert_allclose(head_offset(T_true @ X, T_true), X, atol=1e-12)
+    np.testing.assert_allclose(rigid_inverse(T_true) @ T_true, np.eye(4), atol=1e-12)
+
+
+def test_initialises_then_tracks_still_head():
+    states, errs = run(make_profile("still"), 20)
+    assert states[:7] == ["INITIALISING"] * 7
+    assert all(s == TRACKING for s in states[7:])
+    # Still head: the pose stays at the reference (well under the 0.5 mm / 0.25 deg target).
+    assert rms(list(errs.values()))[0] < 0.3 and rms(list(errs.values()))[1] < 0.15
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("name", "kw"),
+    [
+        ("random_smooth", {"seed": 3, "translation_m": 0.03, "rotation_rad": np.radians(20.0)}),
+        ("sudden_turns", {}),
+    ],
+)
+def test_motion_sequence_accuracy(name, kw):
+    """4.7 s at 30 Hz, up to 30 mm/s and 30 deg/s: RMS <= 0.5 mm and <= 0.25 deg."""
+    states, errs = run(make_profile(name, **kw), 140)
+    assert all(s == TRACKING for s in states[7:]), "".join(s[0] for s in states)
+    e = np.array(list(errs.values()))
+    mm, deg = rms(e)
+    assert mm <= 0.5 and deg <= 0.25, (mm, deg)
+    assert e[:, 0].max() < 1.5 and e[:, 1].max() < 0.75
+
+
+@pytest.mark.slow
+def test_occlusion_lost_then_recovered_in_same_frame():
+    hide = (40, 70)  # 1 s
+    states, errs = run(make_profile("sudden_turns"), 110, hide=hide)
+    assert states[39] == TRACKING
+    assert all(s == LOST for s in states[hide[0] : hide[1]])
+    recovered = next(k for k in range(hide[1], len(states)) if states[k] == TRACKING)
+    assert recovered - hide[1] < 30, "recovery took more than 1 s"
+    after = [errs[k] for k in range(recovered, len(states)) if k in errs]
+    mm, deg = rms(after)
+    assert mm <= 0.5 and deg <= 0.25, (mm, deg)  # same head frame H_track as before
+
+
+def test_empty_invalid_headless_frames_give_lost():
+    tracker = HeadTracker(K)
+    blank = [
+        np.zeros((K.height, K.width), np.uint16),
+        np.full((K.height, K.width), 65535, np.uint16),
+        np.full((K.height, K.width), 1000, np.uint16),
+    ]
+    for i, d in enumerate(blank):
+        res = tracker.update(d, i)
+        assert res.state == LOST and res.T_cam_head is None
+    # And after tracking has started.
+    for _k, stamp, depth, _T in sequence(make_profile("still"), 10):
+        res = tracker.update(depth, stamp + 10**9)
+    assert res.state == TRACKING
+    for i, d in enumerate(blank):
+        res = tracker.update(d, 2 * 10**9 + i * 33_333_333)
+        assert res.state == LOST and res.T_cam_head is None
+        assert res.reason in ("few points", "no head")
+
+
+def test_impossible_jump_is_lost():
+    tracker = HeadTracker(K)
+    frames = list(sequence(make_profile("still"), 10))
+    for _k, stamp, depth, _T in frames:
+        res = tracker.update(depth, stamp)
+    assert res.state == TRACKING
+    # Shift the head 4 cm in one frame (1.2 m/s): the tracker may follow it but must flag it.
+    shifted = np.zeros_like(frames[-1][2])
+    shifted[:, 11:] = frames[-1][2][:, :-11]
+    res = tracker.update(shifted, frames[-1][1] + 33_333_333)
+    assert res.state == LOST
+
+
+def test_rejects_bad_input():
+    tracker = HeadTracker(K)
+    with pytest.raises(ValueError, match="uint16"):
+        tracker.update(np.zeros((424, 512), np.float32), 0)
+    with pytest.raises(ValueError, match="2-D"):
+        tracker.update(np.zeros(5, np.uint16), 0)
