@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
 from tmsbot.services.calibrator import board as bd
 from tmsbot.services.calibrator import handeye as he
 from tmsbot.services.calibrator import pose_schemes as ps

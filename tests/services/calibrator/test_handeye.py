@@ -1,0 +1,242 @@
+"""Tests for services/calibrator/handeye.py."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from tmsbot.services.calibrator import handeye as he
+from tmsbot.services.calibrator import pose_schemes as ps
+
+
+def _look_at(eye, target):
+    z = target - eye
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    return he.make_transform(np.column_stack([x, np.cross(z, x), z]), eye)
+
+
+def _geometry():
+    Y = _look_at(np.array([1.0, 0.35, 0.75]), np.array([0.45, 0.0, 0.35]))
+    z = Y[:3, 3] - np.array([0.45, 0.0, 0.35])
+    z /= np.linalg.norm(z)
+    x = np.cross([0.0, 0.0, 1.0], z)
+    x /= np.linalg.norm(x)
+    T0 = he.make_transform(np.column_stack([x, np.cross(z, x), z]), [0.45, 0.0, 0.35])
+    X = he.make_transform(
+        Rotation.from_euler("z", 20, degrees=True).as_matrix(), np.array([-0.08, 0.09, 0.02])
+    )
+    return Y, T0, X
+
+
+def _data(n, rng, noise_mm=0.0, noise_deg=0.0, scheme="spread"):
+    Y, T0, X = _geometry()
+    if scheme == "spread":
+        M = ps.spread_scheme(T0, Y, n, rng, board_center_flange_m=[0, 0, 0.02])
+    else:
+        M = ps.seed_scheme(T0, n, rng)
+    N = he.invert_transform(Y)[None] @ M @ X[None]
+    D = np.tile(np.eye(4), (n, 1, 1))
+    D[:, :3, :3] = Rotation.from_rotvec(rng.normal(0, np.radians(noise_deg), (n, 3))).as_matrix()
+    D[:, :3, 3] = rng.normal(0, noise_mm / 1000.0, (n, 3))
+    return M, N @ D, X, Y
+
+
+def _err(T_est, T_true):
+    mm = 1000 * np.linalg.norm(T_est[:3, 3] - T_true[:3, 3])
+    deg = np.degrees(
+        np.linalg.norm(Rotation.from_matrix(T_true[:3, :3].T @ T_est[:3, :3]).as_rotvec())
+    )
+    return mm, deg
+
+
+def test_qr24_exact_without_noise():
+    M, N, X, Y = _data(20, np.random.default_rng(0))
+    for refit in (False, True):
+        Xe, Ye = he.qr24(M, N, refit_translation=refit)
+        np.testing.assert_allclose(Xe, X, atol=1e-9)
+        np.testing.assert_allclose(Ye, Y, atol=1e-9)
+
+
+def test_qr24_narrow_scheme_exact_without_noise():
+    M, N, X, Y = _data(12, np.random.default_rng(1), scheme="seed")
+    Xe, Ye = he.qr24(M, N)
+    np.testing.assert_allclose(Ye, Y, atol=1e-9)
+    np.testing.assert_allclose(Xe, X, atol=1e-9)
+
+
+def test_calibrate_exact_without_noise():
+    M, N, X, Y = _data(30, np.random.default_rng(2))
+    res = he.calibrate(M, N)
+    np.testing.assert_allclose(res.X, X, atol=1e-9)
+    np.testing.assert_allclose(res.Y, Y, atol=1e-9)
+    assert res.train_rms_mm < 1e-6 and res.test_rms_mm < 1e-6
+    assert res.train_rss < 1e-12
+    assert len(res.train_idx) == 24 and len(res.test_idx) == 6
+    assert set(res.train_idx) | set(res.test_idx) == set(range(30))
+
+
+def test_calibrate_error_grows_with_noise():
+    errs = []
+    for noise in (0.1, 1.0):
+        e = [
+            _err(
+                he.calibrate(*_data(40, np.random.default_rng(s), noise, 0.3 * noise)[:2]).Y,
+                _geometry()[0],
+            )[0]
+            for s in range(5)
+        ]
+        errs.append(np.mean(e))
+    # errors scale with the noise: a 10x noise gives a 4x-25x error
+    assert 4 * errs[0] < errs[1] < 25 * errs[0]
+    assert errs[1] < 3.0
+
+
+def test_calibrate_reports_residuals_near_noise():
+    M, N, X, Y = _data(60, np.random.default_rng(3), 1.0, 0.3)
+    res = he.calibrate(M, N)
+    # per-pose translation residual ~ sqrt(3) mm plus rotation lever arm; rotation ~ 0.52 deg
+    assert 1.0 < res.test_rms_mm < 4.0
+    assert 0.3 < res.test_rms_deg < 0.8
+    assert res.rot_scale_mm_per_rad > 50
+    assert res.sigma_X.shape == (6,) and res.sigma_Y.shape == (6,)
+    assert res.spread.rotation_spread_deg > 20
+
+
+def test_predicted_sigma_covers_true_error():
+    """Per component: |error| <= 3 predicted sigma for all 12 components in >= 18 of 20 seeds."""
+    covered = 0
+    z_all = []
+    for s in range(20):
+        M, N, X, Y = _data(40, np.random.default_rng(100 + s), 1.0, 0.3)
+        res = he.calibrate(M, N, test_fraction=0.0)
+        eX = np.concatenate(
+            [
+                1000 * (res.X[:3, 3] - X[:3, 3]),
+                np.degrees(Rotation.from_matrix(X[:3, :3].T @ res.X[:3, :3]).as_rotvec()),
+            ]
+        )
+        eY = np.concatenate(
+            [
+                1000 * (res.Y[:3, 3] - Y[:3, 3]),
+                np.degrees(Rotation.from_matrix(Y[:3, :3].T @ res.Y[:3, :3]).as_rotvec()),
+            ]
+        )
+        z = np.abs(np.concatenate([eX, eY])) / np.concatenate([res.sigma_X, res.sigma_Y])
+        z_all.append(z)
+        covered += bool(np.all(z <= 3.0))
+    assert covered >= 18
+    # and the sigmas are not wildly pessimistic: RMS z-score near 1
+    assert 0.6 < np.sqrt(np.mean(np.square(z_all))) < 1.5
+
+
+def test_warn_narrow():
+    M, N, _, _ = _data(60, np.random.default_rng(4), 1.0, 0.3, scheme="seed")
+    msg = he.warn_narrow(he.calibrate(M, N), wanted_mm=1.0, wanted_deg=0.05)
+    assert msg is not None and "too narrow" in msg and "rotation spread" in msg
+    M, N, _, _ = _data(60, np.random.default_rng(4), 1.0, 0.3)
+    assert he.warn_narrow(he.calibrate(M, N), wanted_mm=10.0, wanted_deg=1.0) is None
+
+
+def test_opencv_mapping_exact_without_noise():
+    M, N, X, Y = _data(20, np.random.default_rng(5))
+    for method in ("SHAH", "LI"):
+        Xe, Ye = he.opencv_robot_world(M, N, method)
+        mm, deg = _err(Ye, Y)
+        assert mm < 1e-3 and deg < 1e-4, method
+        mm, deg = _err(Xe, X)
+        assert mm < 1e-3 and deg < 1e-4, method
+
+
+def test_pose_spread_zero_for_one_axis():
+    rng = np.random.default_rng(6)
+    _, T0, _ = _geometry()
+    ang = rng.uniform(-0.5, 0.5, 10)
+    M = np.stack(
+        [
+            T0 @ he.make_transform(Rotation.from_rotvec([0, a, 0]).as_matrix(), [a, 0, 0.1 * a])
+            for a in ang
+        ]
+    )
+    sp = he.pose_spread(M)
+    assert sp.axis_spread_deg < 1e-6
+    assert sp.rotation_spread_deg > 5
+
+
+# --- rejections ------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def good():
+    M, N, _, _ = _data(20, np.random.default_rng(7), 1.0, 0.3)
+    return M, N
+
+
+def test_rejects_too_few_poses(good):
+    M, N = good
+    with pytest.raises(ValueError, match="at least 3 poses, got 2"):
+        he.calibrate(M[:2], N[:2])
+    with pytest.raises(ValueError, match="at least 3 poses, got 2"):
+        he.qr24(M[:2], N[:2])
+
+
+def test_rejects_too_few_for_split(good):
+    M, N = good
+    with pytest.raises(ValueError, match="too few poses for the split"):
+        he.calibrate(M[:3], N[:3], test_fraction=0.2)
+
+
+def test_rejects_single_axis():
+    _, T0, X = _geometry()
+    Y = _geometry()[0]
+    ang = np.linspace(-0.5, 0.5, 12)
+    M = np.stack(
+        [
+            T0 @ he.make_transform(Rotation.from_rotvec([0, 0, a]).as_matrix(), [0.1 * a, a, 0])
+            for a in ang
+        ]
+    )
+    N = he.invert_transform(Y)[None] @ M @ X[None]
+    with pytest.raises(ValueError, match="all about one axis"):
+        he.calibrate(M, N)
+    with pytest.raises(ValueError, match="rank deficient"):
+        he.qr24(M, N)
+
+
+def test_rejects_non_rigid(good):
+    M, N = good
+    M = M.copy()
+    M[3, :3, :3] *= 1.01
+    with pytest.raises(ValueError, match=r"M \(T_base_flange\) is not rigid at poses \[3\]"):
+        he.calibrate(M, N)
+    N = N.copy()
+    N[1, 3, 0] = 0.5
+    with pytest.raises(ValueError, match=r"N \(T_cam_marker\) is not rigid"):
+        he.qr24(good[0], N)
+    R_ref = good[0].copy()
+    R_ref[0, :3, :3] = -R_ref[0, :3, :3]  # det -1
+    with pytest.raises(ValueError, match="det"):
+        he.calibrate(R_ref, good[1])
+
+
+def test_rejects_nan(good):
+    M, N = good
+    N = N.copy()
+    N[5, 0, 3] = np.nan
+    with pytest.raises(ValueError, match="NaN or inf"):
+        he.calibrate(M, N)
+
+
+def test_rejects_shapes(good):
+    M, N = good
+    with pytest.raises(ValueError, match="same shape"):
+        he.calibrate(M, N[:-1])
+    with pytest.raises(ValueError, match=r"must be \(n, 4, 4\), got \(20, 3, 4\)"):
+        he.calibrate(M[:, :3, :], N)
+
+
+def test_rejects_mispaired(good):
+    M, N = good
+    perm = np.random.default_rng(8).permutation(len(N))
+    with pytest.raises(ValueError, match="inconsistent"):
+        he.calibrate(M, N[perm])
