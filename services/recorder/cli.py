@@ -1,0 +1,135 @@
+"""``tmsbot record``, ``tmsbot play`` and ``tmsbot report``: the recorder's commands."""
+
+
+import asyncio
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``record``, ``play`` and ``report`` to the main ``tmsbot`` app."""
+    from tmsbot.services.cli import (
+        ConfigOpt,
+        ConnectOpt,
+        ListenOpt,
+        ModeOpt,
+        RigOpt,
+        bus_settings,
+        parse_sets,
+    )
+
+    @app.command()
+    def record(
+        out: Annotated[
+            Path | None, typer.Option("--out", "-o", help="Output .mcap (default: recordings/).")
+        ] = None,
+        duration: Annotated[
+            float | None, typer.Option("--duration", "-d", help="Stop after S seconds.")
+        ] = None,
+        set_: Annotated[
+            list[str] | None, typer.Option("--set", "-s", help="Recorder setting name=value.")
+        ] = None,
+        rig: RigOpt = None,
+        mode: ModeOpt = None,
+        connect: ConnectOpt = None,
+        listen: ListenOpt = None,
+        config: ConfigOpt = None,
+        log_level: Annotated[str, typer.Option(help="DEBUG, INFO, WARNING.")] = "INFO",
+    ) -> None:
+        """Record every key (tmsbot/**) to an MCAP file until SIGINT/SIGTERM or --duration."""
+        from tmsbot.services.recorder.node import RecorderService
+        from tmsbot.services.service import configure_logging, make_settings, serve
+
+        configure_logging(log_level)
+        overrides = parse_sets(set_)
+        if out is not None:
+            overrides["path"] = out
+        if duration is not None:
+            overrides["duration_s"] = duration
+        settings = make_settings(RecorderService, overrides)
+        bus = bus_settings(rig, mode, connect, listen, config)
+        raise typer.Exit(asyncio.run(serve(RecorderService, settings, bus)))
+
+    @app.command()
+    def play(
+        file: Annotated[Path, typer.Argument(help="Recording (.mcap).", exists=True)],
+        rate: Annotated[float, typer.Option(help="Speed factor; 0 = as fast as possible.")] = 1.0,
+        keys: Annotated[
+            list[str] | None,
+            typer.Option("--keys", "-k", help="Glob on key or registry name (repeat)."),
+        ] = None,
+        skip_truth: Annotated[
+            bool, typer.Option("--skip-truth", help="Leave out sim/truth/** keys.")
+        ] = False,
+        remap_rig: Annotated[
+            str | None, typer.Option("--remap-rig", help="Publish under this rig.")
+        ] = None,
+        rig: RigOpt = None,
+        mode: ModeOpt = None,
+        connect: ConnectOpt = None,
+        listen: ListenOpt = None,
+        config: ConfigOpt = None,
+    ) -> None:
+        """Republish a recording on the bus with its original timing (scaled by --rate)."""
+        from tmsbot.services.bus import Bus
+        from tmsbot.services.recorder.play import play as play_file
+        from tmsbot.services.service import configure_logging
+
+        configure_logging("INFO")
+        settings = bus_settings(rig, mode, connect, listen, config)
+
+        async def main():
+            async with Bus(settings, service="play") as bus:
+                return await play_file(file, bus, rate, keys, skip_truth=skip_truth, rig=remap_rig)
+
+        stats = asyncio.run(main())
+        typer.echo(
+            json.dumps(
+                {
+                    "published": stats.published,
+                    "skipped": stats.skipped,
+                    "duration_s": round(stats.duration_s, 3),
+                    "truncated": stats.truncated,
+                    "per_key": stats.per_key,
+                }
+            )
+        )
+
+    @app.command()
+    def report(
+        file: Annotated[Path, typer.Argument(help="Recording (.mcap).", exists=True)],
+        json_out: Annotated[
+            Path | None, typer.Option("--json", help="Also write the report here.")
+        ] = None,
+        plots: Annotated[
+            Path | None, typer.Option("--plots", help="Write PNG figures into this folder.")
+        ] = None,
+    ) -> None:
+        """Rates, gaps, per-stage latency, head and coil error of a recording (JSON on stdout)."""
+        from tmsbot.services.recorder.reader import RecordingReader
+        from tmsbot.services.recorder.report import collect, report_json, summarise
+
+        reader = RecordingReader(file)
+        data = collect((m.key, m.log_time_ns, m.payload) for m in reader.messages())
+        result = summarise(data)
+        result["file"] = {
+            "path": str(file),
+            "size_mb": round(file.stat().st_size / 1e6, 3),
+            "chunks": reader.chunks,
+            "finished": reader.finished,
+            "truncated": reader.truncated,
+            "truncation": reader.error,
+            "metadata": reader.metadata,
+        }
+        if plots is not None:
+            from tmsbot.services.recorder.plots import write_plots
+
+            result["file"]["plots"] = [str(p) for p in write_plots(data, plots)]
+        text = report_json(result)
+        if json_out is not None:
+            json_out.parent.mkdir(parents=True, exist_ok=True)
+            json_out.write_text(text + "\n")
+        typer.echo(text)

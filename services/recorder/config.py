@@ -1,0 +1,33 @@
+"""Settings of the recorder: where the file goes, what is recorded, how it is chunked."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class RecorderSettings(BaseSettings):
+    """Recorder settings (env prefix ``TMSBOT_RECORDER_``).
+
+    A SIGKILL loses at most the chunk in progress: a chunk is closed when it passes
+    ``chunk_size_bytes`` or when ``flush_period_s`` has passed since the last one was written,
+    whichever comes first.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="TMSBOT_RECORDER_", extra="forbid")
+
+    #: Output file; empty: ``<directory>/tmsbot-<rig>-<UTC time>.mcap``.
+    path: Path | None = None
+    directory: Path = Path("recordings")
+    #: Key expression subscribed to.
+    key_expr: str = "tmsbot/**"
+    chunk_size_bytes: int = Field(default=1024 * 1024, ge=1024)
+    flush_period_s: float = Field(default=1.0, gt=0.0)
+    compression: Literal["zstd", "lz4", "none"] = "zstd"
+    #: Payload bytes allowed to wait for the disk; past that new samples are dropped and counted.
+    max_queue_bytes: int = Field(default=512 * 1024 * 1024, ge=1024)
+    #: Stop after this many seconds (None: until SIGINT/SIGTERM).
+    duration_s: float | None = Field(default=None, gt=0.0)

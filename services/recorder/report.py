@@ -1,0 +1,403 @@
+"""Turns recorded messages into figures: rates, gaps, per-stage latency, head and coil error.
+
+Pure: takes an iterable of ``(key, log_time_ns, payload)`` and returns a JSON-serialisable dict
+(:func:`build_report`); no bus, no clock, no file. Every field is described in
+``REPORT_FIELDS.md`` beside this module. :func:`collect` keeps the time series that
+``plots.py`` draws.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from tmsbot.schemas.keys import ROOT, spec_for_key
+from tmsbot.services.recorder.writer import header_fields
+
+#: The processing chain of one depth frame, in order.
+CHAIN = (
+    "camera/depth",
+    "head_tracker/pose",
+    "motion_compensator/goal",
+    "ik_solver/joint_command",
+    "robot_driver/servo",
+)
+END_TO_END_STAGE = "ik_solver/joint_command"
+SERVO_STAGE = "robot_driver/servo"
+TARGET_P50_MS = 20.0
+TARGET_P99_MS = 33.0
+TRUTH_NAME = "sim/truth/state"
+TRACKER_NAME = "head_tracker/pose"
+GOAL_NAME = "motion_compensator/goal"
+
+
+@dataclass
+class KeyData:
+    """Per-key raw figures gathered while reading."""
+
+    name: str | None
+    rig: str | None
+    registered: bool
+    log_ns: list[int] = field(default_factory=list)
+    seqs: list[int] = field(default_factory=list)
+    invalid: int = 0
+
+
+@dataclass
+class ReportData:
+    """Everything the summary and the plots need, gathered in one pass over the messages.
+
+    Times are ns (wall clock); poses are (4, 4) float64 arrays.
+    """
+
+    keys: dict[str, KeyData] = field(default_factory=dict)
+    #: (rig, stage name) -> {source_stamp_ns: first sent_ns}
+    sent: dict[tuple[str, str], dict[int, int]] = field(default_factory=dict)
+    #: rig -> count of messages (picks the rig the head/coil analysis is about)
+    rig_counts: collections.Counter = field(default_factory=collections.Counter)
+    #: rig -> [(stamp_ns, state, T_cam_head or None)]
+    tracker: dict[str, list[tuple[int, str, np.ndarray | None]]] = field(default_factory=dict)
+    #: rig -> [(stamp_ns, T_cam_head, T_base_coil, coil_error_mm, coil_error_deg, clearance_mm)]
+    truth: dict[str, list[tuple]] = field(default_factory=dict)
+    #: rig -> [(stamp_ns, mode, T_base_coil)]
+    goals: dict[str, list[tuple[int, str, np.ndarray]]] = field(default_factory=dict)
+    safety_by_kind: collections.Counter = field(default_factory=collections.Counter)
+    safety_by_key: collections.Counter = field(default_factory=collections.Counter)
+    n_messages: int = 0
+    first_log_ns: int | None = None
+    last_log_ns: int | None = None
+
+
+def _split(key_expr: str) -> tuple[str | None, str | None]:
+    parts = key_expr.split("/", 2)
+    if len(parts) == 3 and parts[0] == ROOT:
+        return parts[1], parts[2]
+    return None, None
+
+
+def collect(messages: Iterable[tuple[str, int, bytes]]) -> ReportData:
+    """Decode and validate every message once, keeping what the report needs.
+
+    Parameters
+    ----------
+    messages
+        ``(key, log_time_ns, payload)`` in receive order (as the recorder wrote them).
+    """
+    data = ReportData()
+    for key_expr, log_ns, payload in messages:
+        data.n_messages += 1
+        data.first_log_ns = log_ns if data.first_log_ns is None else min(data.first_log_ns, log_ns)
+        data.last_log_ns = log_ns if data.last_log_ns is None else max(data.last_log_ns, log_ns)
+        kd = data.keys.get(key_expr)
+        spec = spec_for_key(key_expr)
+        if kd is None:
+            rig, name = _split(key_expr)
+            kd = data.keys[key_expr] = KeyData(name=name, rig=rig, registered=spec is not None)
+        kd.log_ns.append(log_ns)
+        if kd.rig is not None:
+            data.rig_counts[kd.rig] += 1
+        if spec is None:
+            _, seq = header_fields(payload)
+            if seq is not None:
+                kd.seqs.append(seq)
+            continue
+        try:
+            message = spec.model.from_json(payload)
+        except (ValidationError, ValueError):
+            kd.invalid += 1
+            continue
+        header = getattr(message, "header", None)
+        if header is None:
+            continue
+        kd.seqs.append(header.seq)
+        name, rig = spec.name, kd.rig
+        if header.source_stamp_ns > 0 and name in CHAIN:
+            first = data.sent.setdefault((rig, name), {})
+            stamp = header.source_stamp_ns
+            if stamp not in first or header.sent_ns < first[stamp]:
+                first[stamp] = header.sent_ns
+        if name == TRACKER_NAME:
+            T = message.T_cam_head.to_matrix() if message.T_cam_head is not None else None
+            data.tracker.setdefault(rig, []).append((header.stamp_ns, message.state, T))
+        elif name == TRUTH_NAME:
+            data.truth.setdefault(rig, []).append(
+                (
+                    header.stamp_ns,
+                    message.T_cam_head.to_matrix(),
+                    message.T_base_coil.to_matrix(),
+                    message.coil_error_mm,
+                    message.coil_error_deg,
+                    message.coil_clearance_mm,
+                )
+            )
+        elif name == GOAL_NAME:
+            data.goals.setdefault(rig, []).append(
+                (header.stamp_ns, message.mode, message.T_base_coil.to_matrix())
+            )
+        if name.endswith("/safety"):
+            data.safety_by_kind[message.kind] += 1
+            data.safety_by_key[name] += 1
+    return data
+
+
+# --------------------------------------------------------------------------- statistics
+
+
+def _r(x: float | None, digits: int = 3) -> float | None:
+    return None if x is None or not np.isfinite(x) else round(float(x), digits)
+
+
+def latency_stats(values_ms: np.ndarray) -> dict[str, Any]:
+    """n, mean, min, p50, p95, p99 (numpy's linear interpolation) and max of latencies in ms."""
+    values_ms = np.asarray(values_ms, dtype=float)
+    if values_ms.size == 0:
+        return {k: None for k in ("mean_ms", "min_ms", "p50_ms", "p95_ms", "p99_ms", "max_ms")} | {
+            "n": 0
+        }
+    p50, p95, p99 = np.percentile(values_ms, [50, 95, 99])
+    return {
+        "n": int(values_ms.size),
+        "mean_ms": _r(values_ms.mean()),
+        "min_ms": _r(values_ms.min()),
+        "p50_ms": _r(p50),
+        "p95_ms": _r(p95),
+        "p99_ms": _r(p99),
+        "max_ms": _r(values_ms.max()),
+    }
+
+
+def error_stats(values: np.ndarray, unit: str) -> dict[str, Any]:
+    """n, RMS, p95 and max of an error series; field names carry ``unit`` (``mm``, ``deg``)."""
+    values = np.asarray(values, dtype=float)
+    if values.size == 0:
+        return {"n": 0, f"rms_{unit}": None, f"p95_{unit}": None, f"max_{unit}": None}
+    return {
+        "n": int(values.size),
+        f"rms_{unit}": _r(np.sqrt(np.mean(values**2)), 4),
+        f"p95_{unit}": _r(np.percentile(values, 95), 4),
+        f"max_{unit}": _r(values.max(), 4),
+    }
+
+
+def seq_gaps(seqs: list[int]) -> tuple[int, int]:
+    """``(gaps, resets)``: sum of forward seq jumps minus one, and count of non-increasing steps."""
+    if len(seqs) < 2:
+        return 0, 0
+    steps = np.diff(np.asarray(seqs, dtype=np.int64))
+    return int(np.sum(steps[steps > 1] - 1)), int(np.sum(steps <= 0))
+
+
+def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
+    """Angle of rotation matrices (..., 3, 3) in degrees."""
+    trace = np.trace(R, axis1=-2, axis2=-1)
+    return np.degrees(np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0)))
+
+
+# --------------------------------------------------------------------------- analyses
+
+
+def primary_rig(data: ReportData) -> str | None:
+    """The rig with the most messages (the one head and coil figures are about)."""
+    return data.rig_counts.most_common(1)[0][0] if data.rig_counts else None
+
+
+def stage_latencies(data: ReportData) -> dict[str, dict[str, np.ndarray]]:
+    """Latencies in ms: ``stage`` (hop from the previous stage) and ``since_frame`` per stage.
+
+    A hop is ``sent_ns(stage) - sent_ns(previous)`` for the same (rig, source_stamp_ns);
+    since-frame is ``sent_ns(stage) - source_stamp_ns``. Messages with ``sent_ns == 0`` are
+    left out (they were not stamped by the bus runtime).
+    """
+    hops: dict[str, np.ndarray] = {}
+    since: dict[str, np.ndarray] = {}
+    rigs = {rig for rig, _ in data.sent}
+    for i, stage in enumerate(CHAIN):
+        hop_values: list[int] = []
+        since_values: list[int] = []
+        for rig in rigs:
+            current = data.sent.get((rig, stage), {})
+            since_values += [sent - src for src, sent in current.items() if sent > 0]
+            if i > 0:
+                previous = data.sent.get((rig, CHAIN[i - 1]), {})
+                hop_values += [
+                    sent - previous[src]
+                    for src, sent in current.items()
+                    if sent > 0 and previous.get(src, 0) > 0
+                ]
+        since[stage] = np.asarray(since_values, dtype=float) / 1e6
+        if i > 0:
+            hops[f"{CHAIN[i - 1]} -> {stage}"] = np.asarray(hop_values, dtype=float) / 1e6
+    return {"stage": hops, "since_frame": since}
+
+
+@dataclass
+class HeadErrors:
+    """Head-tracking error per TRACKING pose: stamps (ns), position (mm), orientation (deg)."""
+
+    stamp_ns: np.ndarray
+    position_mm: np.ndarray
+    orientation_deg: np.ndarray
+    match_dt_ms: np.ndarray
+
+
+def head_errors(data: ReportData, rig: str | None = None) -> HeadErrors:
+    """Tracker ``T_cam_head`` against the truth at the nearest truth stamp.
+
+    The tracker's head frame differs from the simulator's by a constant offset
+    ``X = inv(T_true0) @ T_track0`` (taken at the first tracked frame); the error of frame t is
+    ``inv(T_true_t @ X) @ T_track_t``, reported as its translation norm and rotation angle.
+    """
+    rig = primary_rig(data) if rig is None else rig
+    empty = HeadErrors(*(np.zeros(0) for _ in range(4)))
+    truth = data.truth.get(rig, [])
+    tracked = [(s, T) for s, state, T in data.tracker.get(rig, []) if state == "TRACKING"]
+    if not truth or not tracked:
+        return empty
+    truth = sorted(truth, key=lambda t: t[0])
+    truth_stamps = np.asarray([t[0] for t in truth], dtype=np.int64)
+    truth_T = np.stack([t[1] for t in truth])
+    stamps = np.asarray([s for s, _ in tracked], dtype=np.int64)
+    T_track = np.stack([T for _, T in tracked])
+    idx = np.clip(np.searchsorted(truth_stamps, stamps), 1, len(truth_stamps) - 1)
+    if len(truth_stamps) == 1:
+        idx = np.zeros_like(stamps)
+    else:
+        left_closer = np.abs(stamps - truth_stamps[idx - 1]) <= np.abs(truth_stamps[idx] - stamps)
+        idx = np.where(left_closer, idx - 1, idx)
+    T_true = truth_T[idx]
+    X = np.linalg.inv(T_true[0]) @ T_track[0]
+    E = np.linalg.inv(T_true @ X) @ T_track
+    return HeadErrors(
+        stamp_ns=stamps,
+        position_mm=np.linalg.norm(E[:, :3, 3], axis=1) * 1e3,
+        orientation_deg=rotation_angle_deg(E[:, :3, :3]),
+        match_dt_ms=np.abs(stamps - truth_stamps[idx]) / 1e6,
+    )
+
+
+@dataclass
+class CoilErrors:
+    """Simulator coil-to-target error during tracking: stamps (ns), mm, deg, clearance mm."""
+
+    stamp_ns: np.ndarray
+    error_mm: np.ndarray
+    error_deg: np.ndarray
+    clearance_mm: np.ndarray
+    window_ns: tuple[int, int] | None
+
+
+def coil_errors(data: ReportData, rig: str | None = None) -> CoilErrors:
+    """Truth coil error for truth stamps between the first and last goal with mode ``track``."""
+    rig = primary_rig(data) if rig is None else rig
+    track_stamps = [s for s, mode, _ in data.goals.get(rig, []) if mode == "track"]
+    if not track_stamps:
+        return CoilErrors(*(np.zeros(0) for _ in range(4)), None)
+    lo, hi = min(track_stamps), max(track_stamps)
+    rows = [
+        (s, e_mm, e_deg, np.nan if c is None else c)
+        for s, _, _, e_mm, e_deg, c in sorted(data.truth.get(rig, []), key=lambda t: t[0])
+        if lo <= s <= hi and e_mm is not None and e_deg is not None
+    ]
+    if not rows:
+        return CoilErrors(*(np.zeros(0) for _ in range(4)), (lo, hi))
+    arr = np.asarray(rows, dtype=float)
+    return CoilErrors(arr[:, 0].astype(np.int64), arr[:, 1], arr[:, 2], arr[:, 3], (lo, hi))
+
+
+# --------------------------------------------------------------------------- summary
+
+
+def summarise(data: ReportData) -> dict[str, Any]:
+    """The report dict of :func:`collect`'s data (fields: ``REPORT_FIELDS.md``)."""
+    keys: dict[str, Any] = {}
+    for key_expr in sorted(data.keys):
+        kd = data.keys[key_expr]
+        log_ns = np.asarray(kd.log_ns, dtype=np.int64)
+        gaps, resets = seq_gaps(kd.seqs)
+        entry: dict[str, Any] = {
+            "name": kd.name,
+            "registered": kd.registered,
+            "count": len(kd.log_ns),
+            "invalid": kd.invalid,
+            "rate_hz": None,
+            "period_ms_mean": None,
+            "jitter_ms": None,
+            "gaps": gaps,
+            "seq_resets": resets,
+        }
+        if log_ns.size >= 2:
+            periods = np.diff(np.sort(log_ns)) / 1e6
+            span_s = (log_ns.max() - log_ns.min()) / 1e9
+            entry["rate_hz"] = _r((log_ns.size - 1) / span_s) if span_s > 0 else None
+            entry["period_ms_mean"] = _r(periods.mean())
+            entry["jitter_ms"] = _r(periods.std())
+        keys[key_expr] = entry
+
+    lat = stage_latencies(data)
+    e2e = latency_stats(lat["since_frame"][END_TO_END_STAGE])
+    e2e["target_p50_ms"] = TARGET_P50_MS
+    e2e["target_p99_ms"] = TARGET_P99_MS
+    e2e["meets_target"] = (
+        None
+        if e2e["n"] == 0
+        else bool(e2e["p50_ms"] <= TARGET_P50_MS and e2e["p99_ms"] <= TARGET_P99_MS)
+    )
+    latency = {
+        "stages": {name: latency_stats(v) for name, v in lat["stage"].items()},
+        "since_frame": {name: latency_stats(v) for name, v in lat["since_frame"].items()},
+        "end_to_end": e2e,
+        "to_servo": latency_stats(lat["since_frame"][SERVO_STAGE]),
+    }
+
+    rig = primary_rig(data)
+    head = head_errors(data, rig)
+    coil = coil_errors(data, rig)
+    states = collections.Counter(state for _, state, _ in data.tracker.get(rig, []))
+    span = None if data.first_log_ns is None else _r((data.last_log_ns - data.first_log_ns) / 1e9)
+    return {
+        "n_messages": data.n_messages,
+        "n_keys": len(data.keys),
+        "duration_s": span,
+        "rig": rig,
+        "invalid_total": sum(kd.invalid for kd in data.keys.values()),
+        "gaps_total": sum(v["gaps"] for v in keys.values()),
+        "keys": keys,
+        "latency": latency,
+        "tracking_states": dict(sorted(states.items())),
+        "head_error": {
+            "n": int(head.position_mm.size),
+            "position": error_stats(head.position_mm, "mm"),
+            "orientation": error_stats(head.orientation_deg, "deg"),
+            "match_dt_ms_max": _r(head.match_dt_ms.max()) if head.match_dt_ms.size else None,
+        },
+        "coil_error": {
+            "n": int(coil.error_mm.size),
+            "window_ns": list(coil.window_ns) if coil.window_ns else None,
+            "position": error_stats(coil.error_mm, "mm"),
+            "orientation": error_stats(coil.error_deg, "deg"),
+            "clearance_min_mm": _r(np.nanmin(coil.clearance_mm))
+            if coil.clearance_mm.size and np.isfinite(coil.clearance_mm).any()
+            else None,
+        },
+        "safety": {
+            "total": int(sum(data.safety_by_kind.values())),
+            "by_kind": dict(sorted(data.safety_by_kind.items())),
+            "by_key": dict(sorted(data.safety_by_key.items())),
+        },
+    }
+
+
+def build_report(messages: Iterable[tuple[str, int, bytes]]) -> dict[str, Any]:
+    """Report of ``(key, log_time_ns, payload)`` messages; JSON-serialisable (``json.dumps``)."""
+    return summarise(collect(messages))
+
+
+def report_json(report: dict[str, Any]) -> str:
+    """The report as indented JSON text."""
+    return json.dumps(report, indent=2, sort_keys=False)
