@@ -227,7 +227,9 @@ def qr24(
         T_cam_marker, metres.
     refit_translation : bool
         If True, re-solve t_X and t_Y by linear least squares with the projected rotations held
-        fixed (the paper keeps the translations of the unconstrained solution).
+        fixed (the paper keeps the translations of the unconstrained solution). Measured by
+        tests/bench/handeye.py: on the seed's +-10 deg poses with 1 mm / 0.3 deg noise the
+        paper's translations are ~320 mm off, refitted ones ~5 mm; on +-45 deg poses 24 vs 1.3 mm.
 
     Returns
     -------
