@@ -64,7 +64,16 @@ class OperatorRequest(Message):
     """A request from the operator (CLI, demo, GUI) to a service."""
 
     header: Header
-    action: Literal["teach_target", "approach", "track", "hold", "rebuild_reference", "home"]
+    action: Literal[
+        "teach_target",  # compensator: learn T_head_coil (from T_base_coil below, or the coil now)
+        "approach",  # compensator: plan from the coil's pose to the target, then track
+        "track",  # compensator: follow the head (the coil is already on target)
+        "hold",  # compensator: stop sending goals
+        "home",  # compensator: go back to the home pose
+        "rebuild_reference",  # head tracker: build a new reference model
+        "mount_tool",  # simulator: the operator swaps the tool; detail "board" or "coil"
+        "head_motion",  # simulator: detail = a motion profile name, or "still"
+    ]
     detail: str = Field(default="", max_length=256)
     #: For ``teach_target``: the coil pose to hold, in the base frame, at ``header.stamp_ns``
     #: (the compensator turns it into ``T_head_coil`` with the head pose of that moment);
