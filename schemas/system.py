@@ -71,6 +71,7 @@ class OperatorRequest(Message):
         "hold",  # compensator: stop sending goals
         "home",  # compensator: go back to the home pose
         "rebuild_reference",  # head tracker: build a new reference model
+        "calibrate",  # calibrator: run the procedure; detail "handeye" or "intrinsics+handeye"
         "mount_tool",  # simulator: the operator swaps the tool; detail "board" or "coil"
         "head_motion",  # simulator: detail = a motion profile name, or "still"
     ]
