@@ -1,1 +1,1 @@
-"""ik_solver service."""
+"""ik_solver service: closed-form UR3/UR5/UR10 kinematics (kinematics.py), `tmsbot kin` (cli.py)."""
