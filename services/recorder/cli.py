@@ -1,6 +1,5 @@
 """``tmsbot record``, ``tmsbot play`` and ``tmsbot report``: the recorder's commands."""
 
-
 import asyncio
 import json
 from pathlib import Path
