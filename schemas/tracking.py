@@ -99,6 +99,8 @@ class SimTruth(Message):
     T_base_flange: Pose
     T_base_coil: Pose
     T_cam_head: Pose
+    #: The simulator's stimulation target on the scalp (what a neuronavigation system knows).
+    T_base_target: Pose | None = None
     #: Coil-to-target error against the simulator's own target (when one is set).
     coil_error_mm: NonNegativeFinite | None = None
     coil_error_deg: NonNegativeFinite | None = None
