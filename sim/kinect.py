@@ -129,6 +129,7 @@ class _Mesh:
     scene: object
     centre: np.ndarray  # bounding sphere centre, object frame
     radius: float
+    corners: np.ndarray  # (8, 3) axis-aligned bounding box corners, object frame
     albedo: float
     T_world_obj: np.ndarray = field(default_factory=lambda: np.eye(4))
     visible: bool = True
@@ -214,6 +215,7 @@ class DepthRenderer:
         d = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u, dtype=float)], -1)
         self._dirs_z1 = d  # (H, W, 3): rays with z = 1, so t along them is depth
         self._dirs_unit = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        self._dirs_z1_f32 = d.astype(np.float32)
 
     # ----- scene content -------------------------------------------------------------------
     def add_mesh(
@@ -240,7 +242,10 @@ class DepthRenderer:
         lo, hi = vertices.min(0), vertices.max(0)
         centre = 0.5 * (lo + hi)
         radius = float(np.linalg.norm(vertices - centre, axis=1).max()) * 1.001 + 1e-6
-        self._objects[name] = _Mesh(scene, centre, radius, float(albedo))
+        corners = np.array(
+            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        )
+        self._objects[name] = _Mesh(scene, centre, radius, corners, float(albedo))
 
     def add_plane_board(
         self,
@@ -347,8 +352,10 @@ class DepthRenderer:
             if isinstance(obj, _Board):
                 box = self._board_bbox(obj, T_cam_obj)
             else:
-                centre_cam = T_cam_obj[:3, :3] @ obj.centre + T_cam_obj[:3, 3]
-                box = self._bbox(centre_cam, obj.radius)
+                box = self._corners_bbox(obj.corners, T_cam_obj)
+                if box == "sphere":
+                    centre_cam = T_cam_obj[:3, :3] @ obj.centre + T_cam_obj[:3, 3]
+                    box = self._bbox(centre_cam, obj.radius)
             if box is None:
                 continue
             u0, u1, v0, v1 = box
@@ -359,7 +366,9 @@ class DepthRenderer:
                 T_obj_cam = np.linalg.inv(T_cam_obj)
                 rays = np.empty(d_cam.shape[:2] + (6,), dtype=np.float32)
                 rays[..., :3] = T_obj_cam[:3, 3]
-                rays[..., 3:] = d_cam @ T_obj_cam[:3, :3].T
+                rays[..., 3:] = self._dirs_z1_f32[v0:v1, u0:u1] @ T_obj_cam[:3, :3].T.astype(
+                    np.float32
+                )
                 hit = obj.scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
                 t = hit["t_hit"].numpy()  # in units of the z = 1 ray: depth directly
             win = depth[v0:v1, u0:u1]
@@ -404,12 +413,21 @@ class DepthRenderer:
     def _board_bbox(self, board: _Board, T_cam_obj: np.ndarray):
         hx, hy = board.half_size
         corners = np.array([[-hx, -hy, 0.0], [hx, -hy, 0.0], [hx, hy, 0.0], [-hx, hy, 0.0]])
+        box = self._corners_bbox(corners, T_cam_obj)
+        if box == "sphere":
+            return 0, self.intrinsics.width, 0, self.intrinsics.height
+        return box
+
+    def _corners_bbox(self, corners: np.ndarray, T_cam_obj: np.ndarray):
+        """Pixel rectangle of the convex hull of ``corners`` (object frame); ``"sphere"`` when
+        some corner is not in front of the camera (the caller falls back), None when all are
+        behind it."""
         pc = corners @ T_cam_obj[:3, :3].T + T_cam_obj[:3, 3]
         k = self.intrinsics
         if np.all(pc[:, 2] <= 1e-6):
             return None
         if np.any(pc[:, 2] <= 1e-3):
-            return 0, k.width, 0, k.height
+            return "sphere"
         u = k.cx + k.fx * pc[:, 0] / pc[:, 2]
         v = k.cy + k.fy * pc[:, 1] / pc[:, 2]
         u0, u1 = max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())) + 1, k.width)
@@ -494,17 +512,21 @@ class DepthRenderer:
             for neighbour in (pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]):
                 edge |= neighbour - z > nz.edge_jump_m  # invalid neighbours (1e9) count too
             valid &= ~edge
+        # Random numbers only for the measured pixels: a small head costs little noise.
         if nz.dropout_prob > 0.0:
-            valid &= rng.random(truth.shape) >= nz.dropout_prob
-        z = truth
+            valid[valid] = rng.random(int(valid.sum())) >= nz.dropout_prob
+        z = truth[valid]
         if nz.sigma_at_1m_m > 0.0:
-            z = truth + rng.standard_normal(truth.shape) * nz.sigma_m(truth)
-        valid &= (z >= nz.min_range_m) & (z <= nz.max_range_m)
-        return np.where(valid, np.rint(z * 1000.0), 0.0).astype(np.uint16)
+            z = z + rng.standard_normal(z.size) * nz.sigma_m(z)
+        in_range = (z >= nz.min_range_m) & (z <= nz.max_range_m)
+        out = np.zeros(truth.shape, dtype=np.uint16)
+        out[valid] = np.where(in_range, np.rint(z * 1000.0), 0.0).astype(np.uint16)
+        return out
 
     def _ir(self, truth, hit_mask, cos_inc, albedo, rng) -> np.ndarray:
-        z2 = np.where(hit_mask, truth, 1.0) ** 2
-        amp = np.where(hit_mask, self.ir_gain * albedo * cos_inc / z2, 0.0)
+        amp = self.ir_gain * albedo[hit_mask] * cos_inc[hit_mask] / truth[hit_mask] ** 2
         if self.noise.ir_noise_rel > 0.0:
-            amp = amp * (1.0 + self.noise.ir_noise_rel * rng.standard_normal(amp.shape))
-        return np.clip(np.rint(amp), 0, 65535).astype(np.uint16)
+            amp = amp * (1.0 + self.noise.ir_noise_rel * rng.standard_normal(amp.size))
+        out = np.zeros(truth.shape, dtype=np.uint16)
+        out[hit_mask] = np.clip(np.rint(amp), 0, 65535).astype(np.uint16)
+        return out

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from tmsbot.sim.head_model import head_mesh, scalp_target, surface_point
 
 

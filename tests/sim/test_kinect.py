@@ -5,6 +5,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 from scipy.spatial.transform import Rotation
+
 from tmsbot.sim.head_model import head_mesh
 from tmsbot.sim.kinect import (
     KINECT_V2,

@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+
 from tmsbot.sim.motion import make_profile, peak_speeds
 
 MAX_V = 0.030

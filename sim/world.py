@@ -1,0 +1,300 @@
+"""The simulated rig: a UR arm holding a coil (or a checkerboard), a moving head and a Kinect,
+with ground truth for every frame.
+
+World frame = robot base frame B (the UR controller's DH base; see ``sim.robot``), z up.
+Default layout (all overridable): the head centre sits 0.5 m in front of the base along +x,
+0.25 m above it, facing +y with its left side (C3) toward the robot; the camera stands 1.15 m
+from the head, in front of the face, to the robot's side and above, looking at the head centre.
+``Q_HOME`` holds the coil 50 mm above C3 (elbow up, wrist clear of its singularity).
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tmsbot.sim.coil_model import coil_face_points, coil_mesh
+from tmsbot.sim.head_model import head_mesh, scalp_target
+from tmsbot.sim.kinect import (
+    KINECT_V2,
+    DepthRenderer,
+    Frame,
+    Intrinsics,
+    KinectNoise,
+    check_transform,
+)
+from tmsbot.sim.motion import Profile, Still
+from tmsbot.sim.robot import SimRobot, resolved_urdf_text
+
+#: Head centre pose in B: 0.5 m along +x, 0.25 m up, face toward +y, left ear toward -x.
+T_BASE_HEAD0 = np.array(
+    [[0.0, -1.0, 0.0, 0.50], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.25], [0.0, 0.0, 0.0, 1.0]]
+)
+#: Coil frame in the flange (tool0) frame: coil z along the tool axis, its contact face 75 mm
+#: out from the flange (a 60 mm mount plus the 15 mm coil body).
+T_FLANGE_COIL = np.array(
+    [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.075], [0.0, 0.0, 0.0, 1.0]]
+)
+#: Checkerboard frame in the flange frame: printed face along the tool axis, 10 mm out, and
+#: rotated 90 deg about z so its long side is not parallel to any obvious robot axis.
+T_FLANGE_MARKER = np.array(
+    [[0.0, -1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.010], [0.0, 0.0, 0.0, 1.0]]
+)
+#: Default board: 8 x 6 squares of 30 mm (7 x 5 inner corners), 15 mm white margin.
+BOARD = (8, 6, 0.030, 0.015)
+#: UR5 joint angles (rad) holding the coil 50 mm above C3 at the default head pose.
+Q_HOME = np.array([2.685, -1.889, 1.887, 0.443, 1.160, -0.189])
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """Camera pose ``T_world_cam`` (OpenCV: z forward, y down) at ``eye`` looking at ``target``.
+
+    Parameters
+    ----------
+    eye, target, up : (3,) arrays, metres, world frame; ``up`` maps to image-up (-y).
+    """
+    eye, target, up = (np.asarray(a, dtype=np.float64) for a in (eye, target, up))
+    z = target - eye
+    if np.linalg.norm(z) < 1e-9:
+        raise ValueError("eye and target must differ")
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("up must not be parallel to the viewing direction")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
+    return T
+
+
+#: Camera 1.15 m from the head centre, in front of the face, toward the robot and above.
+T_BASE_CAM = look_at(
+    T_BASE_HEAD0[:3, 3] + 1.15 * np.array([-0.25, 1.0, 0.45]) / np.linalg.norm([-0.25, 1.0, 0.45]),
+    T_BASE_HEAD0[:3, 3],
+)
+
+
+def _rotation_angle_rad(R: np.ndarray) -> float:
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+@dataclass(frozen=True)
+class Contact:
+    """Coil-versus-head proximity.
+
+    Attributes
+    ----------
+    contact : bool
+        True when any coil sample point is inside the head surface.
+    clearance_mm : float
+        Smallest signed distance of the coil samples to the head surface (mm); negative is
+        the penetration depth.
+    """
+
+    contact: bool
+    clearance_mm: float
+
+
+def _link_collision_meshes(model: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Collision meshes of the URDF's links in their link frames: name -> (V, F)."""
+    import open3d as o3d
+    from scipy.spatial.transform import Rotation
+
+    root = ET.fromstring(resolved_urdf_text(model))
+    meshes = {}
+    for link in root.iter("link"):
+        mesh = link.find("collision/geometry/mesh")
+        if mesh is None:
+            continue
+        m = o3d.io.read_triangle_mesh(str(Path(mesh.get("filename"))))
+        v = np.asarray(m.vertices, dtype=np.float64)
+        if mesh.get("scale"):
+            v = v * np.array([float(s) for s in mesh.get("scale").split()])
+        origin = link.find("collision/origin")
+        if origin is not None:
+            xyz = [float(s) for s in origin.get("xyz", "0 0 0").split()]
+            rpy = [float(s) for s in origin.get("rpy", "0 0 0").split()]
+            v = v @ Rotation.from_euler("xyz", rpy).as_matrix().T + xyz
+        meshes[link.get("name")] = (v, np.asarray(m.triangles, dtype=np.int32))
+    return meshes
+
+
+class SimWorld:
+    """Robot + head + camera, stepped in time, with rendering and ground truth.
+
+    Parameters
+    ----------
+    model : str
+        UR model for ``SimRobot``.
+    tool : str
+        ``"coil"`` (figure-of-eight coil on the flange), ``"board"`` (checkerboard on the
+        flange) or ``"none"``.
+    profile : Profile, optional
+        Head motion; default ``Still()``.
+    T_base_head0, T_base_cam, T_flange_coil, T_flange_marker : (4, 4), optional
+        Layout; defaults are the module constants.
+    T_head_target : (4, 4), optional
+        Coil target on the scalp (default ``scalp_target("c3")``).
+    board : (cols, rows, square_m, margin_m)
+        Checkerboard geometry for ``tool="board"``.
+    render_robot : bool
+        Ray-cast the arm's collision meshes too (occlusion by the arm, as a real camera sees).
+    intrinsics, noise, seed, nthreads :
+        Passed to ``DepthRenderer``.
+    q0 : (6,), optional
+        Initial joints (default ``Q_HOME``).
+    **robot_kw :
+        Passed to ``SimRobot`` (``control_period_s``, ``delay_cycles``, limits ...).
+    """
+
+    def __init__(
+        self,
+        model: str = "ur5",
+        tool: str = "coil",
+        profile: Profile | None = None,
+        T_base_head0: np.ndarray | None = None,
+        T_base_cam: np.ndarray | None = None,
+        T_flange_coil: np.ndarray | None = None,
+        T_flange_marker: np.ndarray | None = None,
+        T_head_target: np.ndarray | None = None,
+        board: tuple[int, int, float, float] = BOARD,
+        render_robot: bool = True,
+        intrinsics: Intrinsics = KINECT_V2,
+        noise: KinectNoise | None = None,
+        seed: int = 0,
+        nthreads: int = 1,
+        q0: np.ndarray | None = None,
+        **robot_kw,
+    ) -> None:
+        import open3d as o3d
+
+        if tool not in ("coil", "board", "none"):
+            raise ValueError(f"tool must be 'coil', 'board' or 'none', got {tool!r}")
+        self.tool = tool
+        self.profile = Still() if profile is None else profile
+        self.T_base_head0 = check_transform(
+            T_BASE_HEAD0 if T_base_head0 is None else T_base_head0, "T_base_head0"
+        )
+        self.T_base_cam = check_transform(
+            T_BASE_CAM if T_base_cam is None else T_base_cam, "T_base_cam"
+        )
+        self.T_flange_coil = check_transform(
+            T_FLANGE_COIL if T_flange_coil is None else T_flange_coil, "T_flange_coil"
+        )
+        self.T_flange_marker = check_transform(
+            T_FLANGE_MARKER if T_flange_marker is None else T_flange_marker, "T_flange_marker"
+        )
+        self.T_head_target = check_transform(
+            scalp_target("c3") if T_head_target is None else T_head_target, "T_head_target"
+        )
+        self.board = board
+        self.robot = SimRobot(model, q0=Q_HOME if q0 is None else q0, **robot_kw)
+        self.renderer = DepthRenderer(intrinsics, noise=noise, seed=seed, nthreads=nthreads)
+        self.head_vertices, self.head_triangles = head_mesh()
+        self.renderer.add_mesh("head", self.head_vertices, self.head_triangles, albedo=0.6)
+        if tool == "coil":
+            self.renderer.add_mesh("coil", *coil_mesh(), albedo=0.3)
+        elif tool == "board":
+            self.renderer.add_plane_board("board", *board)
+        self._link_names: list[str] = []
+        if render_robot:
+            for name, (v, f) in _link_collision_meshes(model).items():
+                self.renderer.add_mesh(f"link:{name}", v, f, albedo=0.4)
+                self._link_names.append(name)
+        self._head_sdf = o3d.t.geometry.RaycastingScene()
+        self._head_sdf.add_triangles(
+            o3d.core.Tensor(self.head_vertices.astype(np.float32)),
+            o3d.core.Tensor(self.head_triangles.astype(np.uint32)),
+        )
+        self._coil_points = coil_face_points()
+        self.t_s = 0.0
+        self.T_base_head = self.T_base_head0 @ self.profile.pose(0.0)
+
+    # ----- time ----------------------------------------------------------------------------
+    def step(self, t_s: float) -> None:
+        """Advance to time ``t_s`` (s): robot control periods up to ``t_s``, head at ``t_s``."""
+        if t_s < self.t_s:
+            raise ValueError(f"time must not go backwards: {t_s} < {self.t_s}")
+        dt = self.robot.dt
+        while (self.robot.steps + 1) * dt <= t_s + 1e-12:
+            self.robot.step()
+        self.t_s = float(t_s)
+        self.T_base_head = self.T_base_head0 @ self.profile.pose(self.t_s)
+
+    # ----- sensing -------------------------------------------------------------------------
+    def render(self, with_truth: bool = True) -> Frame:
+        """Depth/IR frame of the current scene from ``T_base_cam``."""
+        r = self.renderer
+        r.set_pose("head", self.T_base_head)
+        T_base_flange = self.robot.T_base_tool0()
+        if self.tool == "coil":
+            r.set_pose("coil", T_base_flange @ self.T_flange_coil)
+        elif self.tool == "board":
+            r.set_pose("board", T_base_flange @ self.T_flange_marker)
+        if self._link_names:
+            poses = self.robot.link_poses()
+            for name in self._link_names:
+                r.set_pose(f"link:{name}", poses[name])
+        return r.render(self.T_base_cam, with_truth=with_truth)
+
+    def contact(self) -> Contact:
+        """Coil-versus-head clearance from signed distances of coil face/rim points."""
+        import open3d as o3d
+
+        T_head_coil = (
+            np.linalg.inv(self.T_base_head) @ self.robot.T_base_tool0() @ self.T_flange_coil
+        )
+        p = self._coil_points @ T_head_coil[:3, :3].T + T_head_coil[:3, 3]
+        sd = self._head_sdf.compute_signed_distance(o3d.core.Tensor(p.astype(np.float32))).numpy()
+        clearance = float(sd.min())
+        return Contact(contact=clearance < 0.0, clearance_mm=1000.0 * clearance)
+
+    def truth(self) -> dict:
+        """Ground truth now: transforms (4, 4) and the coil-to-target error.
+
+        Keys: ``t_s``, ``T_base_head``, ``T_base_cam``, ``T_base_flange``, ``T_base_coil``,
+        ``T_cam_head``, ``T_base_target``, ``T_target_coil``, ``coil_error_mm`` (distance
+        between coil origin and target origin), ``coil_error_deg`` (rotation angle between coil
+        and target frames), ``coil_axis_error_deg`` (angle between the z axes only), ``q``,
+        ``qd``, ``protective_stop``, ``contact``, ``clearance_mm``.
+        """
+        T_base_flange = self.robot.T_base_tool0()
+        T_base_coil = T_base_flange @ self.T_flange_coil
+        T_base_target = self.T_base_head @ self.T_head_target
+        T_target_coil = np.linalg.inv(T_base_target) @ T_base_coil
+        c = self.contact()
+        stop = self.robot.protective_stop
+        return {
+            "t_s": self.t_s,
+            "T_base_head": self.T_base_head.copy(),
+            "T_base_cam": self.T_base_cam.copy(),
+            "T_base_flange": T_base_flange,
+            "T_base_coil": T_base_coil,
+            "T_cam_head": np.linalg.inv(self.T_base_cam) @ self.T_base_head,
+            "T_base_target": T_base_target,
+            "T_target_coil": T_target_coil,
+            "coil_error_mm": 1000.0 * float(np.linalg.norm(T_target_coil[:3, 3])),
+            "coil_error_deg": float(np.degrees(_rotation_angle_rad(T_target_coil[:3, :3]))),
+            "coil_axis_error_deg": float(
+                np.degrees(np.arccos(np.clip(T_target_coil[2, 2], -1.0, 1.0)))
+            ),
+            "q": self.robot.q(),
+            "qd": self.robot.qd(),
+            "protective_stop": None if stop is None else stop.reason,
+            "contact": c.contact,
+            "clearance_mm": c.clearance_mm,
+        }
+
+    def close(self) -> None:
+        """Release the PyBullet client."""
+        self.robot.close()
+
+    def __enter__(self) -> SimWorld:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
