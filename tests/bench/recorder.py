@@ -258,6 +258,9 @@ def main() -> None:
         "dropped": int(fields.get("dropped", -1)),
         "in_file": sum(per_key.values()),
         "sustained_missing_in_file": sustained_missing,
+        "sustained_missing_note": "stream publishers use the bus default (zenoh DROP congestion "
+        "control): small messages queued behind depth frames may be dropped by the publisher "
+        "before they reach the recorder; the recorder's own count is 'dropped'",
         "burst_in_file": int(bt.size),
         "burst_lost_in_transport": b["sent"] - int(bt.size),
         "file_mb": round(size / 1e6, 2),
