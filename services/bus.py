@@ -23,10 +23,13 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from tmsbot.schemas.base import Header, Message, now_ns
 from tmsbot.schemas.keys import DEFAULT_RIG, REGISTRY, check_rig, key
+from tmsbot.schemas.sensors import DepthFrame, InfraredFrame, PointCloud
 
 log = logging.getLogger("tmsbot.bus")
 
 M = TypeVar("M", bound=Message)
+
+_BULK_MODELS = (DepthFrame, InfraredFrame, PointCloud)
 
 #: The default one-machine bus: every process connects to a router on loopback.
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -279,7 +282,10 @@ class Bus:
         spec = REGISTRY.get(name)
         if spec is None:
             raise ValueError(f"unknown key {name!r}")
-        pub = Publisher(self, self.key(name), model or spec.model, reliable=spec.kind == "command")
+        # Small messages block rather than drop: a pose must not be lost behind a depth frame in
+        # the transmit queue. Bulk frames drop: a late frame is worth less than the next one.
+        bulk = issubclass(spec.model, _BULK_MODELS)
+        pub = Publisher(self, self.key(name), model or spec.model, reliable=not bulk)
         self._closables.append(pub)
         return pub
 

@@ -133,6 +133,8 @@ class _Mesh:
     albedo: float
     T_world_obj: np.ndarray = field(default_factory=lambda: np.eye(4))
     visible: bool = True
+    #: Cast only where it can hide a primary object (see ``DepthRenderer.add_mesh``).
+    occluder_only: bool = False
 
 
 @dataclass
@@ -219,9 +221,20 @@ class DepthRenderer:
 
     # ----- scene content -------------------------------------------------------------------
     def add_mesh(
-        self, name: str, vertices: np.ndarray, triangles: np.ndarray, albedo: float = 0.6
+        self,
+        name: str,
+        vertices: np.ndarray,
+        triangles: np.ndarray,
+        albedo: float = 0.6,
+        occluder_only: bool = False,
     ) -> None:
-        """Add a rigid triangle mesh in its own frame (vertices (V, 3) m, triangles (F, 3))."""
+        """Add a rigid triangle mesh in its own frame (vertices (V, 3) m, triangles (F, 3)).
+
+        ``occluder_only``: the mesh is ray-cast only inside the pixel rectangle of the other
+        (primary) objects, where it can hide them; elsewhere the image does not show it. The
+        arm's links are such occluders: casting them over the whole image tripled the render
+        time, and nothing downstream looks at the arm outside the head and board.
+        """
         import open3d as o3d
 
         vertices = np.asarray(vertices, dtype=np.float64)
@@ -245,7 +258,9 @@ class DepthRenderer:
         corners = np.array(
             [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
         )
-        self._objects[name] = _Mesh(scene, centre, radius, corners, float(albedo))
+        self._objects[name] = _Mesh(
+            scene, centre, radius, corners, float(albedo), occluder_only=bool(occluder_only)
+        )
 
     def add_plane_board(
         self,
@@ -345,6 +360,8 @@ class DepthRenderer:
         union = [W, 0, H, 0]  # pixel rectangle holding every hit
 
         boards: list[tuple[int, _Board, np.ndarray, tuple[int, int, int, int]]] = []
+        placed = []
+        primary = [W, 0, H, 0]  # pixel rectangle of every primary (not occluder-only) object
         for index, obj in enumerate(self._objects.values()):
             if not obj.visible:
                 continue
@@ -358,6 +375,24 @@ class DepthRenderer:
                     box = self._bbox(centre_cam, obj.radius)
             if box is None:
                 continue
+            placed.append((index, obj, T_cam_obj, box))
+            if not getattr(obj, "occluder_only", False):
+                primary = [
+                    min(primary[0], box[0]),
+                    max(primary[1], box[1]),
+                    min(primary[2], box[2]),
+                    max(primary[3], box[3]),
+                ]
+        for index, obj, T_cam_obj, box in placed:
+            if getattr(obj, "occluder_only", False):
+                box = (
+                    max(box[0], primary[0]),
+                    min(box[1], primary[1]),
+                    max(box[2], primary[2]),
+                    min(box[3], primary[3]),
+                )
+                if box[0] >= box[1] or box[2] >= box[3]:
+                    continue
             u0, u1, v0, v1 = box
             d_cam = self._dirs_z1[v0:v1, u0:u1]
             if isinstance(obj, _Board):

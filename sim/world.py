@@ -203,7 +203,7 @@ class SimWorld:
         self._link_names: list[str] = []
         if render_robot:
             for name, (v, f) in _link_collision_meshes(model).items():
-                self.renderer.add_mesh(f"link:{name}", v, f, albedo=0.4)
+                self.renderer.add_mesh(f"link:{name}", v, f, albedo=0.4, occluder_only=True)
                 self._link_names.append(name)
         self._head_sdf = o3d.t.geometry.RaycastingScene()
         self._head_sdf.add_triangles(

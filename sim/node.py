@@ -1,0 +1,277 @@
+"""Simulator wiring: servo set-points in; joint state, depth/IR frames and ground truth out.
+
+Two clocks run in one process: the arm's controller at its control period (joint state every
+period) and the camera at its frame rate. A depth frame's ``stamp_ns`` is the instant the scene
+was sampled, before ray casting, as a real camera stamps its exposure; ground truth for that
+instant goes out on ``sim/truth/state`` with the same stamp.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+
+import numpy as np
+
+from tmsbot.schemas import (
+    CameraIntrinsics,
+    DepthFrame,
+    InfraredFrame,
+    JointState,
+    OperatorRequest,
+    Pose,
+    SafetyEvent,
+    ServoCommand,
+    SimTruth,
+    now_ns,
+)
+from tmsbot.services.service import Service
+from tmsbot.sim.config import SimSettings
+
+log = logging.getLogger("tmsbot.sim")
+
+SETTLED_RAD = 2e-4
+SETTLED_RAD_S = 2e-3
+
+
+class Shifted:
+    """A motion profile started at world time ``t0_s`` (still before it)."""
+
+    def __init__(self, profile, t0_s: float) -> None:
+        self.profile, self.t0_s = profile, t0_s
+
+    def pose(self, t_s: float) -> np.ndarray:
+        return self.profile.pose(max(0.0, t_s - self.t0_s))
+
+
+class SimService(Service):
+    name = "sim"
+    Settings = SimSettings
+
+    def __init__(self, settings: SimSettings, bus) -> None:
+        super().__init__(settings, bus)
+        self.counts = {"frames": 0, "servo": 0, "protective_stops": 0, "contacts": 0}
+        self._origin = time.monotonic()
+        self._contact = False
+        self._source_stamp_ns = 0
+        self._render_ms = 0.0
+
+    # ----- world -------------------------------------------------------------------------
+    def _target(self) -> np.ndarray:
+        from tmsbot.sim.head_model import scalp_target
+
+        T_head_target = scalp_target(self.settings.target)
+        T_gap = np.eye(4)
+        T_gap[2, 3] = -self.settings.target_gap_mm / 1000.0  # target z points into the head
+        return T_head_target @ T_gap
+
+    def _build_world(self, tool: str, q0=None, T_base_head0=None):
+        from tmsbot.sim.kinect import KinectNoise
+        from tmsbot.sim.world import SimWorld
+
+        s = self.settings
+        noise = KinectNoise() if s.noise else KinectNoise.exact()
+        return SimWorld(
+            model=s.model,
+            tool=tool,
+            T_base_head0=T_base_head0,
+            T_head_target=self._target(),
+            render_robot=s.render_robot,
+            noise=noise,
+            seed=s.seed,
+            nthreads=s.render_threads,
+            q0=q0,
+            control_period_s=s.control_period_s,
+            delay_cycles=s.delay_cycles,
+            max_joint_speed_rad_s=(s.max_joint_speed_rad_s,) * 6,
+            max_joint_acc_rad_s2=(s.max_joint_acc_rad_s2,) * 6,
+        )
+
+    def _world_time(self) -> float:
+        return time.monotonic() - self._origin
+
+    def _set_profile(self, name: str) -> None:
+        from tmsbot.sim.motion import make_profile
+
+        s = self.settings
+        kwargs = {}
+        if name == "random_smooth":
+            kwargs["seed"] = s.profile_seed
+        if name != "still":
+            kwargs |= {"max_speed_m_s": s.max_head_speed_m_s, "max_speed_deg_s": s.max_head_speed_deg_s}
+        profile = make_profile(name, **kwargs)
+        world = self.world
+        world.step(self._world_time())
+        # Rebase so the head continues from where it is, whatever the profile's pose at 0.
+        world.T_base_head0 = world.T_base_head @ np.linalg.inv(profile.pose(0.0))
+        world.profile = Shifted(profile, world.t_s)
+        log.info("event=head_motion profile=%s", name)
+
+    def _mount(self, tool: str) -> None:
+        q = self.world.robot.q()
+        T_base_head = self.world.T_base_head.copy()
+        self.world.close()
+        self._origin = time.monotonic()
+        self.world = self._build_world(tool, q0=q, T_base_head0=T_base_head)
+        log.info("event=tool_mounted tool=%s", tool)
+
+    # ----- service -------------------------------------------------------------------------
+    async def run(self) -> None:
+        s = self.settings
+        self.world = await asyncio.to_thread(self._build_world, s.tool)
+        self._origin = time.monotonic()
+        if s.profile != "still":
+            self._set_profile(s.profile)
+        k = self.world.renderer.intrinsics
+        self.intrinsics = CameraIntrinsics(
+            width=k.width, height=k.height, fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy, camera_id="sim-kinect-v2"
+        )
+        self.pub_state = self.bus.publisher("sim/joint_state")
+        self.pub_depth = self.bus.publisher("sim/depth")
+        self.pub_ir = self.bus.publisher("sim/ir")
+        self.pub_truth = self.bus.publisher("sim/truth/state")
+        self.pub_safety = self.bus.publisher("sim/safety")
+        self.servo = self.bus.subscribe("robot_driver/servo", ServoCommand)
+        self.requests = self.bus.subscribe("operator/request", OperatorRequest)
+        log.info("event=sim_ready model=%s tool=%s fps=%.1f", s.model, s.tool, s.fps)
+        await asyncio.gather(self._control_loop(), self._camera_loop(), self._request_loop())
+
+    def _safety(self, kind: str, action: str, detail: str) -> None:
+        self.pub_safety.put(
+            SafetyEvent(
+                header=self.pub_safety.header(now_ns(), "base"),
+                source="sim",
+                kind=kind,
+                action=action,
+                detail=detail,
+            )
+        )
+
+    async def _control_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        dt = self.settings.control_period_s
+        t_next = loop.time()
+        while True:
+            t_next += dt
+            await asyncio.sleep(max(0.0, t_next - loop.time()))
+            if loop.time() - t_next > 10 * dt:  # far behind (a tool swap): skip, don't burst
+                t_next = loop.time()
+            self._apply_servo()
+            self.world.step(self._world_time())
+            self._publish_state()
+
+    def _apply_servo(self) -> None:
+        servo = self.servo.poll()
+        if servo is None:
+            return
+        robot = self.world.robot
+        if servo.reset_protective_stop and robot.protective_stop is not None:
+            robot.reset_protective_stop()
+            self._safety("protective_stop", "resume", "reset by the driver")
+        was_stopped = robot.protective_stop is not None
+        stop = robot.command(np.asarray(servo.position_rad), servo.header.stamp_ns)
+        self.counts["servo"] += 1
+        self._source_stamp_ns = servo.header.source_stamp_ns
+        if stop is not None and not was_stopped:
+            self.counts["protective_stops"] += 1
+            log.warning("event=protective_stop reason=%r", stop.reason)
+            self._safety("protective_stop", "stop", stop.reason)
+
+    def _publish_state(self) -> None:
+        robot = self.world.robot
+        q, qd = robot.q(), robot.qd()
+        settled = bool(
+            np.abs(q - robot.target()).max() < SETTLED_RAD and np.abs(qd).max() < SETTLED_RAD_S
+        )
+        self.pub_state.put(
+            JointState(
+                header=self.pub_state.header(now_ns(), "joints", self._source_stamp_ns),
+                model=self.settings.model,
+                position_rad=tuple(q.tolist()),
+                velocity_rad_s=tuple(qd.tolist()),
+                protective_stop=robot.protective_stop is not None,
+                settled=settled,
+            )
+        )
+
+    async def _camera_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        period = 1.0 / self.settings.fps
+        t_next = loop.time()
+        last_ir = 0.0
+        while True:
+            t_next += period
+            await asyncio.sleep(max(0.0, t_next - loop.time()))
+            if loop.time() - t_next > period:  # behind: drop frames rather than burst
+                t_next = loop.time()
+            stamp_ns = now_ns()
+            self.world.step(self._world_time())
+            t0 = time.perf_counter()
+            frame = self.world.render(with_truth=False)
+            self._render_ms = 1000.0 * (time.perf_counter() - t0)
+            header = self.pub_depth.header(stamp_ns, "cam", stamp_ns)
+            self.pub_depth.put(DepthFrame.from_array(header, frame.depth_mm, intrinsics=self.intrinsics))
+            ir_period = 0.0 if self.world.tool == "board" else self._ir_period()
+            if ir_period is not None and loop.time() - last_ir >= ir_period:
+                last_ir = loop.time()
+                self.pub_ir.put(
+                    InfraredFrame.from_array(self.pub_ir.header(stamp_ns, "cam", stamp_ns), frame.ir)
+                )
+            self._publish_truth(stamp_ns)
+            self.counts["frames"] += 1
+
+    def _ir_period(self) -> float | None:
+        rate = self.settings.ir_rate_hz_without_board
+        return None if rate <= 0 else 1.0 / rate
+
+    def _publish_truth(self, stamp_ns: int) -> None:
+        truth = self.world.truth()
+        coil = self.world.tool == "coil"
+        if coil and truth["contact"] != self._contact:
+            self._contact = truth["contact"]
+            if self._contact:
+                self.counts["contacts"] += 1
+            self._safety(
+                "contact",
+                "stop" if self._contact else "resume",
+                f"coil-head clearance {truth['clearance_mm']:.1f} mm",
+            )
+        pose = Pose.from_matrix
+        self.pub_truth.put(
+            SimTruth(
+                header=self.pub_truth.header(stamp_ns, "base", stamp_ns),
+                T_base_head=pose(truth["T_base_head"]),
+                T_base_cam=pose(truth["T_base_cam"]),
+                T_base_flange=pose(truth["T_base_flange"]),
+                T_base_coil=pose(truth["T_base_coil"]),
+                T_cam_head=pose(truth["T_cam_head"]),
+                T_base_target=pose(truth["T_base_target"] @ self._coil_in_flange_fix()),
+                coil_error_mm=truth["coil_error_mm"] if coil else None,
+                coil_error_deg=truth["coil_error_deg"] if coil else None,
+                coil_clearance_mm=truth["clearance_mm"] if coil else None,
+            )
+        )
+
+    def _coil_in_flange_fix(self) -> np.ndarray:
+        return np.eye(4)
+
+    async def _request_loop(self) -> None:
+        async for request in self.requests:
+            try:
+                if request.action == "mount_tool":
+                    if request.detail not in ("coil", "board", "none"):
+                        raise ValueError(f"mount_tool takes coil, board or none, got {request.detail!r}")
+                    self._mount(request.detail)
+                elif request.action == "head_motion":
+                    self._set_profile(request.detail or "still")
+            except ValueError as error:
+                self.last_error = str(error)
+                log.warning("event=request_refused action=%s error=%r", request.action, str(error))
+
+    def detail(self) -> dict[str, str]:
+        return {
+            **{k: str(v) for k, v in self.counts.items()},
+            "render_ms": f"{self._render_ms:.1f}",
+            "tool": getattr(getattr(self, "world", None), "tool", "-"),
+        }
