@@ -71,7 +71,7 @@ class SimService(Service):
         from tmsbot.sim.world import SimWorld
 
         s = self.settings
-        noise = KinectNoise() if s.noise else KinectNoise.exact()
+        noise = KinectNoise() if s.noise else KinectNoise.off()
         return SimWorld(
             model=s.model,
             tool=tool,

@@ -1,0 +1,1 @@
+"""tmsbot demo: the whole simulated closed loop, stage by stage, with a report at the end."""
