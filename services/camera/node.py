@@ -1,0 +1,138 @@
+"""camera wiring: a frame source in; ``camera/depth``, ``camera/ir``, ``camera/intrinsics`` out.
+
+Each frame is re-headed (this publisher's seq, ``frame_id``, the stamp the source chose and the
+source stamp) and given intrinsics (its own, else the settings'), then published; nothing is
+queued. Gaps in the source's own ``header.seq`` are counted per stream.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+
+from tmsbot.schemas import CameraIntrinsics, DepthFrame, InfraredFrame
+from tmsbot.services.camera.config import CameraSettings
+from tmsbot.services.camera.filters import DepthFilter
+from tmsbot.services.camera.sources import DeviceSource, ReplaySource, SimSource
+from tmsbot.services.service import Service
+
+log = logging.getLogger("tmsbot.camera")
+
+
+class SeqGaps:
+    """Counts frames missing from a source's sequence numbers (a restart is not a gap)."""
+
+    def __init__(self) -> None:
+        self.last: int | None = None
+        self.missing = 0
+        self.restarts = 0
+
+    def see(self, seq: int) -> int:
+        """Record ``seq``; return how many frames were missed just before it."""
+        gap = 0
+        if self.last is not None:
+            if seq > self.last + 1:
+                gap = seq - self.last - 1
+            elif seq <= self.last:
+                self.restarts += 1
+        self.last = seq
+        self.missing += gap
+        return gap
+
+
+class CameraService(Service):
+    name = "camera"
+    Settings = CameraSettings
+
+    def __init__(self, settings: CameraSettings, bus) -> None:
+        super().__init__(settings, bus)
+        s = settings
+        self.default_intrinsics = CameraIntrinsics(
+            width=s.width, height=s.height, fx=s.fx, fy=s.fy, cx=s.cx, cy=s.cy,
+            camera_id=s.camera_id,
+        )  # fmt: skip
+        self.intrinsics: CameraIntrinsics | None = None
+        self.filter = DepthFilter(s.temporal_median_frames, s.edge_jump_mm)
+        self.gaps = {"depth": SeqGaps(), "ir": SeqGaps()}
+        self.counts = {"depth": 0, "ir": 0, "size_mismatch": 0, "unsupported": 0}
+        self.source = self._make_source()
+
+    def _make_source(self):
+        s = self.settings
+        if s.source == "sim":
+            return SimSource(self.bus)
+        if s.source == "replay":
+            return ReplaySource(
+                s.replay_file, s.replay_loop, s.replay_rate, s.replay_depth_keys, s.replay_ir_keys
+            )
+        return DeviceSource(s.device_api, s.device_index, self.default_intrinsics)
+
+    async def run(self) -> None:
+        self.depth_pub = self.bus.publisher("camera/depth", DepthFrame)
+        self.ir_pub = self.bus.publisher("camera/ir", InfraredFrame)
+        self.intrinsics_pub = self.bus.publisher("camera/intrinsics", CameraIntrinsics)
+        log.info("event=camera_start source=%s filter=%s", self.settings.source, self.filter.active)
+        beat = asyncio.create_task(self._intrinsics_beat())
+        try:
+            await self.source.run(self.on_frame)
+        finally:
+            beat.cancel()
+
+    async def _intrinsics_beat(self) -> None:
+        while True:
+            await asyncio.sleep(self.settings.intrinsics_period_s)
+            if self.intrinsics is not None:
+                self.intrinsics_pub.put(self.intrinsics)
+
+    def on_frame(self, frame: DepthFrame | InfraredFrame, stamp_ns: int, source_stamp_ns: int):
+        """Re-head one source frame and publish it (the frame object is reused, not copied)."""
+        kind = "depth" if isinstance(frame, DepthFrame) else "ir"
+        self.gaps[kind].see(frame.header.seq)
+        if kind == "ir":
+            frame.header = self.ir_pub.header(stamp_ns, self.settings.frame_id, source_stamp_ns)
+            self.ir_pub.put(frame)
+            self.counts["ir"] += 1
+            return
+        if frame.encoding == "8UC1":
+            self._reject("unsupported", f"depth encoding {frame.encoding}")
+            return
+        intrinsics = frame.intrinsics or self.default_intrinsics
+        if (intrinsics.width, intrinsics.height) != (frame.width, frame.height):
+            self._reject(
+                "size_mismatch",
+                f"intrinsics {intrinsics.width}x{intrinsics.height} for a "
+                f"{frame.width}x{frame.height} frame",
+            )
+            return
+        if intrinsics != self.intrinsics:
+            self.intrinsics = intrinsics
+            self.intrinsics_pub.put(intrinsics)
+            log.info("event=intrinsics camera_id=%s %dx%d", intrinsics.camera_id,
+                     intrinsics.width, intrinsics.height)  # fmt: skip
+        header = self.depth_pub.header(stamp_ns, self.settings.frame_id, source_stamp_ns)
+        if self.filter.active and frame.encoding == "16UC1":
+            frame = DepthFrame.from_array(
+                header, self.filter.apply(frame.to_array()), intrinsics=intrinsics
+            )
+        else:
+            frame.header, frame.intrinsics = header, intrinsics
+        self.depth_pub.put(frame)
+        self.counts["depth"] += 1
+
+    def _reject(self, kind: str, why: str) -> None:
+        self.counts[kind] += 1
+        if self.counts[kind] == 1:
+            log.warning("event=frame_rejected kind=%s detail=%s (further ones counted only)",
+                        kind, why)  # fmt: skip
+        self.last_error = why
+
+    def detail(self) -> dict[str, str]:
+        d = {k: str(v) for k, v in self.counts.items()}
+        d |= {
+            "source": self.settings.source,
+            "depth_gaps": str(self.gaps["depth"].missing),
+            "ir_gaps": str(self.gaps["ir"].missing),
+            "source_restarts": str(self.gaps["depth"].restarts),
+            "filter": "on" if self.filter.active else "off",
+        }
+        return d | self.source.detail()
