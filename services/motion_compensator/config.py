@@ -1,0 +1,81 @@
+"""Settings of the motion-compensator service (env prefix ``TMSBOT_MOTION_COMPENSATOR_``).
+
+Poses in settings are 7 numbers ``(x, y, z, qx, qy, qz, qw)`` (metres, unit quaternion). The
+defaults fit the simulator's rig (sim/world.py): head 0.5 m in front of the base, coil face
+75 mm out from the flange, an adult head.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+Pose7 = tuple[float, float, float, float, float, float, float]
+Vec3 = tuple[float, float, float]
+
+
+class MotionCompensatorSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="TMSBOT_MOTION_COMPENSATOR_", extra="forbid")
+
+    # --- inputs ---
+    #: JSON of a CalibrationResult; when absent the calibrator/result key is used (and queried).
+    calibration_file: Path | None = None
+    calibration_query_timeout_s: float = Field(default=2.0, gt=0)
+    #: A target given directly in the head frame (else it is taught by operator/request).
+    target_T_head_coil: Pose7 | None = None
+    #: Coil in the flange frame, passed on in every goal for the ik-solver.
+    T_flange_coil: Pose7 = (0.0, 0.0, 0.075, 0.0, 0.0, 0.0, 1.0)
+    #: Mode once calibration and target exist: "hold" waits for an operator request.
+    initial_mode: Literal["hold", "track", "approach"] = "hold"
+    #: Teaching uses the head pose nearest the request stamp; it must be at most this far off.
+    teach_max_offset_ms: float = Field(default=100.0, gt=0)
+    #: The coil pose used for teaching (when the request has none) must be at most this old.
+    max_coil_pose_age_ms: float = Field(default=200.0, gt=0)
+    history_s: float = Field(default=2.0, gt=0)
+
+    # --- prediction ---
+    predict: bool = True
+    #: ik + driver interpolation + controller delay added to (now - source stamp), ms.
+    downstream_delay_ms: float = Field(default=16.0, ge=0)
+    #: Poses the constant-velocity fit uses, and the largest gap it spans.
+    predict_window: int = Field(default=5, ge=2)
+    predict_max_gap_ms: float = Field(default=120.0, gt=0)
+    #: Never predict further ahead than this (ms).
+    max_predict_ms: float = Field(default=100.0, ge=0)
+
+    # --- safety gates ---
+    max_pose_age_ms: float = Field(default=100.0, gt=0)
+    max_head_speed_m_s: float = Field(default=0.10, gt=0)
+    max_head_speed_deg_s: float = Field(default=90.0, gt=0)
+    workspace_lower_m: Vec3 = (0.0, -0.7, -0.1)
+    workspace_upper_m: Vec3 = (1.0, 0.7, 0.9)
+    #: Head ellipsoid semi-axes along the head frame x, y, z and its centre (head frame), m.
+    head_semi_axes_m: Vec3 = (0.105, 0.092, 0.130)
+    head_centre_m: Vec3 = (0.0, 0.0, 0.0)
+    #: Goals may come as close to the head model as the target itself or this, whichever is
+    #: closer, minus the tolerance (tracker noise and prediction), m.
+    min_clearance_m: float = 0.0
+    proximity_tolerance_m: float = Field(default=0.004, ge=0)
+    #: A goal may move this far from the last accepted one, plus what the head may move at the
+    #: speed limit in the time between them.
+    max_step_m: float = Field(default=0.005, gt=0)
+    max_step_deg: float = Field(default=3.0, gt=0)
+    #: The last goal is the step reference while younger than this; then the coil pose is.
+    step_reference_max_age_ms: float = Field(default=500.0, gt=0)
+    #: On a hold while tracking, send one goal backed off along the coil axis.
+    retract_on_hold: bool = False
+    retract_distance_m: float = Field(default=0.03, gt=0)
+
+    # --- approach ---
+    approach_margin_m: float = Field(default=0.02, ge=0)
+    approach_standoff_m: float = Field(default=0.09, gt=0)
+    approach_speed_m_s: float = Field(default=0.05, gt=0)
+    approach_speed_deg_s: float = Field(default=30.0, gt=0)
+    approach_acc_m_s2: float = Field(default=0.10, gt=0)
+    approach_acc_deg_s2: float = Field(default=60.0, gt=0)
+    approach_rate_hz: float = Field(default=50.0, gt=0, le=500)
+    #: After the approach reaches the target: "track" hands over, "hold" stays.
+    after_approach: Literal["track", "hold"] = "track"

@@ -1,0 +1,175 @@
+"""Head pose history and constant-velocity prediction on SE(3): coil goes where the head will be.
+
+A pose is ``T_cam_head`` (4, 4) at a stamp (ns). Velocity is fitted by least squares over the
+newest few poses: the head origin's linear velocity (m/s, camera frame) and the angular
+velocity (rad/s, camera frame) of the rotation, with rotations taken relative to the newest one
+so the rotation vectors stay small. The prediction moves the newest pose by that twist for the
+horizon: ``R(t) = exp(omega * dt) @ R_last``, ``p(t) = p_last + v * dt``.
+"""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "PoseHistory",
+    "Velocity",
+    "check_transform",
+    "fit_velocity",
+    "inv",
+    "predict",
+    "rotation_angle_rad",
+]
+
+
+def check_transform(T: object, name: str = "T") -> np.ndarray:
+    """Validate a rigid transform and return it as a (4, 4) float64 array.
+
+    Raises
+    ------
+    ValueError
+        If ``T`` is not (4, 4), not finite, or its rotation is not orthonormal with det +1
+        (tolerance 1e-6), or its last row is not (0, 0, 0, 1).
+    """
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{name} must be (4, 4), got {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{name} must be finite")
+    R = T[:3, :3]
+    if np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        raise ValueError(f"{name} rotation must be orthonormal with det +1")
+    if np.abs(T[3] - (0.0, 0.0, 0.0, 1.0)).max() > 1e-12:
+        raise ValueError(f"{name} last row must be (0, 0, 0, 1), got {T[3]}")
+    return T
+
+
+def inv(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid (4, 4) transform."""
+    Ti = np.eye(4)
+    Ti[:3, :3] = T[:3, :3].T
+    Ti[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return Ti
+
+
+def rotation_angle_rad(R: np.ndarray) -> float:
+    """Angle (rad, in [0, pi]) of a (3, 3) rotation."""
+    return float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+@dataclass(frozen=True)
+class Velocity:
+    """A fitted twist: ``linear_m_s`` (3,) of the frame origin, ``angular_rad_s`` (3,), both in
+    the parent frame, and ``span_s``, the time the fit covered (0 when there was one pose)."""
+
+    linear_m_s: np.ndarray
+    angular_rad_s: np.ndarray
+    span_s: float
+
+
+ZERO_VELOCITY = Velocity(np.zeros(3), np.zeros(3), 0.0)
+
+
+def fit_velocity(stamps_ns: np.ndarray, Ts: np.ndarray) -> Velocity:
+    """Least-squares constant velocity of a pose sequence.
+
+    Parameters
+    ----------
+    stamps_ns : (N,) int
+        Strictly increasing stamps (ns).
+    Ts : (N, 4, 4) float
+        Poses ``T_parent_frame`` at those stamps.
+
+    Returns
+    -------
+    Velocity
+        Zero velocity when N < 2.
+
+    Raises
+    ------
+    ValueError
+        If shapes disagree or stamps do not increase.
+    """
+    stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
+    Ts = np.asarray(Ts, dtype=np.float64)
+    if Ts.ndim != 3 or Ts.shape[1:] != (4, 4) or Ts.shape[0] != stamps_ns.shape[0]:
+        raise ValueError(f"Ts must be (N, 4, 4) with N = len(stamps_ns), got {Ts.shape}")
+    if stamps_ns.shape[0] < 2:
+        return ZERO_VELOCITY
+    if np.any(np.diff(stamps_ns) <= 0):
+        raise ValueError("stamps_ns must be strictly increasing")
+    t = (stamps_ns - stamps_ns[-1]).astype(np.float64) * 1e-9
+    p = Ts[:, :3, 3]
+    R_last = Ts[-1, :3, :3]
+    rotvecs = Rotation.from_matrix(Ts[:, :3, :3] @ R_last.T).as_rotvec()
+    A = np.column_stack([t, np.ones_like(t)])
+    coef, *_ = np.linalg.lstsq(A, np.column_stack([p, rotvecs]), rcond=None)
+    return Velocity(coef[0, :3].copy(), coef[0, 3:].copy(), float(-t[0]))
+
+
+def predict(T: np.ndarray, velocity: Velocity, horizon_s: float) -> np.ndarray:
+    """Move pose ``T`` (4, 4) forward by ``horizon_s`` seconds at constant ``velocity``."""
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_rotvec(velocity.angular_rad_s * horizon_s).as_matrix() @ T[:3, :3]
+    out[:3, 3] = T[:3, 3] + velocity.linear_m_s * horizon_s
+    return out
+
+
+class PoseHistory:
+    """The newest poses of a moving frame with their stamps (a short ring, oldest dropped).
+
+    Parameters
+    ----------
+    keep_ns : int
+        Poses older than the newest by more than this are dropped (ns).
+    """
+
+    def __init__(self, keep_ns: int = 2_000_000_000) -> None:
+        if keep_ns <= 0:
+            raise ValueError(f"keep_ns must be > 0, got {keep_ns}")
+        self.keep_ns = int(keep_ns)
+        self._items: collections.deque[tuple[int, np.ndarray]] = collections.deque()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def clear(self) -> None:
+        self._items.clear()
+
+    def append(self, stamp_ns: int, T: np.ndarray) -> bool:
+        """Add a pose; one not newer than the newest is ignored (returns False)."""
+        if self._items and stamp_ns <= self._items[-1][0]:
+            return False
+        self._items.append((int(stamp_ns), np.array(T, dtype=np.float64)))
+        while self._items and self._items[0][0] < stamp_ns - self.keep_ns:
+            self._items.popleft()
+        return True
+
+    def newest(self) -> tuple[int, np.ndarray] | None:
+        return self._items[-1] if self._items else None
+
+    def nearest(self, stamp_ns: int) -> tuple[int, np.ndarray] | None:
+        """The stored (stamp_ns, T) closest in time to ``stamp_ns``, or None when empty."""
+        if not self._items:
+            return None
+        return min(self._items, key=lambda item: abs(item[0] - stamp_ns))
+
+    def velocity(self, window: int, max_gap_ns: int) -> Velocity:
+        """Fitted velocity of the newest ``window`` poses, cut at the newest gap > ``max_gap_ns``.
+
+        A gap (a lost stretch) breaks the sequence: only poses after it are used.
+        """
+        items = list(self._items)[-max(window, 1) :]
+        start = 0
+        for i in range(len(items) - 1, 0, -1):
+            if items[i][0] - items[i - 1][0] > max_gap_ns:
+                start = i
+                break
+        items = items[start:]
+        if len(items) < 2:
+            return ZERO_VELOCITY
+        return fit_velocity(np.array([s for s, _ in items]), np.stack([T for _, T in items]))

@@ -1,0 +1,107 @@
+"""Controller-rate set-points toward the newest joint command, within speed and acceleration limits.
+
+A per-joint second-order follower: each period the commanded velocity is the target's own
+velocity plus the fastest approach that can still brake to the target under the acceleration
+limit, capped by the speed limit; the change of velocity per period is capped by the
+acceleration limit. So ``|qd| <= v_max`` and ``|qdd| <= a_max`` always hold, a static target is
+reached without overshoot, and a target moving slower than ``v_max`` is followed with no lag
+once caught up.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["Follower", "braking_distance", "follow_step"]
+
+
+def _vec6(x: object, name: str) -> np.ndarray:
+    arr = np.asarray(x, dtype=np.float64)
+    if arr.shape != (6,):
+        raise ValueError(f"{name} must be (6,), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite")
+    return arr
+
+
+def follow_step(q, qd, q_target, qd_target, dt_s, v_max, a_max) -> tuple[np.ndarray, np.ndarray]:
+    """One control period of the follower.
+
+    Parameters
+    ----------
+    q, qd : (6,) float
+        Current set-point (rad) and its velocity (rad/s).
+    q_target, qd_target : (6,) float
+        Where to go (rad) and the target's own velocity (rad/s; zeros for a fixed target).
+    dt_s : float
+        Control period (s), > 0.
+    v_max, a_max : (6,) float
+        Speed (rad/s) and acceleration (rad/s^2) limits, > 0.
+
+    Returns
+    -------
+    (q_next, qd_next) : (6,) float each
+
+    Raises
+    ------
+    ValueError
+        Wrong shapes, non-finite values, non-positive period or limits.
+    """
+    q, qd = _vec6(q, "q"), _vec6(qd, "qd")
+    q_target, qd_target = _vec6(q_target, "q_target"), _vec6(qd_target, "qd_target")
+    v_max, a_max = _vec6(v_max, "v_max"), _vec6(a_max, "a_max")
+    if not dt_s > 0:
+        raise ValueError(f"dt_s must be > 0, got {dt_s}")
+    if np.any(v_max <= 0) or np.any(a_max <= 0):
+        raise ValueError("v_max and a_max must be > 0")
+    e = q_target - q
+    ae = np.abs(e)
+    # Braking speed of the discrete system (q += v dt, |dv| <= a dt) that stops exactly at e.
+    half = 0.5 * a_max * dt_s
+    v_brake = np.sqrt(2.0 * a_max * ae + half * half) - half
+    v_des = qd_target + np.sign(e) * np.minimum(v_brake, ae / dt_s)
+    v_des = np.clip(v_des, -v_max, v_max)
+    qd_next = qd + np.clip(v_des - qd, -a_max * dt_s, a_max * dt_s)
+    q_next = q + qd_next * dt_s
+    # A joint with a fixed target that crosses it this period has arrived: snap and stop it
+    # (only if it can stop within one period's acceleration).
+    crossed = (np.sign(q_target - q_next) != np.sign(e)) | (np.abs(q_target - q_next) < 1e-12)
+    snap = crossed & (qd_target == 0.0) & (np.abs(qd_next) <= a_max * dt_s)
+    q_next = np.where(snap, q_target, q_next)
+    qd_next = np.where(snap, 0.0, qd_next)
+    return q_next, qd_next
+
+
+def braking_distance(qd: np.ndarray, a_max: np.ndarray) -> np.ndarray:
+    """Distance (rad) each joint travels braking from ``qd`` (6,) at ``a_max`` (6,)."""
+    return np.asarray(qd) ** 2 / (2.0 * np.asarray(a_max))
+
+
+class Follower:
+    """Stateful :func:`follow_step`: holds the set-point and its velocity between periods."""
+
+    def __init__(self, v_max, a_max, dt_s: float) -> None:
+        self.v_max, self.a_max = _vec6(v_max, "v_max"), _vec6(a_max, "a_max")
+        if not dt_s > 0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        self.dt_s = float(dt_s)
+        self.q: np.ndarray | None = None
+        self.qd = np.zeros(6)
+
+    def reset(self, q: np.ndarray) -> None:
+        """Start from ``q`` (6,) at rest (the measured position)."""
+        self.q, self.qd = _vec6(q, "q").copy(), np.zeros(6)
+
+    def step(self, q_target, qd_target=None) -> tuple[np.ndarray, np.ndarray]:
+        """Advance one period toward ``q_target`` (6,); returns the new (q, qd)."""
+        if self.q is None:
+            raise ValueError("Follower.reset(q) must be called before step()")
+        qd_target = np.zeros(6) if qd_target is None else qd_target
+        self.q, self.qd = follow_step(
+            self.q, self.qd, q_target, qd_target, self.dt_s, self.v_max, self.a_max
+        )
+        return self.q, self.qd
+
+    def hold(self) -> tuple[np.ndarray, np.ndarray]:
+        """Brake to rest at the acceleration limit (target: the current set-point)."""
+        return self.step(self.q, np.zeros(6))

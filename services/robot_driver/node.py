@@ -1,0 +1,294 @@
+"""robot-driver wiring: joint commands in, controller-rate set-points and the arm's state out.
+
+Each control period: read the arm (backend), republish its state and the flange and coil poses,
+then send one set-point on ``robot_driver/servo`` (and to the backend) from the follower of
+:mod:`interpolate`, which moves toward the newest accepted command.
+
+Safety, announced once per transition on ``robot_driver/safety``:
+
+* hold (keep sending set-points, braked to rest at the acceleration limit, never toward the
+  refused command): a command whose status is not ``ok``, older than ``max_command_age_ms``,
+  or further than ``max_command_step_rad`` from the current set-point;
+* stop (send the measured position once, then nothing; ``servoStop`` on a UR): the e-stop,
+  a protective stop of the arm, no joint state younger than ``max_state_age_ms``. After a stop
+  the follower restarts from the measured position and waits for a fresh ``ok`` command. A
+  protective stop is reset by the operator's next ``track``, ``approach`` or ``home`` request.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+
+import numpy as np
+
+from tmsbot.schemas import (
+    EStop,
+    JointCommand,
+    JointState,
+    OperatorRequest,
+    Pose,
+    SafetyEvent,
+    ServoCommand,
+    Transform,
+    now_ns,
+)
+from tmsbot.services.ik_solver import kinematics
+from tmsbot.services.motion_compensator.goal import pose_from_vector
+from tmsbot.services.motion_compensator.safety import SafetyLatch, Verdict
+from tmsbot.services.robot_driver.config import RobotDriverSettings
+from tmsbot.services.robot_driver.interpolate import Follower
+from tmsbot.services.service import Service
+
+log = logging.getLogger("tmsbot.robot_driver")
+
+_STATUS_KIND = {"unreachable": "unreachable", "singular": "unreachable", "limits": "unreachable"}
+
+
+class RobotDriverService(Service):
+    name = "robot-driver"
+    Settings = RobotDriverSettings
+
+    def __init__(self, settings: RobotDriverSettings, bus) -> None:
+        super().__init__(settings, bus)
+        s = settings
+        self.dt_s = s.control_period_ms * 1e-3
+        self.follower = Follower(s.max_joint_speed_rad_s, s.max_joint_acc_rad_s2, self.dt_s)
+        self.T_flange_coil = pose_from_vector(s.T_flange_coil, "T_flange_coil")
+        self.latch = SafetyLatch()
+        self.estop = False
+        self.protective = False
+        self.stopped = True  # nothing sent yet: the follower starts from the measured state
+        self.target: np.ndarray | None = None
+        self.target_qd = np.zeros(6)
+        self.target_recv_ns = 0
+        self.last_cmd: tuple[int, np.ndarray] | None = None  # (stamp_ns, q) of last accepted
+        self.source_stamp_ns = 0
+        self.reset_requested = False
+        self.sent = 0
+        self._last_state_stamp = -1
+        self._last_state_pub_ns = 0
+
+    async def run(self) -> None:
+        b, s = self.bus, self.settings
+        if s.backend == "sim":
+            from tmsbot.services.robot_driver.backend_sim import SimBackend
+
+            self.backend = SimBackend(b)
+        else:
+            from tmsbot.services.robot_driver.backend_rtde import RtdeBackend
+
+            self.backend = RtdeBackend.connect(
+                s.rtde_host,
+                s.rtde_frequency_hz,
+                lookahead_time_s=s.rtde_lookahead_time_s,
+                gain=s.rtde_gain,
+                velocity=s.rtde_velocity,
+                acceleration=s.rtde_acceleration,
+                stop_acc_rad_s2=s.rtde_stop_acc_rad_s2,
+            )
+        self.servo_pub = b.publisher("robot_driver/servo", ServoCommand)
+        self.state_pub = b.publisher("robot_driver/joint_state", JointState)
+        self.flange_pub = b.publisher("robot_driver/flange_pose", Transform)
+        self.coil_pub = b.publisher("robot_driver/coil_pose", Transform)
+        self.safety_pub = b.publisher("robot_driver/safety", SafetyEvent)
+        self.commands = b.subscribe("ik_solver/joint_command", JointCommand)
+        self.estops = b.subscribe("operator/estop", EStop)
+        self.requests = b.subscribe("operator/request", OperatorRequest)
+        try:
+            next_s = time.monotonic()
+            while True:
+                self.cycle(now_ns())
+                next_s += self.dt_s
+                delay = next_s - time.monotonic()
+                if delay < -self.dt_s:  # fell behind (a slow period): do not burst to catch up
+                    next_s, delay = time.monotonic(), 0.0
+                await asyncio.sleep(max(delay, 0.0))
+        finally:
+            self.backend.close()
+
+    # ----------------------------------------------------------------- one period
+    def cycle(self, t_now_ns: int) -> None:
+        s = self.settings
+        while (message := self.estops.poll()) is not None:
+            self.on_estop(message, t_now_ns)
+        while (request := self.requests.poll()) is not None:
+            if request.action in ("track", "approach", "home") and self.protective:
+                self.reset_requested = True
+        for reason in self.backend.safety_reasons():
+            self.protective = True
+            self._stop(Verdict("protective_stop", reason), t_now_ns)
+        state = self.backend.read()
+        if state is not None:
+            self._publish_state(state, t_now_ns)
+        if self.estop:
+            return
+        if state is None or t_now_ns - state.stamp_ns > s.max_state_age_ms * 1e6:
+            age = "none" if state is None else f"{(t_now_ns - state.stamp_ns) / 1e6:.0f} ms old"
+            if self.sent or not self.stopped:  # say so only once something was moving
+                self._stop(Verdict("stale", f"joint state {age}"), t_now_ns, send=False)
+            self.stopped = True
+            return
+        if state.protective_stop or self.protective:
+            if self.reset_requested:
+                self.reset_requested = False
+                self.protective = False
+                self.backend.reset_protective_stop()
+                self._put_servo(state.q, np.zeros(6), t_now_ns, reset=True)
+                self._restart(state.q)
+                return
+            self.protective = True
+            self._stop(Verdict("protective_stop", "arm reports a protective stop"), t_now_ns)
+            return
+        if self.stopped:
+            self._restart(state.q)
+        verdict = self._take_command(t_now_ns)
+        if verdict is not None:
+            self._announce(verdict, t_now_ns)
+        if self.target is None:
+            q, qd = self.follower.hold()
+        else:
+            ahead_s = min((t_now_ns - self.target_recv_ns) * 1e-9, s.extrapolate_max_ms * 1e-3)
+            target = self.target + self.target_qd * max(ahead_s, 0.0)
+            q, qd = self.follower.step(target, self.target_qd)
+        self._put_servo(q, qd, t_now_ns)
+        self.backend.servo(q, qd)
+
+    def _take_command(self, t_now_ns: int) -> Verdict | None:
+        """Accept the newest joint command, or say why not (the follower then brakes)."""
+        s = self.settings
+        command = self.commands.poll()
+        if command is None:
+            return None
+        verdict = None
+        age_ms = (t_now_ns - command.header.stamp_ns) / 1e6
+        if command.status != "ok":
+            kind = _STATUS_KIND.get(
+                command.status, "stale" if "stale" in command.detail else "step"
+            )
+            verdict = Verdict(kind, f"ik-solver {command.status}: {command.detail}")
+        elif age_ms > s.max_command_age_ms:
+            verdict = Verdict("stale", f"command {age_ms:.0f} ms old > {s.max_command_age_ms} ms")
+        else:
+            q = np.asarray(command.position_rad)
+            step = np.abs(q - self.follower.q)
+            if step.max() > s.max_command_step_rad:
+                j = int(np.argmax(step))
+                verdict = Verdict(
+                    "step", f"joint {j} step {step[j]:.3f} rad > {s.max_command_step_rad} rad"
+                )
+        if verdict is not None:
+            self.target, self.target_qd, self.last_cmd = None, np.zeros(6), None
+            return verdict
+        qd = np.zeros(6)
+        if s.extrapolate and self.last_cmd is not None:
+            dt_s = (command.header.stamp_ns - self.last_cmd[0]) * 1e-9
+            if 0 < dt_s <= 0.2:
+                v = np.asarray(self.follower.v_max)
+                qd = np.clip((q - self.last_cmd[1]) / dt_s, -v, v)
+        self.target, self.target_qd, self.target_recv_ns = q, qd, t_now_ns
+        self.last_cmd = (command.header.stamp_ns, q)
+        self.source_stamp_ns = command.header.source_stamp_ns
+        self._announce(None, t_now_ns)
+        return None
+
+    def on_estop(self, message: EStop, t_now_ns: int) -> None:
+        if message.engaged and not self.estop:
+            self._stop(Verdict("estop", message.reason or "operator e-stop"), t_now_ns)
+            self.estop = True
+        elif not message.engaged and self.estop:
+            self.estop = False
+            self.latch.update(None)
+            self._event("resume", "resume", "e-stop released; waiting for a command", t_now_ns)
+
+    # ----------------------------------------------------------------- helpers
+    def _restart(self, q: np.ndarray) -> None:
+        self.follower.reset(q)
+        self.target, self.target_qd, self.last_cmd = None, np.zeros(6), None
+        self.stopped = False
+
+    def _stop(self, verdict: Verdict, t_now_ns: int, send: bool = True) -> None:
+        """Stop now: the measured position once (if known and still sending), then nothing."""
+        if not self.stopped and send:
+            state = self.backend.read()
+            if state is not None:
+                self._put_servo(state.q, np.zeros(6), t_now_ns)
+            self.backend.stop()
+        self.stopped = True
+        self.target = None
+        self._announce(verdict, t_now_ns, action="stop")
+
+    def _put_servo(self, q, qd, t_now_ns: int, reset: bool = False) -> None:
+        self.servo_pub.put(
+            ServoCommand(
+                header=self.servo_pub.header(
+                    stamp_ns=t_now_ns, frame_id="joints", source_stamp_ns=self.source_stamp_ns
+                ),
+                model=self.settings.model,
+                position_rad=tuple(float(x) for x in q),
+                velocity_rad_s=tuple(float(x) for x in qd),
+                reset_protective_stop=reset,
+            )
+        )
+        self.sent += 1
+
+    def _publish_state(self, state, t_now_ns: int) -> None:
+        if state.stamp_ns == self._last_state_stamp:
+            return
+        if t_now_ns - self._last_state_pub_ns < 1e9 / self.settings.state_rate_hz:
+            return
+        self._last_state_stamp, self._last_state_pub_ns = state.stamp_ns, t_now_ns
+        s = self.settings
+        self.state_pub.put(
+            JointState(
+                header=self.state_pub.header(stamp_ns=state.stamp_ns, frame_id="joints"),
+                model=s.model,
+                position_rad=tuple(float(x) for x in state.q),
+                velocity_rad_s=tuple(float(x) for x in state.qd),
+                protective_stop=state.protective_stop,
+            )
+        )
+        T_base_flange = kinematics.forward(state.q, s.model)
+        for pub, child, T in (
+            (self.flange_pub, "flange", T_base_flange),
+            (self.coil_pub, "coil", T_base_flange @ self.T_flange_coil),
+        ):
+            pub.put(
+                Transform(
+                    header=pub.header(stamp_ns=state.stamp_ns, frame_id="base"),
+                    parent_frame="base",
+                    child_frame=child,
+                    pose=Pose.from_matrix(T),
+                )
+            )
+
+    def _announce(self, verdict: Verdict | None, t_now_ns: int, action: str = "hold") -> None:
+        transition = self.latch.update(verdict, action)
+        if transition is not None:
+            self._event(transition.kind, transition.action, transition.detail, t_now_ns)
+
+    def _event(self, kind: str, action: str, detail: str, t_now_ns: int) -> None:
+        log.info("event=safety kind=%s action=%s detail=%r", kind, action, detail)
+        self.safety_pub.put(
+            SafetyEvent(
+                header=self.safety_pub.header(stamp_ns=t_now_ns, frame_id="joints"),
+                source="robot_driver",
+                kind=kind,
+                action=action,
+                detail=detail[:512],
+            )
+        )
+
+    def detail(self) -> dict[str, str]:
+        counts = ",".join(f"{k}:{v}" for k, v in sorted(self.latch.counts.items()))
+        return {
+            "backend": self.settings.backend,
+            "estop": str(self.estop),
+            "stopped": str(self.stopped),
+            "protective_stop": str(self.protective),
+            "servo_sent": str(self.sent),
+            "safety_events": str(self.latch.events),
+            "refused": counts or "-",
+            "holding": self.latch.active or "-",
+        }
