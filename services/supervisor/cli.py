@@ -1,0 +1,77 @@
+"""``tmsbot up``: run the whole stack (or part of it) under the supervisor."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``up`` to the main ``tmsbot`` app."""
+
+    @app.command()
+    def up(
+        stack: Annotated[
+            Path | None, typer.Option("--stack", help="Launch spec (default deploy/stack.toml).")
+        ] = None,
+        only: Annotated[
+            list[str] | None,
+            typer.Option("--only", help="Start only this process and its dependencies (repeat)."),
+        ] = None,
+        duration: Annotated[
+            float | None, typer.Option("--duration", help="Stop everything after S seconds.")
+        ] = None,
+        log_dir: Annotated[
+            Path, typer.Option("--log-dir", help="Each process's output goes to DIR/NAME.log.")
+        ] = Path("logs"),
+        plain: Annotated[
+            bool, typer.Option("--plain", help="Log lines even on a terminal (no table).")
+        ] = False,
+        log_level: Annotated[str, typer.Option(help="DEBUG, INFO, WARNING.")] = "WARNING",
+    ) -> None:
+        """Start every stack process in its own process group; restart crashed ones with
+        back-off; show live status; on Ctrl-C/SIGTERM stop them all (SIGTERM, then SIGKILL)."""
+        import sys
+
+        from tmsbot.services.service import configure_logging
+        from tmsbot.services.supervisor.config import SupervisorSettings
+        from tmsbot.services.supervisor.stack import StackError, load_stack
+        from tmsbot.services.supervisor.supervise import Supervisor
+
+        configure_logging(log_level)
+        settings = SupervisorSettings()
+        try:
+            spec = load_stack(stack or settings.stack_file)
+            supervisor = Supervisor(
+                spec,
+                only=only or None,
+                log_dir=log_dir,
+                tty=False if plain else None,
+                status_period_s=settings.status_period_s,
+                heartbeat_timeout_s=settings.heartbeat_timeout_s,
+                rss_target_bytes=settings.rss_target_bytes,
+            )
+        except (StackError, ValueError) as error:
+            typer.echo(str(error), err=True)
+            raise typer.Exit(2) from None
+        code = supervisor.run(duration)
+        sys.stdout.flush()
+        raise typer.Exit(code)
+
+
+def make_app() -> typer.Typer:
+    """A typer app with only ``up`` (tests, and ``python -m tmsbot.services.supervisor.cli``)."""
+    app = typer.Typer(add_completion=False)
+    register(app)
+
+    @app.callback()
+    def _root() -> None:
+        """tmsbot supervisor."""
+
+    return app
+
+
+if __name__ == "__main__":
+    make_app()()
