@@ -1,0 +1,45 @@
+"""Tests of services/motion_compensator/goal.py: teaching inverts the goal chain."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from tmsbot.services.motion_compensator.goal import (
+    coil_goal,
+    pose_from_vector,
+    teach_target,
+    vector_from_pose,
+)
+
+
+def random_pose(rng):
+    T = np.eye(4)
+    T[:3, :3] = Rotation.random(random_state=rng.integers(1 << 31)).as_matrix()
+    T[:3, 3] = rng.uniform(-1, 1, 3)
+    return T
+
+
+def test_teach_then_goal_gives_back_the_taught_coil_pose():
+    rng = np.random.default_rng(7)
+    T_base_cam, T_cam_head, T_base_coil = (random_pose(rng) for _ in range(3))
+    T_head_coil = teach_target(T_base_cam, T_cam_head, T_base_coil)
+    np.testing.assert_allclose(
+        coil_goal(T_base_cam, T_cam_head, T_head_coil), T_base_coil, atol=1e-12
+    )
+    # The head moves: the goal moves rigidly with it.
+    T_move = random_pose(rng)
+    moved = coil_goal(T_base_cam, T_cam_head @ T_move, T_head_coil)
+    np.testing.assert_allclose(
+        np.linalg.inv(T_base_cam @ T_cam_head @ T_move) @ moved, T_head_coil, atol=1e-12
+    )
+
+
+def test_pose_vectors_round_trip_and_reject():
+    T = random_pose(np.random.default_rng(1))
+    np.testing.assert_allclose(pose_from_vector(vector_from_pose(T)), T, atol=1e-12)
+    with pytest.raises(ValueError, match="must be 7 numbers"):
+        pose_from_vector([0, 0, 0])
+    with pytest.raises(ValueError, match="quaternion must have norm 1"):
+        pose_from_vector([0, 0, 0, 0, 0, 0, 2])
+    with pytest.raises(ValueError, match=r"T_cam_head must be \(4, 4\)"):
+        coil_goal(np.eye(4), np.eye(3), np.eye(4))

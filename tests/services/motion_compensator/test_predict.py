@@ -1,0 +1,64 @@
+"""Tests of services/motion_compensator/predict.py: velocity fit, prediction, pose history."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from tmsbot.services.motion_compensator.predict import (
+    PoseHistory,
+    check_transform,
+    fit_velocity,
+    predict,
+)
+
+
+def moving_pose(t_s, v=(0.03, -0.01, 0.02), w=(0.0, 0.3, 0.4)):
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(np.asarray(w) * t_s).as_matrix()
+    T[:3, 3] = np.array([0.1, 0.0, 1.0]) + np.asarray(v) * t_s
+    return T
+
+
+def test_constant_twist_is_recovered_and_predicted():
+    stamps = np.arange(5) * 33_000_000
+    Ts = np.stack([moving_pose(s * 1e-9) for s in stamps])
+    vel = fit_velocity(stamps, Ts)
+    np.testing.assert_allclose(vel.linear_m_s, (0.03, -0.01, 0.02), atol=1e-9)
+    np.testing.assert_allclose(vel.angular_rad_s, (0.0, 0.3, 0.4), atol=1e-6)
+    T_ahead = predict(Ts[-1], vel, 0.05)
+    np.testing.assert_allclose(T_ahead, moving_pose(stamps[-1] * 1e-9 + 0.05), atol=1e-7)
+
+
+def test_noisy_fit_beats_holding_the_last_pose():
+    rng = np.random.default_rng(3)
+    stamps = np.arange(6) * 33_000_000
+    Ts = np.stack([moving_pose(s * 1e-9) for s in stamps])
+    Ts[:, :3, 3] += rng.normal(0, 0.0002, (6, 3))
+    truth = moving_pose(stamps[-1] * 1e-9 + 0.05)
+    held = np.linalg.norm(Ts[-1, :3, 3] - truth[:3, 3])
+    ahead = np.linalg.norm(predict(Ts[-1], fit_velocity(stamps, Ts), 0.05)[:3, 3] - truth[:3, 3])
+    assert ahead < 0.5 * held
+
+
+def test_history_nearest_velocity_and_gaps():
+    h = PoseHistory(keep_ns=1_000_000_000)
+    for k in range(10):
+        assert h.append(k * 33_000_000, moving_pose(k * 0.033))
+    assert not h.append(0, np.eye(4))  # older than the newest: ignored
+    stamp, T = h.nearest(100_000_000)
+    assert stamp == 99_000_000
+    np.testing.assert_allclose(h.velocity(5, 120_000_000).linear_m_s, (0.03, -0.01, 0.02))
+    h.append(2_000_000_000, moving_pose(2.0))  # after a gap: one pose, no velocity
+    assert len(h) == 1 + sum(1 for k in range(10) if k * 33_000_000 >= 1_000_000_000)
+    np.testing.assert_allclose(h.velocity(5, 120_000_000).linear_m_s, 0.0)
+
+
+def test_rejections():
+    with pytest.raises(ValueError, match=r"T must be \(4, 4\), got \(3, 4\)"):
+        check_transform(np.zeros((3, 4)))
+    with pytest.raises(ValueError, match="orthonormal"):
+        check_transform(np.diag([2.0, 1, 1, 1]))
+    with pytest.raises(ValueError, match="strictly increasing"):
+        fit_velocity(np.array([0, 0]), np.stack([np.eye(4)] * 2))
+    with pytest.raises(ValueError, match="Ts must be"):
+        fit_velocity(np.array([0, 1]), np.eye(4))
