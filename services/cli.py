@@ -293,27 +293,51 @@ def hz(
     typer.echo(json.dumps(result))
 
 
-def _mount_optional() -> None:
-    """Sub-apps owned by services (kinematics, recorder, calibrator...), when present."""
-    import importlib
+@app.command()
+def demo(
+    duration: Annotated[float, typer.Option(help="Seconds of head motion to track.")] = 60.0,
+    profile: Annotated[str, typer.Option(help="Head motion profile.")] = "random_smooth",
+    out: Annotated[Path, typer.Option(help="Folder for recording, report, plots, logs.")] = Path(
+        "out/demo"
+    ),
+    calibration: Annotated[
+        Path | None, typer.Option(help="Reuse this calibration file instead of calibrating.")
+    ] = None,
+    prediction: Annotated[bool, typer.Option(help="Predict the head forward by the delay.")] = True,
+    seed: Annotated[int, typer.Option(help="Seed of the random head motion.")] = 0,
+) -> None:
+    """The whole mission in simulation: calibrate, teach, approach, track, then report."""
+    from tmsbot.services.demo.run import DemoOptions, run_demo
 
-    for module_name, attr, name in [
-        ("tmsbot.services.ik_solver.cli", "kin_app", "kin"),
-        ("tmsbot.services.calibrator.cli", "calibrate_app", "calibrate"),
-    ]:
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError:
-            continue
-        app.add_typer(getattr(module, attr), name=name)
-    try:
-        recorder_cli = importlib.import_module("tmsbot.services.recorder.cli")
+    options = DemoOptions(
+        duration_s=duration,
+        profile=profile,
+        out=out,
+        calibration_file=calibration,
+        prediction=prediction,
+        seed=seed,
+    )
+    raise typer.Exit(run_demo(options))
+
+
+def _mount_subcommands() -> None:
+    """Commands owned by services: kinematics, calibration, recorder, supervisor."""
+    from tmsbot.services.ik_solver.cli import kin_app
+    from tmsbot.services.recorder.cli import register as register_recorder
+    from tmsbot.services.supervisor.cli import register as register_supervisor
+
+    app.add_typer(kin_app, name="kin", help="UR forward and inverse kinematics by hand.")
+    try:  # TODO(integration): plain import once services/calibrator/cli.py lands
+        from tmsbot.services.calibrator.cli import calibrate_app
     except ModuleNotFoundError:
-        return
-    recorder_cli.register(app)
+        pass
+    else:
+        app.add_typer(calibrate_app, name="calibrate", help="Intrinsics and hand-eye calibration.")
+    register_recorder(app)
+    register_supervisor(app)
 
 
-_mount_optional()
+_mount_subcommands()
 
 
 def main() -> None:  # pragma: no cover - console entry

@@ -16,8 +16,8 @@ from collections.abc import Callable
 from tmsbot.schemas import (
     CalibrationResult,
     CoilGoal,
-    Health,
     HeadPose,
+    Health,
     OperatorRequest,
     SimTruth,
     now_ns,
@@ -27,7 +27,7 @@ from tmsbot.services.bus import Bus
 log = logging.getLogger("tmsbot.demo")
 
 
-class StageFailed(RuntimeError):
+class StageError(RuntimeError):
     """A demo stage could not complete; the message says which and why."""
 
 
@@ -46,13 +46,19 @@ class DemoOperator:
     def request(self, action: str, detail: str = "", **fields) -> None:
         self.requests.put(
             OperatorRequest(
-                header=self.requests.header(now_ns(), "base"), action=action, detail=detail, **fields
+                header=self.requests.header(now_ns(), "base"),
+                action=action,
+                detail=detail,
+                **fields,
             )
         )
 
     async def wait_for_services(self, services: list[str], timeout_s: float) -> None:
         """Wait until every service has sent a heartbeat."""
-        subs = {name: self.bus.subscribe(f"{name.replace('-', '_')}/health", Health) for name in services}
+        subs = {
+            name: self.bus.subscribe(f"{name.replace('-', '_')}/health", Health)
+            for name in services
+        }
         deadline = time.monotonic() + timeout_s
         waiting = set(services)
         while waiting:
@@ -60,13 +66,17 @@ class DemoOperator:
                 if subs[name].peek() is not None:
                     waiting.discard(name)
             if time.monotonic() > deadline:
-                raise StageFailed(f"no heartbeat within {timeout_s:.0f} s from: {', '.join(sorted(waiting))}")
+                raise StageError(
+                    f"no heartbeat within {timeout_s:.0f} s from: {', '.join(sorted(waiting))}"
+                )
             await asyncio.sleep(0.2)
         for sub in subs.values():
             sub.close()
         self.progress(f"services up: {', '.join(services)}")
 
-    async def calibrate(self, timeout_s: float, detail: str = "intrinsics+handeye") -> CalibrationResult:
+    async def calibrate(
+        self, timeout_s: float, detail: str = "intrinsics+handeye"
+    ) -> CalibrationResult:
         """Board on the flange, run the calibrator, wait for a result newer than the request."""
         self.request("mount_tool", "board")
         await asyncio.sleep(0.5)
@@ -80,13 +90,14 @@ class DemoOperator:
             except TimeoutError:
                 break
             if result.header.stamp_ns >= started_ns:
+                sigma = result.sigma_T_base_cam
                 self.progress(
                     f"calibrated: {result.n_poses} poses, test residual {result.test.rms_mm:.2f} mm"
                     f" / {result.test.rms_deg:.3f} deg, predicted sigma(T_base_cam) "
-                    f"{max(result.sigma_T_base_cam[:3]):.2f} mm / {max(result.sigma_T_base_cam[3:]):.3f} deg"
+                    f"{max(sigma[:3]):.2f} mm / {max(sigma[3:]):.3f} deg"
                 )
                 return result
-        raise StageFailed(f"calibration gave no result within {timeout_s:.0f} s")
+        raise StageError(f"calibration gave no result within {timeout_s:.0f} s")
 
     async def mount_coil(self) -> None:
         self.request("mount_tool", "coil")
@@ -103,17 +114,18 @@ class DemoOperator:
             except TimeoutError:
                 break
             if pose.state == "TRACKING":
-                self.progress(f"head tracked: fitness {pose.fitness:.2f}, rmse {pose.inlier_rmse_m * 1e3:.2f} mm")
+                rmse_mm = pose.inlier_rmse_m * 1e3
+                self.progress(f"head tracked: fitness {pose.fitness:.2f}, rmse {rmse_mm:.2f} mm")
                 return pose
         last = self.head.peek()
         reason = last.reason if last is not None else "no head pose at all"
-        raise StageFailed(f"head not tracked within {timeout_s:.0f} s ({reason})")
+        raise StageError(f"head not tracked within {timeout_s:.0f} s ({reason})")
 
     async def teach_target(self, timeout_s: float = 5.0) -> None:
         """Teach the target where the neuronavigation (the simulator's truth) says it is."""
         truth = await self.truth.get(timeout=timeout_s)
         if truth.T_base_target is None:
-            raise StageFailed("the simulator publishes no target")
+            raise StageError("the simulator publishes no target")
         self.requests.put(
             OperatorRequest(
                 header=self.requests.header(truth.header.stamp_ns, "base"),
@@ -136,7 +148,7 @@ class DemoOperator:
             if goal.mode == "track":
                 self.progress("on target: tracking")
                 return
-        raise StageFailed(f"approach did not reach the target within {timeout_s:.0f} s")
+        raise StageError(f"approach did not reach the target within {timeout_s:.0f} s")
 
     async def track(self, duration_s: float, profile: str) -> None:
         """Move the head through ``profile`` for ``duration_s`` while the loop follows it."""
@@ -152,7 +164,9 @@ class DemoOperator:
                 else "coil error n/a"
             )
             state = head.state if head is not None else "no head pose"
-            self.progress(f"tracking {time.monotonic() - started:5.1f}/{duration_s:.0f} s  {state}  {error}")
+            self.progress(
+                f"tracking {time.monotonic() - started:5.1f}/{duration_s:.0f} s  {state}  {error}"
+            )
         self.request("head_motion", "still")
         self.request("hold")
         self.progress("tracking done")

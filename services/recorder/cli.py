@@ -8,6 +8,30 @@ from typing import Annotated
 import typer
 
 
+def report_file(file: Path, plots: Path | None = None) -> dict:
+    """The report of a recording, with its ``file`` section; PNG plots into ``plots``."""
+    from tmsbot.services.recorder.reader import RecordingReader
+    from tmsbot.services.recorder.report import collect, summarise
+
+    reader = RecordingReader(file)
+    data = collect((m.key, m.log_time_ns, m.payload) for m in reader.messages())
+    result = summarise(data)
+    result["file"] = {
+        "path": str(file),
+        "size_mb": round(file.stat().st_size / 1e6, 3),
+        "chunks": reader.chunks,
+        "finished": reader.finished,
+        "truncated": reader.truncated,
+        "truncation": reader.error,
+        "metadata": reader.metadata,
+    }
+    if plots is not None:
+        from tmsbot.services.recorder.plots import write_plots
+
+        result["file"]["plots"] = [str(p) for p in write_plots(data, plots)]
+    return result
+
+
 def register(app: typer.Typer) -> None:
     """Add ``record``, ``play`` and ``report`` to the main ``tmsbot`` app."""
     from tmsbot.services.cli import (
@@ -108,25 +132,9 @@ def register(app: typer.Typer) -> None:
         ] = None,
     ) -> None:
         """Rates, gaps, per-stage latency, head and coil error of a recording (JSON on stdout)."""
-        from tmsbot.services.recorder.reader import RecordingReader
-        from tmsbot.services.recorder.report import collect, report_json, summarise
+        from tmsbot.services.recorder.report import report_json
 
-        reader = RecordingReader(file)
-        data = collect((m.key, m.log_time_ns, m.payload) for m in reader.messages())
-        result = summarise(data)
-        result["file"] = {
-            "path": str(file),
-            "size_mb": round(file.stat().st_size / 1e6, 3),
-            "chunks": reader.chunks,
-            "finished": reader.finished,
-            "truncated": reader.truncated,
-            "truncation": reader.error,
-            "metadata": reader.metadata,
-        }
-        if plots is not None:
-            from tmsbot.services.recorder.plots import write_plots
-
-            result["file"]["plots"] = [str(p) for p in write_plots(data, plots)]
+        result = report_file(file, plots)
         text = report_json(result)
         if json_out is not None:
             json_out.parent.mkdir(parents=True, exist_ok=True)

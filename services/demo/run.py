@@ -1,0 +1,223 @@
+"""``tmsbot demo``: the stack as processes, the operator's stages, then the report and a summary.
+
+The stack comes from ``deploy/stack.toml`` with the demo's own router port (so a demo never
+meets another stack on this machine), the recording, calibration file and logs in ``--out``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import shutil
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tmsbot.services.demo.operator import DemoOperator, StageError
+
+SERVICES = [
+    "sim",
+    "camera",
+    "head-tracker",
+    "calibrator",
+    "ik-solver",
+    "motion-compensator",
+    "robot-driver",
+    "recorder",
+]
+
+TARGETS = {
+    "coil_rms_mm": 1.0,
+    "coil_rms_deg": 0.5,
+    "coil_max_mm": 3.0,
+    "latency_p50_ms": 20.0,
+    "latency_p99_ms": 33.0,
+}
+
+
+@dataclass
+class DemoOptions:
+    duration_s: float = 60.0
+    profile: str = "random_smooth"
+    out: Path = Path("out/demo")
+    stack_file: Path | None = None
+    #: Reuse this calibration instead of calibrating (the file of a previous run).
+    calibration_file: Path | None = None
+    calibration_timeout_s: float = 240.0
+    prediction: bool = True
+    rig: str = "demo"
+    seed: int = 0
+    extra_sets: dict[str, list[str]] = field(default_factory=dict)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def demo_stack(options: DemoOptions, port: int):
+    """The launch spec for this demo: the stack file, re-pointed at this run's port and files."""
+    from tmsbot.services.supervisor.config import default_stack_file
+    from tmsbot.services.supervisor.stack import load_stack
+
+    stack = load_stack(options.stack_file or default_stack_file())
+    out = options.out.resolve()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    stack.stack.rig = options.rig
+    stack.stack.env |= {
+        "TMSBOT_BUS_RIG": options.rig,
+        "TMSBOT_BUS_CONNECT": json.dumps([endpoint]),
+        "TMSBOT_BUS_MULTICAST_SCOUTING": "false",
+    }
+    sets = {
+        "recorder": [f"path={out / 'run.mcap'}"],
+        "calibrator": [f"calibration_file={out / 'calibration.json'}"],
+        "motion-compensator": [f"prediction={'true' if options.prediction else 'false'}"],
+        "sim": [f"profile_seed={options.seed}"],
+    }
+    for name, extra in options.extra_sets.items():
+        sets.setdefault(name, []).extend(extra)
+    for spec in stack.process:
+        if spec.name == "router":
+            spec.command = ["tmsbot", "router", "-l", endpoint]
+            spec.ready_tcp = f"127.0.0.1:{port}"
+        for item in sets.get(spec.name, []):
+            spec.command += ["--set", item]
+    return stack
+
+
+def print_summary(report: dict, stream=sys.stdout) -> bool:
+    """The short table a user reads first; returns whether every target was met."""
+    coil = report.get("coil_error") or {}
+    head = report.get("head_error") or {}
+    e2e = (report.get("latency") or {}).get("end_to_end") or {}
+    safety = report.get("safety") or {}
+
+    def get(section: dict, part: str, name: str):
+        value = (section.get(part) or {}).get(name)
+        return float("nan") if value is None else value
+
+    def pair(section: dict, a: str, b: str) -> str:
+        mm = get(section, "position", a + "_mm")
+        deg = get(section, "orientation", b + "_deg")
+        return f"{mm:.2f} mm / {deg:.2f} deg"
+
+    p50, p99 = e2e.get("p50_ms", float("nan")), e2e.get("p99_ms", float("nan"))
+    kinds = safety.get("by_kind") or {}
+    states = report.get("tracking_states") or {}
+    rows = [
+        ("coil error RMS", pair(coil, "rms", "rms"), "<= 1 mm / 0.5 deg"),
+        ("coil error max", pair(coil, "max", "max"), "<= 3 mm"),
+        ("head tracking RMS", pair(head, "rms", "rms"), "<= 0.5 mm / 0.25 deg"),
+        (
+            "latency frame -> joint command",
+            f"p50 {p50:.1f} ms, p99 {p99:.1f} ms",
+            "p50 <= 20, p99 <= 33 ms",
+        ),
+        ("safety events", ", ".join(f"{k} {v}" for k, v in kinds.items()) or "none", ""),
+        ("tracking states", ", ".join(f"{k} {v}" for k, v in states.items()), ""),
+    ]
+    width = max(len(r[0]) for r in rows)
+    print("\n" + "-" * 78, file=stream)
+    for name, value, target in rows:
+        print(f"{name:<{width}}  {value:<36} {target}", file=stream)
+    print("-" * 78, file=stream)
+    met = (
+        get(coil, "position", "rms_mm") <= TARGETS["coil_rms_mm"]
+        and get(coil, "orientation", "rms_deg") <= TARGETS["coil_rms_deg"]
+        and get(coil, "position", "max_mm") <= TARGETS["coil_max_mm"]
+        and e2e.get("p50_ms", float("inf")) <= TARGETS["latency_p50_ms"]
+        and e2e.get("p99_ms", float("inf")) <= TARGETS["latency_p99_ms"]
+    )
+    print(f"targets {'met' if met else 'NOT met'}", file=stream)
+    return met
+
+
+async def run_stages(options: DemoOptions, port: int, progress) -> None:
+    from tmsbot.services.bus import Bus, BusSettings
+
+    settings = BusSettings(
+        rig=options.rig, connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"]
+    )
+    async with Bus(settings, "demo") as bus:
+        operator = DemoOperator(bus, progress)
+        await operator.wait_for_services(SERVICES, timeout_s=90)
+        if options.calibration_file is None:
+            await operator.calibrate(options.calibration_timeout_s)
+        else:
+            progress(f"calibration reused from {options.calibration_file}")
+        await operator.mount_coil()
+        await operator.wait_for_tracking(timeout_s=30)
+        await asyncio.sleep(1.0)  # a few frames of a settled reference before teaching
+        await operator.teach_target()
+        await operator.approach(timeout_s=60)
+        await operator.track(options.duration_s, options.profile)
+        await asyncio.sleep(0.5)
+
+
+def run_demo(options: DemoOptions) -> int:
+    """Run the demo; returns the exit code (non-zero: a stage failed, said why)."""
+    from tmsbot.services.recorder.cli import report_file
+    from tmsbot.services.recorder.report import report_json
+    from tmsbot.services.supervisor.supervise import Supervisor
+
+    out = options.out
+    if out.exists():
+        shutil.rmtree(out)
+    (out / "logs").mkdir(parents=True)
+    if options.calibration_file is not None:
+        shutil.copy(options.calibration_file, out / "calibration.json")
+    started = time.monotonic()
+
+    def progress(text: str) -> None:
+        print(f"[demo {time.monotonic() - started:6.1f} s] {text}", flush=True)
+
+    port = free_port()
+    stack = demo_stack(options, port)
+    supervisor_log = (out / "logs" / "supervisor.log").open("w")
+    supervisor = Supervisor(stack, log_dir=out / "logs", out=supervisor_log, tty=False)
+    codes: list[int] = []
+    thread = threading.Thread(target=lambda: codes.append(supervisor.run()), daemon=True)
+    progress(f"starting {len(stack.process)} processes, router tcp/127.0.0.1:{port}")
+    progress(f"logs in {out / 'logs'}")
+    thread.start()
+    failure = None
+    try:
+        asyncio.run(run_stages(options, port, progress))
+    except StageError as error:
+        failure = str(error)
+    except KeyboardInterrupt:
+        failure = "interrupted"
+    finally:
+        progress("stopping the stack")
+        supervisor.request_stop()
+        thread.join(timeout=30)
+        supervisor_log.close()
+    peak_rss_mb = supervisor.peak_total_rss / 1e6
+    recording = out / "run.mcap"
+    if not recording.exists():
+        print(
+            f"demo failed: no recording ({failure or 'the recorder did not start'})",
+            file=sys.stderr,
+        )
+        return 2
+    report = report_file(recording, out / "plots")
+    report["demo"] = {
+        "duration_s": options.duration_s,
+        "profile": options.profile,
+        "prediction": options.prediction,
+        "peak_stack_rss_mb": round(peak_rss_mb, 1),
+        "failure": failure,
+    }
+    (out / "report.json").write_text(report_json(report) + "\n")
+    progress(f"report: {out / 'report.json'}, plots: {out / 'plots'}, recording: {recording}")
+    print_summary(report)
+    print(f"whole stack peak resident memory: {peak_rss_mb:.0f} MB (target < 2000 MB)")
+    if failure is not None:
+        print(f"demo failed: {failure}", file=sys.stderr)
+        return 1
+    return 0
