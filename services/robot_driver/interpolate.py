@@ -4,8 +4,8 @@ A per-joint second-order follower: each period the commanded velocity is the tar
 velocity plus the fastest approach that can still brake to the target under the acceleration
 limit, capped by the speed limit; the change of velocity per period is capped by the
 acceleration limit. So ``|qd| <= v_max`` and ``|qdd| <= a_max`` always hold, a static target is
-reached without overshoot, and a target moving slower than ``v_max`` is followed with no lag
-once caught up.
+reached with an overshoot of at most ``a_max dt^2``, and a target moving slower than ``v_max`` is
+followed with no lag once caught up.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def follow_step(q, qd, q_target, qd_target, dt_s, v_max, a_max) -> tuple[np.ndar
     # A joint with a fixed target that crosses it this period has arrived: snap and stop it
     # (only if it can stop within one period's acceleration).
     crossed = (np.sign(q_target - q_next) != np.sign(e)) | (np.abs(q_target - q_next) < 1e-12)
-    snap = crossed & (qd_target == 0.0) & (np.abs(qd_next) <= a_max * dt_s)
+    snap = crossed & (qd_target == 0.0) & (np.abs(qd) <= a_max * dt_s)
     q_next = np.where(snap, q_target, q_next)
     qd_next = np.where(snap, 0.0, qd_next)
     return q_next, qd_next

@@ -1,0 +1,65 @@
+"""Tests of services/robot_driver/interpolate.py: bounded speed and acceleration, no overshoot."""
+
+import numpy as np
+import pytest
+
+from tmsbot.services.robot_driver.interpolate import Follower, braking_distance, follow_step
+
+V = np.full(6, 1.5)
+A = np.full(6, 8.0)
+DT = 0.008
+
+
+def run(follower, targets, qd_targets=None):
+    qs, qds = [follower.q.copy()], [follower.qd.copy()]
+    for k, target in enumerate(targets):
+        q, qd = follower.step(target, None if qd_targets is None else qd_targets[k])
+        qs.append(q.copy())
+        qds.append(qd.copy())
+    return np.array(qs), np.array(qds)
+
+
+def test_static_target_reached_within_limits_without_overshoot():
+    rng = np.random.default_rng(0)
+    f = Follower(V, A, DT)
+    f.reset(np.zeros(6))
+    target = rng.uniform(-1.0, 1.0, 6)
+    qs, qds = run(f, [target] * 400)
+    assert np.abs(qds).max() <= 1.5 + 1e-12
+    assert np.abs(np.diff(qds, axis=0)).max() / DT <= 8.0 + 1e-9
+    np.testing.assert_allclose(qs[-1], target, atol=1e-12)
+    overshoot = (qs - target) * np.sign(target)
+    assert overshoot.max() <= 8.0 * DT**2  # discrete braking: at most a_max dt^2
+
+
+def test_moving_target_is_followed_without_lag_once_caught_up():
+    f = Follower(V, A, DT)
+    f.reset(np.zeros(6))
+    t = np.arange(300) * DT
+    v = np.array([0.2, -0.1, 0.3, 0.0, 0.05, -0.25])
+    targets = t[:, None] * v
+    qs, _ = run(f, targets, [v] * len(t))
+    np.testing.assert_allclose(qs[-1], targets[-1] + v * DT, atol=1e-9)
+
+
+def test_hold_brakes_at_the_acceleration_limit():
+    f = Follower(V, A, DT)
+    f.reset(np.zeros(6))
+    run(f, [np.full(6, 1.0)] * 30)  # moving fast now
+    q0, qd0 = f.q.copy(), f.qd.copy()
+    for _ in range(60):
+        f.hold()
+    np.testing.assert_allclose(f.qd, 0.0)
+    travelled = np.abs(f.q - q0)
+    assert np.all(travelled <= braking_distance(qd0, A) + np.abs(qd0) * DT + 1e-12)
+
+
+def test_rejections():
+    with pytest.raises(ValueError, match=r"q must be \(6,\), got \(5,\)"):
+        follow_step(np.zeros(5), np.zeros(6), np.zeros(6), np.zeros(6), DT, V, A)
+    with pytest.raises(ValueError, match="q_target must be finite"):
+        follow_step(np.zeros(6), np.zeros(6), np.full(6, np.nan), np.zeros(6), DT, V, A)
+    with pytest.raises(ValueError, match="dt_s must be > 0"):
+        follow_step(np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(6), 0.0, V, A)
+    with pytest.raises(ValueError, match="reset"):
+        Follower(V, A, DT).step(np.zeros(6))
