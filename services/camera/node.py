@@ -56,6 +56,9 @@ class CameraService(Service):
         self.gaps = {"depth": SeqGaps(), "ir": SeqGaps()}
         self.counts = {"depth": 0, "ir": 0, "size_mismatch": 0, "unsupported": 0}
         self.source = self._make_source()
+        self.depth_pub = bus.publisher("camera/depth", DepthFrame)
+        self.ir_pub = bus.publisher("camera/ir", InfraredFrame)
+        self.intrinsics_pub = bus.publisher("camera/intrinsics", CameraIntrinsics)
 
     def _make_source(self):
         s = self.settings
@@ -68,9 +71,6 @@ class CameraService(Service):
         return DeviceSource(s.device_api, s.device_index, self.default_intrinsics)
 
     async def run(self) -> None:
-        self.depth_pub = self.bus.publisher("camera/depth", DepthFrame)
-        self.ir_pub = self.bus.publisher("camera/ir", InfraredFrame)
-        self.intrinsics_pub = self.bus.publisher("camera/intrinsics", CameraIntrinsics)
         log.info("event=camera_start source=%s filter=%s", self.settings.source, self.filter.active)
         beat = asyncio.create_task(self._intrinsics_beat())
         try:

@@ -154,3 +154,23 @@ def test_device_source_process_fails_with_a_clear_error(port, processes):
     assert code == 1, log
     assert "NoDeviceError" in log and "no depth camera found" in log
     assert "open3d.t.io.RealSenseSensor" in log and "open3d.io.AzureKinectSensor" in log
+
+
+def test_filtered_frames_are_new_images_with_the_same_stamps(listen_settings):
+    from tmsbot.services.camera.node import CameraService
+
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            out = bus.subscribe("camera/depth", DepthFrame, latest=False)
+            svc = CameraService(CameraSettings(source="sim", edge_jump_mm=100), bus)
+            image = np.full((48, 64), 1000, np.uint16)
+            image[:, 32:] = 1500
+            frame = depth_frame(0, 123)
+            frame.data = image.tobytes()
+            svc.on_frame(frame, 123, 120)
+            echo = await out.get(timeout=5)
+            assert (echo.header.stamp_ns, echo.header.source_stamp_ns) == (123, 120)
+            assert np.all(echo.to_array()[:, 31:33] == 0) and echo.to_array()[0, 0] == 1000
+            assert echo.intrinsics == INTRINSICS and svc.detail()["filter"] == "on"
+
+    asyncio.run(main())

@@ -1,0 +1,78 @@
+"""Settings of the head-tracker service (env prefix ``TMSBOT_HEAD_TRACKER_``).
+
+The service's own thresholds plus the tracker's main ones; everything else keeps the defaults
+of ``tracker.TrackerSettings`` and its stage settings.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class HeadTrackerSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="TMSBOT_HEAD_TRACKER_", extra="forbid")
+
+    #: A frame older than this (now - header.stamp_ns) when taken up is dropped, never tracked.
+    max_frame_age_ms: float = Field(default=100.0, gt=0)
+
+    # tracker (tracker.TrackerSettings)
+    #: Pixel stride of the live cloud (1 = every pixel).
+    stride: int = Field(default=1, ge=1, le=8)
+    #: Fewer live head points than this is LOST.
+    min_points: int = Field(default=600, ge=10)
+    #: Fraction of live points within ``icp_inlier_m`` of the reference; below it is LOST.
+    min_fitness: float = Field(default=0.45, ge=0, le=1)
+    #: Point-to-plane RMS residual above this is LOST (m).
+    max_rmse_m: float = Field(default=0.003, gt=0)
+    #: A pose change faster than these between frames is an impossible jump (LOST).
+    max_speed_m_s: float = Field(default=0.5, gt=0)
+    max_angular_speed_deg_s: float = Field(default=180.0, gt=0)
+    #: Fitness a re-acquisition after LOST must reach.
+    reacquire_min_fitness: float = Field(default=0.55, ge=0, le=1)
+    # reference (reference.ReferenceSettings)
+    #: Still frames averaged into the reference model.
+    reference_frames: int = Field(default=8, ge=1, le=100)
+    #: The head may move at most this much (mm) while the reference is built.
+    reference_max_motion_mm: float = Field(default=2.0, gt=0)
+    # localisation (localise.LocaliseSettings)
+    min_depth_m: float = Field(default=0.4, gt=0)
+    max_depth_m: float = Field(default=1.6, gt=0)
+    # registration (register.RegisterSettings)
+    icp_max_corr_m: float = Field(default=0.012, gt=0)
+    icp_inlier_m: float = Field(default=0.005, gt=0)
+    icp_max_iterations: int = Field(default=20, ge=1, le=200)
+    icp_backend: Literal["projective", "open3d"] = "projective"
+
+    def tracker_settings(self):
+        """The ``tracker.TrackerSettings`` these settings describe."""
+        from tmsbot.services.head_tracker.tracker import TrackerSettings
+
+        base = TrackerSettings()
+        return replace(
+            base,
+            stride=self.stride,
+            min_points=self.min_points,
+            min_fitness=self.min_fitness,
+            max_rmse_m=self.max_rmse_m,
+            max_speed_m_s=self.max_speed_m_s,
+            max_angular_speed_rad_s=math.radians(self.max_angular_speed_deg_s),
+            reacquire_min_fitness=self.reacquire_min_fitness,
+            reference=replace(
+                base.reference,
+                n_frames=self.reference_frames,
+                max_motion_mm=self.reference_max_motion_mm,
+            ),
+            localise=replace(base.localise, d_min_m=self.min_depth_m, d_max_m=self.max_depth_m),
+            register=replace(
+                base.register,
+                max_corr_m=self.icp_max_corr_m,
+                inlier_m=self.icp_inlier_m,
+                max_iterations=self.icp_max_iterations,
+                backend=self.icp_backend,
+            ),
+        )

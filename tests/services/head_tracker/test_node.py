@@ -1,0 +1,274 @@
+"""Tests for services/head_tracker/node.py: camera and head-tracker processes on loopback zenoh.
+
+The test session plays the simulator: it publishes rendered Kinect-like depth frames of the head
+model on ``sim/depth``; the camera process turns them into ``camera/depth``; the head-tracker
+process answers on ``head_tracker/pose``.
+"""
+
+import asyncio
+import json
+import math
+
+import numpy as np
+import pytest
+
+from tmsbot.schemas import (
+    CameraIntrinsics,
+    DepthFrame,
+    Header,
+    HeadPose,
+    Health,
+    OperatorRequest,
+    now_ns,
+)
+from tmsbot.services.bus import Bus
+from tmsbot.services.head_tracker.config import HeadTrackerSettings
+from tmsbot.services.head_tracker.node import HeadTrackerService, depth_mm_of
+from tmsbot.services.head_tracker.tracker import head_offset, pose_error
+from tmsbot.sim.head_model import head_mesh
+from tmsbot.sim.kinect import DepthRenderer, Intrinsics, KinectNoise
+
+K = Intrinsics()
+INTRINSICS = CameraIntrinsics(
+    width=K.width, height=K.height, fx=K.fx, fy=K.fy, cx=K.cx, cy=K.cy, camera_id="test-sim"
+)
+R_CAM_FACING = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
+PERIOD_S = 1 / 30
+
+
+def true_pose(t_s):
+    """T_cam_head at ``t_s`` after the motion starts: 0.95 m away, 20 mm/s sideways, 6 deg/s."""
+    from scipy.spatial.transform import Rotation
+
+    T = np.eye(4)
+    T[:3, :3] = R_CAM_FACING @ Rotation.from_rotvec([0.0, 0.0, math.radians(6.0) * t_s]).as_matrix()
+    T[:3, 3] = [0.02 - 0.02 * t_s, -0.03 + 0.01 * t_s, 0.95]
+    return T
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """Pre-rendered (depth_mm, T_cam_head): 10 still frames, then 45 moving ones (1.5 s)."""
+    V, F = head_mesh()
+    r = DepthRenderer(K, KinectNoise(), seed=5)
+    r.add_mesh("head", V, F)
+    out = {"still": [], "moving": []}
+    for name, times in (("still", [0.0] * 10), ("moving", np.arange(1, 46) * PERIOD_S)):
+        for t in times:
+            T = true_pose(t)
+            r.set_pose("head", T)
+            out[name].append((r.render(np.eye(4), with_truth=False).depth_mm, T))
+    return out
+
+
+def endpoints(port):
+    return ["-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0"]
+
+
+async def ready(health):
+    """A service's second heartbeat: by then its subscriptions have reached us."""
+    await health.get(timeout=20)
+    await health.get(timeout=5)
+
+
+async def beat_where(sub, predicate, timeout=10.0):
+    async with asyncio.timeout(timeout):
+        while True:
+            beat = await sub.get()
+            if predicate(beat):
+                return beat
+
+
+def frame_msg(seq, stamp_ns, depth_mm, intrinsics=INTRINSICS):
+    header = Header(stamp_ns=stamp_ns, seq=seq, frame_id="kinect", source_stamp_ns=stamp_ns)
+    return DepthFrame.from_array(header, depth_mm, intrinsics=intrinsics)
+
+
+class Sim:
+    """Publishes frames on ``sim/depth`` at 30 Hz and remembers the truth by stamp."""
+
+    def __init__(self, bus):
+        self.pub = bus.publisher("sim/depth")
+        self.seq = 0
+        self.truth: dict[int, np.ndarray] = {}
+
+    async def send(self, depth_mm, T=None, stamp_ns=None):
+        stamp = now_ns() if stamp_ns is None else stamp_ns
+        self.pub.put_raw(frame_msg(self.seq, stamp, depth_mm).to_json())
+        self.seq += 1
+        if T is not None:
+            self.truth[stamp] = T
+        await asyncio.sleep(PERIOD_S)
+        return stamp
+
+
+async def until_pose(poses, predicate, timeout):
+    async with asyncio.timeout(timeout):
+        while True:
+            pose = await poses.get()
+            if predicate(pose):
+                return pose
+
+
+@pytest.mark.slow
+def test_camera_and_tracker_processes_track_a_moving_head(frames, listen_settings, port, processes):
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            poses = bus.subscribe("head_tracker/pose", HeadPose, latest=False)
+            cam_health = bus.subscribe("camera/health", Health)
+            ht_health = bus.subscribe("head_tracker/health", Health)
+            requests = bus.publisher("operator/request")
+            camera = processes.tmsbot("run", "camera", "--set", "source=sim", *endpoints(port))
+            tracker = processes.tmsbot(
+                "run", "head-tracker", "--set", "max_frame_age_ms=400", *endpoints(port)
+            )
+            await asyncio.gather(ready(cam_health), ready(ht_health))
+            sim = Sim(bus)
+
+            async def still_until_tracking():
+                sender = asyncio.create_task(send_still())
+                try:
+                    return await until_pose(poses, lambda p: p.state == "TRACKING", 20)
+                finally:
+                    sender.cancel()
+
+            async def send_still():
+                k = 0
+                while True:
+                    depth, T = frames["still"][k % len(frames["still"])]
+                    await sim.send(depth, T)
+                    k += 1
+
+            first = await still_until_tracking()
+            assert first.header.source_stamp_ns in sim.truth
+            # Moving head: collect the poses of every moving frame that was tracked.
+            sent = [await sim.send(depth, T) for depth, T in frames["moving"]]
+            got: dict[int, HeadPose] = {}
+            try:
+                async with asyncio.timeout(3):
+                    while sent[-1] not in got:
+                        p = await poses.get()
+                        got[p.header.source_stamp_ns] = p
+            except TimeoutError:
+                pass
+            tracked = [s for s in sent if s in got and got[s].state == "TRACKING"]
+            assert len(tracked) >= len(sent) // 2, [got[s].state for s in sent if s in got]
+            for s in tracked:
+                p = got[s]
+                # Stamps chained: the pose carries the sim frame's stamp, end to end.
+                assert p.header.stamp_ns == s and p.header.source_stamp_ns == s
+                assert p.header.frame_id == "cam" and p.compute_ns > 0 and p.fitness > 0.45
+            a, b = tracked[0], tracked[-1]
+            T_a, T_b = got[a].T_cam_head.to_matrix(), got[b].T_cam_head.to_matrix()
+            X = head_offset(T_a, sim.truth[a])  # tracked head frame vs the true one
+            mm, deg = pose_error(T_b, sim.truth[b], X)
+            assert mm < 1.0 and deg < 0.5, (mm, deg)
+            # Displacement of the tracked head origin: tracked against true.
+            moved_true = (sim.truth[b] @ X)[:3, 3] - (sim.truth[a] @ X)[:3, 3]
+            assert np.linalg.norm(moved_true) > 0.01  # the head really moved (> 10 mm)
+            np.testing.assert_allclose(T_b[:3, 3] - T_a[:3, 3], moved_true, atol=1e-3)
+
+            # Empty frames give LOST.
+            empty = np.zeros((K.height, K.width), np.uint16)
+            stamps = [await sim.send(empty) for _ in range(3)]
+            lost = await until_pose(poses, lambda p: p.header.source_stamp_ns in stamps, 5)
+            assert lost.state == "LOST" and lost.T_cam_head is None
+
+            # A stale frame is dropped, never tracked.
+            await sim.send(frames["still"][0][0], stamp_ns=now_ns() - 2_000_000_000)
+            beat = await beat_where(ht_health, lambda b: int(b.detail["stale"]) >= 1)
+            assert beat.detail["lost"] != "0"
+
+            # Malformed frames, on the camera's input and on the tracker's: counted, survived.
+            good = json.loads(frame_msg(0, now_ns(), empty).to_json())
+            bad = [
+                json.dumps(dict(good, data=good["data"][:-12])).encode(),  # wrong length
+                json.dumps(dict(good, intrinsics=dict(good["intrinsics"], fx=math.nan))).encode(),
+                b"\x89PNG garbage \x00\xff",
+            ]
+            raw_camera_depth = bus.publisher("camera/depth")
+            for payload in bad:
+                sim.pub.put_raw(payload)
+                raw_camera_depth.put_raw(payload)
+                await asyncio.sleep(0.15)  # one at a time: the subscriptions keep the newest
+            cam_key, ht_key = bus.key("sim/depth"), bus.key("camera/depth")
+            cam_beat = await beat_where(cam_health, lambda b: b.invalid.get(cam_key, 0) >= 3)
+            ht_beat = await beat_where(ht_health, lambda b: b.invalid.get(ht_key, 0) >= 3)
+            assert cam_beat.invalid[cam_key] == 3 and ht_beat.invalid[ht_key] == 3
+            assert camera.poll() is None and tracker.poll() is None
+
+            # rebuild_reference: a new reference is built (INITIALISING), then TRACKING again.
+            requests.put(
+                OperatorRequest(
+                    header=requests.header(now_ns(), "none"), action="rebuild_reference"
+                )
+            )
+            await asyncio.sleep(0.2)
+            sender = asyncio.create_task(send_still())
+            try:
+                await until_pose(poses, lambda p: p.state == "INITIALISING", 10)
+                await until_pose(poses, lambda p: p.state == "TRACKING", 10)
+            finally:
+                sender.cancel()
+            beat = await beat_where(ht_health, lambda b: b.detail["resets"] == "1")
+            assert beat.state == "running" and int(beat.detail["tracking"]) > 0
+
+    asyncio.run(main())
+
+
+def test_pose_for_counts_skipped_stale_and_unusable_frames(frames, listen_settings):
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            svc = HeadTrackerService(HeadTrackerSettings(max_frame_age_ms=50), bus)
+            depth = frames["still"][0][0]
+            t = 10_000_000_000
+            p0 = svc.pose_for(frame_msg(0, t, depth), t + 1_000_000)
+            assert p0.state in ("INITIALISING", "LOST") and p0.T_cam_head is None
+            assert p0.header.stamp_ns == t and p0.header.source_stamp_ns == t
+            tracker = svc.tracker
+            # Seq 1 and 2 never arrive: 2 skipped. 60 ms old: stale, not tracked.
+            assert svc.pose_for(frame_msg(3, t + 100_000_000, depth), t + 160_000_000) is None
+            assert svc.counts["skipped"] == 2 and svc.counts["stale"] == 1
+            assert svc.counts["frames"] == 1
+            # No intrinsics anywhere: dropped; wrong-size intrinsics: rejected.
+            header = Header(stamp_ns=t, seq=4, frame_id="cam")
+            bare = DepthFrame.from_array(header, depth)
+            assert svc.pose_for(bare, t) is None and svc.counts["no_intrinsics"] == 1
+            small = CameraIntrinsics(width=64, height=48, fx=50.0, fy=50.0, cx=31.5, cy=23.5)
+            assert svc.pose_for(frame_msg(5, t, depth, small), t) is None
+            assert svc.counts["rejected"] == 1
+            # Other intrinsics: a new tracker; rebuild_reference: none until the next frame.
+            other = INTRINSICS.model_copy(update={"fx": 366.0})
+            svc.pose_for(frame_msg(6, t + 200_000_000, depth, other), t + 200_000_000)
+            assert svc.tracker is not tracker
+            svc.on_request(OperatorRequest(header=header, action="rebuild_reference"))
+            assert svc.tracker is None and svc.counts["resets"] == 1
+            detail = svc.detail()
+            assert detail["skipped"] == "2" and detail["state"] in ("INITIALISING", "LOST")
+
+    asyncio.run(main())
+
+
+def test_depth_mm_of_reads_views_and_metres():
+    header = Header(stamp_ns=1, seq=0, frame_id="cam")
+    mm = np.array([[0, 1000], [1500, 65535]], np.uint16)
+    frame = DepthFrame.from_array(header, mm)
+    view = depth_mm_of(frame)
+    np.testing.assert_array_equal(view, mm)
+    assert not view.flags.writeable  # a view of the message bytes, not a copy
+    metres = np.array([[np.nan, 1.0], [1.5004, 0.25]], np.float32)
+    np.testing.assert_array_equal(
+        depth_mm_of(DepthFrame.from_array(header, metres)), [[0, 1000], [1500, 250]]
+    )
+    with pytest.raises(ValueError, match="16UC1 or 32FC1"):
+        depth_mm_of(DepthFrame.from_array(header, mm.astype(np.uint8)))
+
+
+def test_settings_reach_the_tracker(monkeypatch):
+    monkeypatch.setenv("TMSBOT_HEAD_TRACKER_MIN_FITNESS", "0.6")
+    s = HeadTrackerSettings(max_angular_speed_deg_s=90.0, reference_frames=5, icp_max_iterations=7)
+    t = s.tracker_settings()
+    assert t.min_fitness == 0.6 and t.reference.n_frames == 5 and t.register.max_iterations == 7
+    np.testing.assert_allclose(t.max_angular_speed_rad_s, math.pi / 2, rtol=1e-12)
+    with pytest.raises(ValueError, match="max_frame_age_ms"):
+        HeadTrackerSettings(max_frame_age_ms=0)
