@@ -204,13 +204,14 @@ class SafetyLatch:
     """Turns a per-message verdict stream into one event per transition, and counts them.
 
     ``update(verdict)`` returns a :class:`Transition` when the state changes (ok -> refused,
-    one reason -> another, refused -> ok: ``resume``), else None. ``counts`` holds how many
+    one reason or action -> another, refused -> ok: ``resume``), else None. ``counts`` holds how many
     messages each kind refused; ``events`` how many transitions were announced.
     """
 
     def __init__(self, action: str = "hold") -> None:
         self.action = action
         self.active: str | None = None
+        self.active_action: str | None = None
         self.counts: collections.Counter[str] = collections.Counter()
         self.events = 0
 
@@ -222,8 +223,9 @@ class SafetyLatch:
             self.events += 1
             return Transition("resume", "resume", "")
         self.counts[verdict.kind] += 1
-        if verdict.kind == self.active:
+        action = action or self.action
+        if (verdict.kind, action) == (self.active, self.active_action):
             return None
-        self.active = verdict.kind
+        self.active, self.active_action = verdict.kind, action
         self.events += 1
-        return Transition(verdict.kind, action or self.action, verdict.detail)
+        return Transition(verdict.kind, action, verdict.detail)

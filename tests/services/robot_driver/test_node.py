@@ -1,0 +1,119 @@
+"""Tests of services/robot_driver/node.py: a real robot-driver process against a fake arm on the bus."""
+
+import asyncio
+import time
+
+import numpy as np
+
+from tmsbot.schemas import EStop, Health, JointCommand, JointState, SafetyEvent, ServoCommand
+from tmsbot.schemas import Transform
+from tmsbot.services.bus import Bus
+
+Q0 = np.array([0.3, -1.4, 1.6, -1.8, -1.57, 0.2])
+
+
+def test_robot_driver_process_follows_holds_and_stops(listen_settings, port, processes):
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            servo = bus.subscribe("robot_driver/servo", ServoCommand, latest=False)
+            events = bus.subscribe("robot_driver/safety", SafetyEvent)
+            coil = bus.subscribe("robot_driver/coil_pose", Transform)
+            health = bus.subscribe("robot_driver/health", Health)
+            state_pub = bus.publisher("sim/joint_state")
+            cmd_pub = bus.publisher("ik_solver/joint_command")
+            estop_pub = bus.publisher("operator/estop")
+            processes.tmsbot(
+                "run", "robot-driver", "-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0"
+            )
+            await health.get(timeout=20)
+            q_arm = Q0.copy()
+            running = True
+
+            async def fake_arm():  # the arm sits where the last set-point put it
+                nonlocal q_arm
+                while running:
+                    while (message := servo.poll()) is not None:
+                        received.append(message)
+                        q_arm = np.asarray(message.position_rad)
+                    state_pub.put(
+                        JointState(
+                            header=state_pub.header(time.time_ns(), "joints"),
+                            position_rad=tuple(q_arm),
+                        )
+                    )
+                    await asyncio.sleep(0.008)
+
+            received: list[ServoCommand] = []
+            arm = asyncio.create_task(fake_arm())
+
+            def command(q, stamp_ns=None, status="ok"):
+                now = time.time_ns()
+                cmd_pub.put(
+                    JointCommand(
+                        header=cmd_pub.header(stamp_ns or now, "joints", source_stamp_ns=now - 7),
+                        status=status,
+                        position_rad=None if q is None else tuple(q),
+                    )
+                )
+
+            await asyncio.sleep(0.5)
+            assert received, "no set-points while holding at the measured position"
+            np.testing.assert_allclose(received[-1].position_rad, Q0, atol=1e-9)
+            await coil.get(timeout=2)
+
+            # An ok command is followed within the speed limit, carrying the source stamp.
+            goal = Q0 + 0.05
+            command(goal)
+            await asyncio.sleep(0.5)
+            np.testing.assert_allclose(received[-1].position_rad, goal, atol=1e-6)
+            assert received[-1].header.source_stamp_ns > 0
+            steps = np.abs(np.diff([m.position_rad for m in received], axis=0)).max()
+            assert steps <= 1.5 * 0.008 * 1.01
+
+            # Stale, not-ok and too-far commands: hold (no move toward them), one event each.
+            n = len(received)
+            command(goal + 0.1, stamp_ns=time.time_ns() - 1_000_000_000)
+            assert (await events.get(timeout=2)).kind == "stale"
+            command(goal + 0.1, status="unreachable")
+            event = await events.get(timeout=2)
+            assert (event.kind, event.action) == ("unreachable", "hold")
+            command(goal + 1.0)
+            assert (await events.get(timeout=2)).kind == "step"
+            await asyncio.sleep(0.2)
+            assert len(received) > n
+            held = np.array([m.position_rad for m in received[n:]])
+            np.testing.assert_allclose(held, np.broadcast_to(goal, held.shape), atol=1e-6)
+
+            # E-stop: the measured position once, then nothing until released.
+            estop_pub.put(EStop(header=estop_pub.header(time.time_ns(), "none"), engaged=True))
+            event = await events.get(timeout=2)
+            assert (event.kind, event.action) == ("estop", "stop")
+            await asyncio.sleep(0.1)
+            n = len(received)
+            command(goal + 0.05)
+            await asyncio.sleep(0.4)
+            assert len(received) == n, "set-points sent during an e-stop"
+            estop_pub.put(EStop(header=estop_pub.header(time.time_ns(), "none"), engaged=False))
+            assert (await events.get(timeout=2)).kind == "resume"
+            # The command sent during the e-stop is stale by now: not followed.
+            event = await events.get(timeout=2)
+            assert (event.kind, event.action) == ("stale", "hold")
+            await asyncio.sleep(0.2)
+            assert len(received) > n
+            np.testing.assert_allclose(received[-1].position_rad, goal, atol=1e-6)
+
+            # No joint state: stop sending.
+            running = False
+            await arm
+            await asyncio.sleep(0.3)
+            event = await events.get(timeout=2)
+            assert (event.kind, event.action) == ("stale", "stop")
+            while servo.poll() is not None:
+                pass
+            await asyncio.sleep(0.3)
+            assert servo.poll() is None
+            await health.get(timeout=3)
+            beat = await health.get(timeout=3)  # one beat surely after the stop
+            assert beat.detail["stopped"] == "True" and beat.detail["safety_events"] != "0"
+
+    asyncio.run(main())
