@@ -1,0 +1,318 @@
+"""``tmsbot calibrate``: hand-eye on the live rig, offline solve of pairs, intrinsics, show.
+
+Heavy imports (numpy, cv2, the bus) happen inside the commands.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+# The bus flags of the main CLI (services/cli.py), spelled out here: importing that module at
+# the top would be circular, since it mounts this app while it is being imported.
+RigOpt = Annotated[str | None, typer.Option("--rig", help="Rig name: the second key chunk.")]
+ModeOpt = Annotated[str | None, typer.Option("--mode", help="zenoh mode: peer, client, router.")]
+ConnectOpt = Annotated[
+    list[str] | None, typer.Option("--connect", "-e", help="Endpoint to connect to (repeat).")
+]
+ListenOpt = Annotated[
+    list[str] | None, typer.Option("--listen", "-l", help="Endpoint to listen on (repeat).")
+]
+ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="zenoh JSON5 config.")]
+
+calibrate_app = typer.Typer(
+    help="Calibrate the camera (intrinsics) and the robot-camera transform (hand-eye).",
+    no_args_is_help=True,
+    add_completion=False,
+)
+
+SetOpt = Annotated[
+    list[str] | None, typer.Option("--set", "-s", help="Calibrator setting name=value.")
+]
+WantMm = Annotated[
+    float | None, typer.Option("--want-mm", help="Wanted 1-sigma base->camera accuracy, mm.")
+]
+WantDeg = Annotated[
+    float | None, typer.Option("--want-deg", help="Wanted 1-sigma base->camera accuracy, deg.")
+]
+
+
+def _settings(sets: list[str] | None, want_mm: float | None, want_deg: float | None, **extra):
+    from tmsbot.services.calibrator.config import CalibratorSettings
+    from tmsbot.services.cli import parse_sets
+
+    overrides = parse_sets(sets)
+    if want_mm is not None:
+        overrides["want_mm"] = want_mm
+    if want_deg is not None:
+        overrides["want_deg"] = want_deg
+    overrides.update({k: v for k, v in extra.items() if v is not None})
+    return CalibratorSettings(**overrides)
+
+
+def summary(result, warning: str | None = None, extra: dict | None = None) -> dict:
+    """The figures a person wants from a CalibrationResult, as a JSON-ready dict."""
+    out = {
+        "version": result.version,
+        "created": result.created_iso,
+        "robot_id": result.robot_id,
+        "camera_id": result.camera_id,
+        "n_poses": result.n_poses,
+        "T_base_cam": {
+            "position_m": [round(x, 6) for x in result.T_base_cam.position_m],
+            "orientation_xyzw": [round(x, 7) for x in result.T_base_cam.orientation_xyzw],
+        },
+        "T_flange_marker": {
+            "position_m": [round(x, 6) for x in result.T_flange_marker.position_m],
+            "orientation_xyzw": [round(x, 7) for x in result.T_flange_marker.orientation_xyzw],
+        },
+        "sigma_T_base_cam_mm_deg": [round(x, 4) for x in result.sigma_T_base_cam],
+        "sigma_T_flange_marker_mm_deg": [round(x, 4) for x in result.sigma_T_flange_marker],
+        "train": json.loads(result.train.to_json()),
+        "test": json.loads(result.test.to_json()),
+        "method": result.method,
+        "data_file": result.data_file,
+        "warning": warning,
+    }
+    if result.intrinsics is not None:
+        out["intrinsics"] = json.loads(result.intrinsics.to_json())
+    return out | (extra or {})
+
+
+def _print_prediction(result) -> None:
+    import math
+
+    s = result.sigma_T_base_cam
+    typer.echo(
+        f"predicted base->camera 1-sigma: {math.hypot(*s[:3]):.3f} mm, "
+        f"{math.hypot(*s[3:]):.4f} deg (x y z: {s[0]:.3f} {s[1]:.3f} {s[2]:.3f} mm, "
+        f"{s[3]:.4f} {s[4]:.4f} {s[5]:.4f} deg); held-out poses RMS {result.test.rms_mm:.3f} mm "
+        f"{result.test.rms_deg:.4f} deg",
+        err=True,
+    )
+
+
+@calibrate_app.command()
+def handeye(
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Calibration file (default: setting).")
+    ] = None,
+    intrinsics: Annotated[
+        bool, typer.Option(help="Calibrate intrinsics from the same views first.")
+    ] = False,
+    seed: Annotated[int, typer.Option(help="Seed of the pose draw and split.")] = 0,
+    want_mm: WantMm = None,
+    want_deg: WantDeg = None,
+    set_: SetOpt = None,
+    rig: RigOpt = None,
+    mode: ModeOpt = None,
+    connect: ConnectOpt = None,
+    listen: ListenOpt = None,
+    config: ConfigOpt = None,
+) -> None:
+    """Collect poses on the live rig over the bus, solve, print and save the calibration.
+
+    Needs the ik-solver, robot-driver and camera running (the simulator or the real rig) and the
+    board on the flange. Exit code 1 with the reason when no calibration could be made.
+    """
+    from tmsbot.services.bus import Bus
+    from tmsbot.services.calibrator import procedure
+    from tmsbot.services.calibrator.node import run_and_save
+    from tmsbot.services.calibrator.result_file import load
+    from tmsbot.services.calibrator.rig_bus import BusRig
+    from tmsbot.services.cli import bus_settings
+    from tmsbot.services.service import configure_logging
+
+    configure_logging("INFO")
+    settings = _settings(set_, want_mm, want_deg, calibration_file=out)
+    version = 1
+    if settings.calibration_path().exists():
+        with contextlib.suppress(ValueError):
+            version = load(settings.calibration_path())[0].version + 1
+
+    async def main():
+        async with Bus(bus_settings(rig, mode, connect, listen, config), "calibrate") as bus:
+            bus_rig = BusRig(bus, settings)
+            await asyncio.sleep(0.5)  # let subscriptions meet their publishers
+            return await run_and_save(
+                bus_rig, settings, seed, intrinsics=intrinsics, version=version
+            )
+
+    try:
+        outcome, result = asyncio.run(main())
+    except procedure.CalibrationError as error:
+        typer.echo(f"calibration failed: {error}", err=True)
+        raise typer.Exit(1) from error
+    extra = {"spread_deg": round(outcome.result.spread.rotation_spread_deg, 2)}
+    if outcome.intrinsics is not None:
+        extra["intrinsics_rms_px"] = round(outcome.intrinsics.rms_px, 4)
+    typer.echo(json.dumps(summary(result, outcome.warning, extra), indent=1))
+    _print_prediction(result)
+    if outcome.warning:
+        typer.echo(f"WARNING: {outcome.warning}", err=True)
+    typer.echo(f"written {result.data_file}", err=True)
+
+
+@calibrate_app.command()
+def solve(
+    file: Annotated[Path, typer.Argument(help="Pairs file or calibration file.")],
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Write a calibration file here.")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the train/test split.")] = 0,
+    robot_id: Annotated[str, typer.Option()] = "unknown",
+    camera_id: Annotated[str, typer.Option()] = "unknown",
+    want_mm: WantMm = None,
+    want_deg: WantDeg = None,
+    set_: SetOpt = None,
+) -> None:
+    """Solve recorded pose pairs (M_i = T_base_flange, N_i = T_cam_marker) offline."""
+    import datetime
+
+    from tmsbot.schemas import now_ns
+    from tmsbot.services.calibrator import procedure, result_file
+
+    settings = _settings(set_, want_mm, want_deg)
+    try:
+        pairs = result_file.load_pairs(file)
+        result, warning = procedure.solve_pairs(pairs.M, pairs.N, settings, rng_seed=seed)
+    except (ValueError, OSError) as error:
+        typer.echo(f"cannot solve {file}: {error}", err=True)
+        raise typer.Exit(1) from error
+    stamp = now_ns()
+    message = result_file.calibration_result(
+        result,
+        stamp_ns=stamp,
+        created_iso=datetime.datetime.fromtimestamp(stamp / 1e9, datetime.UTC).isoformat(),
+        robot_id=robot_id,
+        camera_id=camera_id,
+        data_file=str(out) if out else str(file),
+    )
+    if out is not None:
+        result_file.save(out, message, pairs)
+    extra = {
+        "spread_deg": round(result.spread.rotation_spread_deg, 2),
+        "qr24_T_base_cam_position_m": [round(x, 6) for x in result.Y_qr24[:3, 3].tolist()],
+        "screw_mismatch_deg": round(result.screw_mismatch_deg, 4),
+    }
+    typer.echo(json.dumps(summary(message, warning, extra), indent=1))
+    _print_prediction(message)
+    if warning:
+        typer.echo(f"WARNING: {warning}", err=True)
+
+
+@calibrate_app.command("intrinsics")
+def intrinsics_cmd(
+    images: Annotated[
+        list[Path] | None, typer.Argument(help="PNG images of the board; none: live camera/ir.")
+    ] = None,
+    views: Annotated[int, typer.Option(help="Live: views to collect.")] = 15,
+    interval_s: Annotated[float, typer.Option(help="Live: seconds between views.")] = 1.0,
+    set_: SetOpt = None,
+    rig: RigOpt = None,
+    connect: ConnectOpt = None,
+    config: ConfigOpt = None,
+) -> None:
+    """Camera intrinsics (Zhang) from board images: PNG files, or views of the live IR key.
+
+    Live: move the board between views; a view where the board is not found is skipped.
+    """
+    import numpy as np
+
+    from tmsbot.services.calibrator import board as bd
+    from tmsbot.services.calibrator.intrinsics import calibrate_intrinsics
+
+    settings = _settings(set_, None, None)
+    board = bd.Checkerboard(
+        settings.board_cols_inner, settings.board_rows_inner, settings.board_square_m
+    )
+    found: list[np.ndarray] = []
+    size: tuple[int, int] | None = None
+    skipped: list[str] = []
+    if images:
+        import cv2
+
+        for path in images:
+            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                raise typer.BadParameter(f"cannot read image {path}")
+            if img.ndim == 3:
+                img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            size = (img.shape[1], img.shape[0])
+            uv = bd.find_corners(img, board)
+            if uv is None:
+                skipped.append(str(path))
+            else:
+                found.append(uv)
+    else:
+        from tmsbot.schemas import InfraredFrame
+        from tmsbot.services.bus import Bus
+        from tmsbot.services.cli import bus_settings
+
+        async def collect():
+            nonlocal size
+            async with Bus(bus_settings(rig, None, connect, None, config), "calibrate") as bus:
+                sub = bus.subscribe("camera/ir", InfraredFrame)
+                while len(found) < views:
+                    frame = await sub.get(timeout=settings.frame_timeout_s)
+                    img = frame.to_array()
+                    size = (img.shape[1], img.shape[0])
+                    uv = await asyncio.to_thread(bd.find_corners, img, board)
+                    if uv is None:
+                        skipped.append(f"frame seq {frame.header.seq}")
+                    else:
+                        found.append(uv)
+                        typer.echo(f"view {len(found)}/{views}", err=True)
+                    await asyncio.sleep(interval_s)
+
+        asyncio.run(collect())
+    try:
+        result = calibrate_intrinsics(found, board, size or (0, 0))
+    except ValueError as error:
+        typer.echo(f"intrinsics failed: {error} ({len(skipped)} views without board)", err=True)
+        raise typer.Exit(1) from error
+    typer.echo(
+        json.dumps(
+            {
+                "width": size[0],
+                "height": size[1],
+                "fx": result.K[0, 0],
+                "fy": result.K[1, 1],
+                "cx": result.K[0, 2],
+                "cy": result.K[1, 2],
+                "distortion": result.dist.tolist(),
+                "rms_px": result.rms_px,
+                "per_view_rms_px": result.per_view_rms_px.round(4).tolist(),
+                "views": len(found),
+                "skipped": skipped,
+            },
+            indent=1,
+        )
+    )
+
+
+@calibrate_app.command()
+def show(
+    file: Annotated[Path, typer.Argument(help="Calibration file.")],
+    pairs: Annotated[bool, typer.Option(help="Print the per-pose diagnostics too.")] = False,
+) -> None:
+    """Print a calibration file's result, and how its poses went."""
+    from tmsbot.services.calibrator import result_file
+
+    try:
+        result, data = result_file.load(file)
+    except (ValueError, OSError) as error:
+        typer.echo(f"cannot read {file}: {error}", err=True)
+        raise typer.Exit(1) from error
+    counts: dict[str, int] = {}
+    for d in data.diagnostics:
+        counts[d.get("status", "?")] = counts.get(d.get("status", "?"), 0) + 1
+    extra = {"pairs": len(data.M), "poses_tried": counts}
+    if pairs:
+        extra["diagnostics"] = data.diagnostics
+    typer.echo(json.dumps(summary(result, None, extra), indent=1))

@@ -1,0 +1,193 @@
+"""Tests of services/calibrator/procedure.py: collect and solve against an in-process simulator."""
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from tmsbot.services.calibrator import board as bd
+from tmsbot.services.calibrator import procedure
+from tmsbot.services.calibrator.config import CalibratorSettings
+from tmsbot.services.ik_solver import kinematics
+from tmsbot.sim import world as sim_world
+
+
+class SimRig:
+    """The procedure's Rig on a SimWorld: IK by kinematics.nearest, stepping until settled.
+
+    Joint targets are fed in steps small enough for the simulated controller's jump check, as a
+    driver would interpolate them.
+    """
+
+    def __init__(self, world: sim_world.SimWorld, hide_board: bool = False) -> None:
+        self.world = world
+        self.moves = 0
+        if hide_board:
+            world.renderer.set_visible("board", False)
+
+    async def move_flange(self, T_base_flange: np.ndarray) -> bool:
+        robot = self.world.robot
+        q_goal = kinematics.nearest(T_base_flange, robot.q(), "ur5")
+        if q_goal is None or abs(np.sin(q_goal[4])) < 0.02:
+            return False
+        self.moves += 1
+        for _ in range(2000):
+            q = robot.q()
+            if np.abs(q_goal - q).max() < 1e-9 and np.abs(robot.qd()).max() < 1e-9:
+                return True
+            robot.command(q + np.clip(q_goal - q, -0.4, 0.4), stamp_ns=0)
+            self.world.step(self.world.t_s + 0.04)
+            if robot.protective_stop is not None:
+                return False
+        return False
+
+    async def current_flange(self) -> np.ndarray:
+        return kinematics.forward(self.world.robot.q(), "ur5")
+
+    async def grab(self, n_frames: int):
+        frames = [self.world.render(with_truth=False) for _ in range(n_frames)]
+        return np.stack([f.ir for f in frames]), np.stack([f.depth_mm for f in frames])
+
+    def intrinsics(self) -> np.ndarray:
+        return self.world.renderer.intrinsics.matrix()
+
+
+@pytest.fixture
+def normalised_link_poses(monkeypatch):
+    """Work around sim/robot.py's _pose_matrix, which does not normalise PyBullet's float32
+    quaternions: some link rotations then miss the renderer's 1e-6 orthonormality check."""
+    from tmsbot.sim import robot as sim_robot
+
+    original = sim_robot._pose_matrix
+
+    def normalised(position, quaternion_xyzw):
+        q = np.asarray(quaternion_xyzw, dtype=np.float64)
+        return original(position, q / np.linalg.norm(q))
+
+    monkeypatch.setattr(sim_robot, "_pose_matrix", normalised)
+
+
+def _angle_deg(R):
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+
+
+@pytest.mark.slow
+def test_spread_scheme_recovers_true_base_to_camera(normalised_link_poses):
+    settings = CalibratorSettings(n_poses=32, frames_per_pose=2, max_replacements=30)
+    with sim_world.SimWorld(tool="board", seed=3) as world:
+        rig = SimRig(world)
+        outcome = asyncio.run(
+            procedure.collect_and_calibrate(rig, settings, np.random.default_rng(7))
+        )
+    Y = outcome.result.Y
+    T_true = sim_world.T_BASE_CAM
+    err_mm = 1000 * np.linalg.norm(Y[:3, 3] - T_true[:3, 3])
+    err_deg = _angle_deg(T_true[:3, :3].T @ Y[:3, :3])
+    print(f"base->cam error {err_mm:.3f} mm {err_deg:.4f} deg; sigma {outcome.result.sigma_Y}")
+    assert err_mm < 2.0
+    assert err_deg < 0.2
+    assert len(outcome.M) == 32
+    assert outcome.diagnostics[0].status == "ok"
+    assert sum(d.status == "ok" for d in outcome.diagnostics) == 32
+    # X is the board mount in board.py's marker frame: the config's guess is within a few mm.
+    np.testing.assert_allclose(outcome.result.X, settings.X_guess(), atol=0.005)
+    # the predicted uncertainty is honest: the true error within ~4 sigma
+    sigma_mm = np.linalg.norm(outcome.result.sigma_Y[:3])
+    assert err_mm < 4 * sigma_mm + 0.5
+
+
+def test_board_never_visible_gives_a_clear_error():
+    settings = CalibratorSettings(n_poses=12, frames_per_pose=1, max_replacements=2)
+    with sim_world.SimWorld(tool="board", render_robot=False) as world:
+        rig = SimRig(world, hide_board=True)
+        with pytest.raises(procedure.CalibrationError, match="start pose failed.*not_found") as e:
+            asyncio.run(procedure.collect_and_calibrate(rig, settings, np.random.default_rng(0)))
+    assert [d.status for d in e.value.diagnostics] == ["not_found"]
+
+
+class FlakyRig:
+    """A rig that always arrives and returns blank frames (fast, no renderer)."""
+
+    def __init__(self) -> None:
+        self.T = np.eye(4)
+        self.n = 0
+
+    async def move_flange(self, T):
+        self.T = np.asarray(T)
+        return True
+
+    async def current_flange(self):
+        return self.T
+
+    async def grab(self, n_frames):
+        self.n += 1
+        return np.zeros((n_frames, 424, 512), np.uint16), np.zeros((n_frames, 424, 512), np.uint16)
+
+    def intrinsics(self):
+        return np.array([[365.0, 0, 255.5], [0, 365.0, 211.5], [0, 0, 1]])
+
+
+def test_too_few_good_poses_says_why(monkeypatch):
+    """Only the start pose sees the board: too few poses, counted by failure kind."""
+    uv = np.zeros((35, 2))
+    # camera 0.65 m in front of the printed face (marker z towards the camera)
+    facing = bd.MarkerPose(_T(0.0, 0.0, 0.65) @ _Rx180(), 0.001, 0.1, 35, "fused")
+    calls = {"n": 0}
+
+    def fake_analyse(ir, depth, K, board, settings):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            return procedure._Seen(uv, np.full(35, 0.65), facing)
+        return "not_found: no 7x5 corner grid in the IR image"
+
+    monkeypatch.setattr(procedure, "analyse_frames", fake_analyse)
+    settings = CalibratorSettings(n_poses=12, max_replacements=5, min_poses=10)
+    rig = FlakyRig()
+    with pytest.raises(procedure.CalibrationError, match=r"too few good poses: 1 of 12") as e:
+        asyncio.run(procedure.collect_and_calibrate(rig, settings, np.random.default_rng(0)))
+    message = str(e.value)
+    assert "not_found=" in message and "no 7x5 corner grid" in message
+    statuses = [d.status for d in e.value.diagnostics]
+    assert statuses[0] == "ok" and set(statuses[1:]) == {"not_found"}
+    # tries are bounded: it stops once min_poses can no longer be reached
+    assert len(statuses) < settings.n_poses + settings.max_replacements
+    assert rig.n == len(statuses)
+
+
+def _T(x, y, z):
+    T = np.eye(4)
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def _Rx180():
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    return T
+
+
+def test_board_symmetries_match_reordered_object_points():
+    board = bd.Checkerboard(7, 5, 0.03)
+    obj = board.object_points()
+    names = []
+    for name, perm, S in procedure.board_symmetries(board):
+        names.append(name)
+        np.testing.assert_allclose(obj[perm], obj @ S[:3, :3].T + S[:3, 3], atol=1e-12)
+        np.testing.assert_allclose(np.linalg.det(S[:3, :3]), 1.0)
+    assert names == ["as_found", "reversed", "rows_flipped", "cols_flipped"]
+
+
+def test_start_ordering_picks_the_upright_camera_facing_the_print():
+    board = bd.Checkerboard(7, 5, 0.03)
+    rng = np.random.default_rng(1)
+    X = CalibratorSettings().X_guess()
+    Y_true = sim_world.T_BASE_CAM
+    M = kinematics.forward(np.array(CalibratorSettings().start_joints_rad), "ur5")
+    N_true = np.linalg.inv(Y_true) @ M @ X
+    for name, _, S in procedure.board_symmetries(board):
+        # whatever ordering the detector reported, the choice undoes it
+        k, Y = procedure.start_ordering(N_true @ S, M, X, board, (0.0, 0.0, 1.0))
+        S_k = procedure.board_symmetries(board)[k][2]
+        np.testing.assert_allclose(N_true @ S @ S_k, N_true, atol=1e-9, err_msg=name)
+        np.testing.assert_allclose(Y, Y_true, atol=1e-9)
+    assert rng is not None
