@@ -101,9 +101,9 @@ class ProcessSpec(BaseModel):
 
     @model_validator(mode="after")
     def _default_heartbeat(self) -> ProcessSpec:
-        if self.heartbeat is None and self.command[0] == "tmsbot" and len(self.command) >= 3:
-            if self.command[1] == "run":
-                self.heartbeat = self.command[2]
+        cmd = self.command
+        if self.heartbeat is None and len(cmd) >= 3 and cmd[0] == "tmsbot" and cmd[1] == "run":
+            self.heartbeat = cmd[2]
         return self
 
     def argv(self) -> list[str]:

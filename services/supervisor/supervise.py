@@ -69,14 +69,15 @@ def _tcp_ready(host_port: str) -> bool:
 
 
 def _tail(path: Path | None, limit: int = 4096) -> str:
-    """Last non-empty line of a log file (what a crashed process said last)."""
+    """What a crashed process said last: its last error line, else its last line."""
     if path is None or not path.exists():
         return ""
     with path.open("rb") as f:
         f.seek(max(0, path.stat().st_size - limit))
         lines = [ln.strip() for ln in f.read().decode(errors="replace").splitlines()]
     lines = [ln for ln in lines if ln]
-    return lines[-1][:300] if lines else ""
+    errors = [ln for ln in lines if any(w in ln for w in ("ERROR", "Error", "error", "Traceback"))]
+    return (errors or lines or [""])[-1][:300]
 
 
 def bus_settings_for(stack: Stack):
@@ -275,7 +276,7 @@ class Supervisor:
 
     # -- stopping ------------------------------------------------------------------------
     def stop_all(self) -> None:
-        """SIGTERM every process group (dependants first), SIGKILL what is left after the timeout."""
+        """SIGTERM every process group (dependants first), then SIGKILL what is left."""
         self._stopping = True
         live = [m for m in reversed(self.order) if m.proc is not None]
         for m in live:
