@@ -1,0 +1,79 @@
+"""Tests of services/calibrator/cli.py: `solve` and `show` on a synthetic pairs file."""
+
+import json
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from typer.testing import CliRunner
+
+from tmsbot.services.calibrator import handeye, result_file
+from tmsbot.services.calibrator.cli import calibrate_app
+
+runner = CliRunner()
+
+
+def synthetic_pairs(n=20, seed=0, noise_mm=0.3, noise_deg=0.05):
+    """Pose pairs M_i X = Y N_i with spread rotations and a little marker noise."""
+    rng = np.random.default_rng(seed)
+    X = handeye.make_transform(
+        Rotation.from_rotvec([0.1, -0.2, 1.5]).as_matrix(), [0.0, -0.06, 0.02]
+    )
+    Y = handeye.make_transform(Rotation.from_rotvec([2.0, 0.3, -0.4]).as_matrix(), [0.3, 1.0, 0.7])
+    M = np.empty((n, 4, 4))
+    N = np.empty((n, 4, 4))
+    for i in range(n):
+        M[i] = handeye.make_transform(
+            Rotation.from_rotvec(rng.uniform(-0.7, 0.7, 3)).as_matrix(),
+            rng.uniform([0.3, 0.3, 0.3], [0.5, 0.5, 0.5]),
+        )
+        E = handeye.make_transform(
+            Rotation.from_rotvec(rng.normal(0, np.radians(noise_deg), 3)).as_matrix(),
+            rng.normal(0, noise_mm / 1000, 3),
+        )
+        N[i] = handeye.invert_transform(Y) @ M[i] @ X @ E
+    return M, N, X, Y
+
+
+def _stdout_json(result):
+    return json.loads(result.stdout[result.stdout.index("{") :])
+
+
+def test_solve_and_show(tmp_path):
+    M, N, X, Y = synthetic_pairs(n=30, seed=4)
+    pairs_path = result_file.save_pairs(tmp_path / "run.pairs.json", result_file.PosePairs(M, N))
+    out = tmp_path / "cal.json"
+    res = runner.invoke(
+        calibrate_app, ["solve", str(pairs_path), "--out", str(out), "--robot-id", "ur5-a"]
+    )
+    assert res.exit_code == 0, res.output
+    summary = _stdout_json(res)
+    np.testing.assert_allclose(summary["T_base_cam"]["position_m"], Y[:3, 3], atol=0.5e-3)
+    assert summary["n_poses"] == 30 and summary["robot_id"] == "ur5-a"
+    assert summary["warning"] is None  # 0.3 mm noise on +-40 deg poses meets 1 mm / 0.1 deg
+    assert "predicted base->camera 1-sigma" in res.stderr
+
+    shown = runner.invoke(calibrate_app, ["show", str(out)])
+    assert shown.exit_code == 0, shown.output
+    again = _stdout_json(shown)
+    assert again["T_base_cam"] == summary["T_base_cam"]
+    assert again["pairs"] == 30
+
+
+def test_solve_warns_when_the_pose_set_is_too_narrow(tmp_path):
+    M, N, _, _ = synthetic_pairs(n=30, seed=4)
+    path = result_file.save_pairs(tmp_path / "p.json", result_file.PosePairs(M, N))
+    res = runner.invoke(calibrate_app, ["solve", str(path), "--want-mm", "0.01"])
+    assert res.exit_code == 0, res.output
+    assert "pose set too narrow" in _stdout_json(res)["warning"]
+    assert "WARNING: pose set too narrow" in res.stderr
+
+
+def test_solve_and_show_fail_with_reasons(tmp_path):
+    M, N, _, _ = synthetic_pairs(n=10)
+    # poses mis-paired (N in reverse order): no X, Y explains them
+    path = result_file.save_pairs(tmp_path / "bad.json", result_file.PosePairs(M, N[::-1]))
+    res = runner.invoke(calibrate_app, ["solve", str(path)])
+    assert res.exit_code == 1
+    assert "inconsistent" in res.stderr
+    res = runner.invoke(calibrate_app, ["show", str(tmp_path / "missing.json")])
+    assert res.exit_code == 1 and "cannot read" in res.stderr
