@@ -204,8 +204,8 @@ class SafetyLatch:
     """Turns a per-message verdict stream into one event per transition, and counts them.
 
     ``update(verdict)`` returns a :class:`Transition` when the state changes (ok -> refused,
-    one reason or action -> another, refused -> ok: ``resume``), else None. ``counts`` holds how many
-    messages each kind refused; ``events`` how many transitions were announced.
+    one reason or action -> another, refused -> ok: ``resume``), else None. ``counts`` holds
+    how many messages each kind refused; ``events`` how many transitions were announced.
     """
 
     def __init__(self, action: str = "hold") -> None:

@@ -1,12 +1,19 @@
-"""Tests of services/robot_driver/node.py: a real robot-driver process against a fake arm on the bus."""
+"""Tests of services/robot_driver/node.py: a real robot-driver process against a fake arm."""
 
 import asyncio
 import time
 
 import numpy as np
 
-from tmsbot.schemas import EStop, Health, JointCommand, JointState, SafetyEvent, ServoCommand
-from tmsbot.schemas import Transform
+from tmsbot.schemas import (
+    EStop,
+    Health,
+    JointCommand,
+    JointState,
+    SafetyEvent,
+    ServoCommand,
+    Transform,
+)
 from tmsbot.services.bus import Bus
 
 Q0 = np.array([0.3, -1.4, 1.6, -1.8, -1.57, 0.2])
