@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import ctypes
 import logging
+import struct
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -123,17 +124,49 @@ class ReplaySource:
         self.ir_keys = tuple(ir_keys)
         self.stats = ReplayStats()
         self._models: dict[str, type[DepthFrame] | type[InfraredFrame]] = {}
+        self._has_summary = True
+        self._truncation_logged = False
 
-    def _topics(self) -> dict[str, type[DepthFrame] | type[InfraredFrame]]:
+    def _summary(self):
+        """The file's summary, or None when it has none (a recording cut short)."""
+        from mcap.exceptions import McapError
         from mcap.reader import make_reader
 
         with open(self.path, "rb") as f:
-            reader = make_reader(f)
-            summary = reader.get_summary()
-            if summary is not None and summary.channels:
-                topics = {c.topic for c in summary.channels.values()}
-            else:  # a recording cut short has no summary: find the channels by reading it
-                topics = {channel.topic for _, channel, _ in reader.iter_messages()}
+            try:
+                return make_reader(f).get_summary()
+            except (McapError, EOFError, ValueError, struct.error):
+                return None
+
+    def _records(self, topics: list[str] | None = None) -> Iterator[tuple[str, bytes]]:
+        """(topic, JSON payload) of the file's messages, in log-time order.
+
+        A file without a summary (a recorder killed mid-write) is read from the start up to its
+        last whole record; the truncation is logged once.
+        """
+        from mcap.exceptions import McapError
+        from mcap.reader import NonSeekingReader, make_reader
+
+        with open(self.path, "rb") as f:
+            if self._has_summary:
+                messages = make_reader(f).iter_messages(topics=topics)
+            else:  # file order: a log-time sort would read to the broken end before yielding
+                messages = NonSeekingReader(f).iter_messages(topics=topics, log_time_order=False)
+            try:
+                for _, channel, message in messages:
+                    yield channel.topic, message.data
+            except (McapError, EOFError, ValueError, struct.error) as error:
+                if not self._truncation_logged:
+                    self._truncation_logged = True
+                    log.warning("event=replay_truncated file=%s error=%r", self.path, str(error))
+
+    def _topics(self) -> dict[str, type[DepthFrame] | type[InfraredFrame]]:
+        summary = self._summary()
+        self._has_summary = summary is not None
+        if summary is not None and summary.channels:
+            topics = {c.topic for c in summary.channels.values()}
+        else:  # no summary: find the channels by reading the file
+            topics = {topic for topic, _ in self._records()}
         depth = choose_topics(topics, self.depth_keys)
         if not depth:
             raise ValueError(
@@ -145,12 +178,7 @@ class ReplaySource:
         return models
 
     def _messages(self) -> Iterator[tuple[str, bytes]]:
-        from mcap.reader import make_reader
-
-        with open(self.path, "rb") as f:
-            reader = make_reader(f)
-            for _, channel, message in reader.iter_messages(topics=list(self._models)):
-                yield channel.topic, message.data
+        return self._records(list(self._models))
 
     async def run(self, emit: Emit) -> None:
         self._models = self._topics()

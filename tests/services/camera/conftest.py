@@ -12,12 +12,17 @@ INTRINSICS = CameraIntrinsics(width=64, height=48, fx=50.0, fy=50.0, cx=31.5, cy
 PERIOD_NS = 33_333_333
 
 
-def write_frames(path, n=4, rig="bench", depth_key="sim/depth", t0_ns=1_000_000_000, junk=0):
-    """A small MCAP file like the recorder's: JSON depth + IR frames, topic = key expression."""
+def write_frames(
+    path, n=4, rig="bench", depth_key="sim/depth", t0_ns=1_000_000_000, junk=0, cut=False
+):
+    """A small MCAP file like the recorder's: JSON depth + IR frames, topic = key expression.
+
+    ``cut``: end the file like a killed recorder's: no summary, the last record half written.
+    """
     rng = np.random.default_rng(7)
     images = [rng.integers(500, 1500, (48, 64)).astype(np.uint16) for _ in range(n)]
     with open(path, "wb") as f:
-        writer = Writer(f, compression=CompressionType.NONE)
+        writer = Writer(f, compression=CompressionType.NONE, use_chunking=not cut)
         writer.start(profile="", library="test")
         ids = {}
         for key, model in ((depth_key, DepthFrame), ("sim/ir", InfraredFrame)):
@@ -38,7 +43,10 @@ def write_frames(path, n=4, rig="bench", depth_key="sim/depth", t0_ns=1_000_000_
                 writer.add_message(ids[key], stamp, msg.to_json(), stamp, k)
         for _ in range(junk):
             writer.add_message(ids[depth_key], t0_ns, b"{not json", t0_ns, 0)
-        writer.finish()
+        if cut:
+            f.truncate(f.tell() - 50)
+        else:
+            writer.finish()
     return images
 
 

@@ -73,14 +73,13 @@ def test_sim_frames_relayed_with_stamps_intrinsics_gaps_and_bad_input_counted(
             health = bus.subscribe("camera/health", Health)
             proc = processes.tmsbot("run", "camera", "--set", "source=sim", *endpoints(port))
             await ready(health)
-            sent = []
+            sent, got = [], []
             for seq in (0, 1, 2, 5):  # 3 and 4 never sent: a gap of 2
                 frame = depth_frame(seq, now_ns())
                 sent.append(frame)
                 depth_pub.put_raw(frame.to_json())
                 ir_pub.put_raw(InfraredFrame.from_array(frame.header, IMAGE // 4).to_json())
-                await asyncio.sleep(0.04)
-            got = [await out.get(timeout=5) for _ in sent]
+                got.append(await out.get(timeout=5))  # one at a time: nothing is skipped
             for frame, echo in zip(sent, got, strict=True):
                 assert echo.header.stamp_ns == frame.header.stamp_ns
                 assert echo.header.source_stamp_ns == frame.header.stamp_ns
@@ -98,13 +97,12 @@ def test_sim_frames_relayed_with_stamps_intrinsics_gaps_and_bad_input_counted(
             assert (echo.intrinsics.width, echo.intrinsics.fx) == (512, 365.0)
             # Own size, settings intrinsics of another size: dropped and counted.
             depth_pub.put_raw(depth_frame(7, now_ns(), intrinsics=None).to_json())
-            for payload in malformed_payloads():
-                depth_pub.put_raw(payload)
-                await asyncio.sleep(0.1)  # one at a time: the subscription keeps the newest
+            await beat_where(health, lambda b: b.detail["size_mismatch"] == "1")
             key = bus.key("sim/depth")
-            beat = await beat_where(
-                health, lambda b: b.invalid.get(key, 0) >= 3 and b.detail["size_mismatch"] == "1"
-            )
+            for i, payload in enumerate(malformed_payloads(), start=1):
+                depth_pub.put_raw(payload)
+                # One at a time: a stream subscription decodes only the newest sample.
+                beat = await beat_where(health, lambda b, i=i: b.invalid.get(key, 0) >= i)
             assert beat.invalid[key] == 3 and beat.detail["depth_gaps"] == "2"
             assert beat.state == "running" and proc.poll() is None
             # Still serving after the bad input.

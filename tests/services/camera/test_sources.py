@@ -87,6 +87,16 @@ def test_replay_skips_invalid_messages_and_prefers_camera_keys(tmp_path, write_f
     assert choose_topics(topics, ("nope/depth",)) == []
 
 
+def test_replay_reads_a_file_cut_short_up_to_its_last_whole_frame(tmp_path, write_frames):
+    path = tmp_path / "cut.mcap"
+    images = write_frames(path, n=4, cut=True)  # the last IR frame is half written
+    got = play(ReplaySource(path, rate=10.0))
+    depth = [g[0].to_array() for g in got if isinstance(g[0], DepthFrame)]
+    assert len(depth) == 4 and sum(isinstance(g[0], InfraredFrame) for g in got) == 3
+    for image, played in zip(images, depth, strict=True):
+        np.testing.assert_array_equal(played, image)
+
+
 def test_replay_rejects_missing_file_and_file_without_depth(tmp_path, write_frames):
     with pytest.raises(FileNotFoundError, match="does not exist"):
         ReplaySource(tmp_path / "none.mcap")

@@ -187,13 +187,15 @@ def test_camera_and_tracker_processes_track_a_moving_head(frames, listen_setting
                 b"\x89PNG garbage \x00\xff",
             ]
             raw_camera_depth = bus.publisher("camera/depth")
-            for payload in bad:
+            cam_key, ht_key = bus.key("sim/depth"), bus.key("camera/depth")
+            for i, payload in enumerate(bad, start=1):
                 sim.pub.put_raw(payload)
                 raw_camera_depth.put_raw(payload)
-                await asyncio.sleep(0.15)  # one at a time: the subscriptions keep the newest
-            cam_key, ht_key = bus.key("sim/depth"), bus.key("camera/depth")
-            cam_beat = await beat_where(cam_health, lambda b: b.invalid.get(cam_key, 0) >= 3)
-            ht_beat = await beat_where(ht_health, lambda b: b.invalid.get(ht_key, 0) >= 3)
+                # One at a time: a stream subscription decodes only the newest sample.
+                cam_beat = await beat_where(
+                    cam_health, lambda b, i=i: b.invalid.get(cam_key, 0) >= i
+                )
+                ht_beat = await beat_where(ht_health, lambda b, i=i: b.invalid.get(ht_key, 0) >= i)
             assert cam_beat.invalid[cam_key] == 3 and ht_beat.invalid[ht_key] == 3
             assert camera.poll() is None and tracker.poll() is None
 
