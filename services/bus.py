@@ -45,7 +45,8 @@ class BusSettings(BaseSettings):
     connect: list[str] = Field(default_factory=lambda: [DEFAULT_ROUTER])
     listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:0"])
     multicast_scouting: bool = False
-    #: A zenoh JSON5 config file; its settings apply first, the fields above override them.
+    #: A zenoh JSON5 config file; its settings apply, and only the fields above that are given
+    #: explicitly (env vars, flags) override them.
     config_file: Path | None = None
     #: Username and password for zenoh's usrpwd authentication (secured deployments).
     user: str | None = None
@@ -54,16 +55,20 @@ class BusSettings(BaseSettings):
 
 def zenoh_config(settings: BusSettings) -> zenoh.Config:
     """Translate settings into a ``zenoh.Config`` (config file first, then explicit fields)."""
-    conf = (
-        zenoh.Config.from_file(str(settings.config_file))
-        if settings.config_file
-        else zenoh.Config()
-    )
-    conf.insert_json5("mode", json.dumps(settings.mode))
-    conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
-    if settings.connect:
+    if settings.config_file:
+        # The file decides; only fields given explicitly (env, flags) override it.
+        conf = zenoh.Config.from_file(str(settings.config_file))
+        given = settings.model_fields_set
+    else:
+        conf = zenoh.Config()
+        given = {"mode", "multicast_scouting", "connect", "listen"}
+    if "mode" in given:
+        conf.insert_json5("mode", json.dumps(settings.mode))
+    if "multicast_scouting" in given:
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
+    if "connect" in given and settings.connect:
         conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
-    if settings.listen:
+    if "listen" in given and settings.listen:
         conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
     if settings.user is not None:
         conf.insert_json5(

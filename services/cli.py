@@ -322,17 +322,13 @@ def demo(
 
 def _mount_subcommands() -> None:
     """Commands owned by services: kinematics, calibration, recorder, supervisor."""
+    from tmsbot.services.calibrator.cli import calibrate_app
     from tmsbot.services.ik_solver.cli import kin_app
     from tmsbot.services.recorder.cli import register as register_recorder
     from tmsbot.services.supervisor.cli import register as register_supervisor
 
     app.add_typer(kin_app, name="kin", help="UR forward and inverse kinematics by hand.")
-    try:  # TODO(integration): plain import once services/calibrator/cli.py lands
-        from tmsbot.services.calibrator.cli import calibrate_app
-    except ModuleNotFoundError:
-        pass
-    else:
-        app.add_typer(calibrate_app, name="calibrate", help="Intrinsics and hand-eye calibration.")
+    app.add_typer(calibrate_app, name="calibrate", help="Intrinsics and hand-eye calibration.")
     register_recorder(app)
     register_supervisor(app)
 

@@ -99,7 +99,10 @@ class SimService(Service):
         if name == "random_smooth":
             kwargs["seed"] = s.profile_seed
         if name != "still":
-            kwargs |= {"max_speed_m_s": s.max_head_speed_m_s, "max_speed_deg_s": s.max_head_speed_deg_s}
+            kwargs |= {
+                "max_speed_m_s": s.max_head_speed_m_s,
+                "max_speed_deg_s": s.max_head_speed_deg_s,
+            }
         profile = make_profile(name, **kwargs)
         world = self.world
         world.step(self._world_time())
@@ -125,7 +128,13 @@ class SimService(Service):
             self._set_profile(s.profile)
         k = self.world.renderer.intrinsics
         self.intrinsics = CameraIntrinsics(
-            width=k.width, height=k.height, fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy, camera_id="sim-kinect-v2"
+            width=k.width,
+            height=k.height,
+            fx=k.fx,
+            fy=k.fy,
+            cx=k.cx,
+            cy=k.cy,
+            camera_id="sim-kinect-v2",
         )
         self.pub_state = self.bus.publisher("sim/joint_state")
         self.pub_depth = self.bus.publisher("sim/depth")
@@ -211,12 +220,16 @@ class SimService(Service):
             frame = self.world.render(with_truth=False)
             self._render_ms = 1000.0 * (time.perf_counter() - t0)
             header = self.pub_depth.header(stamp_ns, "cam", stamp_ns)
-            self.pub_depth.put(DepthFrame.from_array(header, frame.depth_mm, intrinsics=self.intrinsics))
+            self.pub_depth.put(
+                DepthFrame.from_array(header, frame.depth_mm, intrinsics=self.intrinsics)
+            )
             ir_period = 0.0 if self.world.tool == "board" else self._ir_period()
             if ir_period is not None and loop.time() - last_ir >= ir_period:
                 last_ir = loop.time()
                 self.pub_ir.put(
-                    InfraredFrame.from_array(self.pub_ir.header(stamp_ns, "cam", stamp_ns), frame.ir)
+                    InfraredFrame.from_array(
+                        self.pub_ir.header(stamp_ns, "cam", stamp_ns), frame.ir
+                    )
                 )
             self._publish_truth(stamp_ns)
             self.counts["frames"] += 1
@@ -261,7 +274,9 @@ class SimService(Service):
             try:
                 if request.action == "mount_tool":
                     if request.detail not in ("coil", "board", "none"):
-                        raise ValueError(f"mount_tool takes coil, board or none, got {request.detail!r}")
+                        raise ValueError(
+                            f"mount_tool takes coil, board or none, got {request.detail!r}"
+                        )
                     self._mount(request.detail)
                 elif request.action == "head_motion":
                     self._set_profile(request.detail or "still")

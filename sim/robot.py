@@ -61,7 +61,8 @@ def resolved_urdf_text(model: str) -> str:
 
 
 def _pose_matrix(position, quaternion_xyzw) -> np.ndarray:
-    x, y, z, w = quaternion_xyzw
+    # PyBullet's quaternions are float32-accurate: normalise so the rotation is orthonormal.
+    x, y, z, w = np.asarray(quaternion_xyzw, dtype=np.float64) / np.linalg.norm(quaternion_xyzw)
     R = np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],

@@ -74,9 +74,7 @@ class DemoOperator:
             sub.close()
         self.progress(f"services up: {', '.join(services)}")
 
-    async def calibrate(
-        self, timeout_s: float, detail: str = "intrinsics+handeye"
-    ) -> CalibrationResult:
+    async def calibrate(self, timeout_s: float, detail: str = "handeye") -> CalibrationResult:
         """Board on the flange, run the calibrator, wait for a result newer than the request."""
         self.request("mount_tool", "board")
         await asyncio.sleep(0.5)

@@ -76,7 +76,7 @@ def demo_stack(options: DemoOptions, port: int):
     sets = {
         "recorder": [f"path={out / 'run.mcap'}"],
         "calibrator": [f"calibration_file={out / 'calibration.json'}"],
-        "motion-compensator": [f"prediction={'true' if options.prediction else 'false'}"],
+        "motion-compensator": [f"predict={'true' if options.prediction else 'false'}"],
         "sim": [f"profile_seed={options.seed}"],
     }
     for name, extra in options.extra_sets.items():

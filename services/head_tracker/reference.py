@@ -5,8 +5,8 @@ frame-to-frame or frame-to-first-frame tracker. Averaging the depth of each pixe
 of a still head divides that noise by ~sqrt(N) in the reference without blurring it laterally,
 so every later frame is registered to a nearly noise-free surface.
 
-The tracked head frame H_track is defined at reference time: its origin is the centroid of the
-reference cloud (a point inside the head, behind the visible face), its axes are the camera
+The tracked head frame H_track is defined at reference time: its origin is the head centre the
+localiser estimated (inside the skull, behind the visible face), its axes are the camera
 axes at reference time (x right, y down, z forward as seen then). It is therefore NOT the
 anatomical frame (+x nose, ...): the constant ``T_head_track_anatomical`` between the two is
 whatever the head's pose was at reference time, and the motion compensator's coil target must
@@ -196,12 +196,13 @@ class ReferenceBuilder:
             raise ValueError(f"reference needs >= {self.s.min_points} head points, got {n}")
         pts = grid[keep]
         normals = _estimate_normals(pts, self.s.normal_radius_m)
-        centroid = pts.mean(axis=0)
+        # The origin is the localised head centre (inside the skull, behind the face), so a head
+        # model centred on it (the motion compensator's safety sphere) needs no orientation.
         T = np.eye(4)
-        T[:3, 3] = centroid
+        T[:3, 3] = centre
         normal_grid = np.zeros_like(grid)
         normal_grid[keep] = normals
-        p_head = pts - centroid
+        p_head = pts - centre
         return ReferenceModel(
             points_head=p_head,
             normals_head=normals,

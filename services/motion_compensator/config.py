@@ -53,7 +53,10 @@ class MotionCompensatorSettings(BaseSettings):
     workspace_lower_m: Vec3 = (0.0, -0.7, -0.1)
     workspace_upper_m: Vec3 = (1.0, 0.7, 0.9)
     #: Head ellipsoid semi-axes along the head frame x, y, z and its centre (head frame), m.
-    head_semi_axes_m: Vec3 = (0.105, 0.092, 0.130)
+    #: The tracker's head frame has its origin at the estimated head centre but camera-aligned
+    #: axes (services/head_tracker/reference.py), so the default model is a sphere that holds
+    #: the cranium, needing no orientation.
+    head_semi_axes_m: Vec3 = (0.12, 0.12, 0.12)
     head_centre_m: Vec3 = (0.0, 0.0, 0.0)
     #: Goals may come as close to the head model as the target itself or this, whichever is
     #: closer, minus the tolerance (tracker noise and prediction), m.

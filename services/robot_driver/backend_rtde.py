@@ -94,7 +94,8 @@ class RtdeBackend:
             return None
         qd = np.asarray(self.receive.getActualQd(), dtype=np.float64)
         protective = bool(self.receive.isProtectiveStopped())
-        return ArmState(q, qd, time.time_ns(), protective)
+        settled = bool(np.abs(qd).max() < 2e-3)
+        return ArmState(q, qd, time.time_ns(), protective, settled)
 
     def safety_reasons(self) -> list[str]:
         """A new safety mode other than normal/reduced, reported once per change."""

@@ -23,6 +23,8 @@ class ArmState:
     qd: np.ndarray
     stamp_ns: int
     protective_stop: bool
+    #: The controller reports the arm at rest on its last set-point.
+    settled: bool = False
 
 
 class SimBackend:
@@ -44,6 +46,7 @@ class SimBackend:
             np.asarray(message.velocity_rad_s),
             message.header.stamp_ns,
             message.protective_stop,
+            message.settled,
         )
 
     def safety_reasons(self) -> list[str]:

@@ -247,6 +247,7 @@ class RobotDriverService(Service):
                 position_rad=tuple(float(x) for x in state.q),
                 velocity_rad_s=tuple(float(x) for x in state.qd),
                 protective_stop=state.protective_stop,
+                settled=state.settled,
             )
         )
         T_base_flange = kinematics.forward(state.q, s.model)
