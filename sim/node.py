@@ -214,16 +214,22 @@ class SimService(Service):
             await asyncio.sleep(max(0.0, t_next - loop.time()))
             if loop.time() - t_next > period:  # behind: drop frames rather than burst
                 t_next = loop.time()
-            stamp_ns = now_ns()
             self.world.step(self._world_time())
+            stamp_ns = now_ns()
             t0 = time.perf_counter()
-            frame = self.world.render(with_truth=False)
+            world = self.world
+            world.place_objects()
+            # Ray casting on a worker thread: the arm's control loop keeps its period meanwhile.
+            frame = await asyncio.to_thread(world.renderer.render, world.T_base_cam, False)
+            if world is not self.world:  # the tool was swapped while rendering
+                continue
             self._render_ms = 1000.0 * (time.perf_counter() - t0)
             header = self.pub_depth.header(stamp_ns, "cam", stamp_ns)
             self.pub_depth.put(
                 DepthFrame.from_array(header, frame.depth_mm, intrinsics=self.intrinsics)
             )
-            ir_period = 0.0 if self.world.tool == "board" else self._ir_period()
+            # The calibrator needs IR while the board is on; 10 Hz is plenty and halves the cost.
+            ir_period = 0.1 if self.world.tool == "board" else self._ir_period()
             if ir_period is not None and loop.time() - last_ir >= ir_period:
                 last_ir = loop.time()
                 self.pub_ir.put(

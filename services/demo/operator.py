@@ -76,17 +76,23 @@ class DemoOperator:
 
     async def calibrate(self, timeout_s: float, detail: str = "handeye") -> CalibrationResult:
         """Board on the flange, run the calibrator, wait for a result newer than the request."""
+        health = self.bus.subscribe("calibrator/health", Health)
+        beat = await health.get(timeout=10)
+        failed_before = int(beat.detail.get("runs_failed", "0"))
         self.request("mount_tool", "board")
-        await asyncio.sleep(0.5)
+        await asyncio.sleep(1.0)
         started_ns = now_ns()
         self.request("calibrate", detail)
         self.progress(f"calibrating ({detail}) ...")
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
+            beat = health.peek()
+            if beat is not None and int(beat.detail.get("runs_failed", "0")) > failed_before:
+                raise StageError(f"calibration failed: {beat.last_error}")
             try:
-                result = await self.calibration.get(timeout=max(0.1, deadline - time.monotonic()))
+                result = await self.calibration.get(timeout=1.0)
             except TimeoutError:
-                break
+                continue
             if result.header.stamp_ns >= started_ns:
                 sigma = result.sigma_T_base_cam
                 self.progress(

@@ -106,7 +106,8 @@ def print_summary(report: dict, stream=sys.stdout) -> bool:
         deg = get(section, "orientation", b + "_deg")
         return f"{mm:.2f} mm / {deg:.2f} deg"
 
-    p50, p99 = e2e.get("p50_ms", float("nan")), e2e.get("p99_ms", float("nan"))
+    p50 = e2e.get("p50_ms") if e2e.get("p50_ms") is not None else float("nan")
+    p99 = e2e.get("p99_ms") if e2e.get("p99_ms") is not None else float("nan")
     kinds = safety.get("by_kind") or {}
     states = report.get("tracking_states") or {}
     rows = [

@@ -29,6 +29,9 @@ class RobotDriverSettings(BaseSettings):
     max_command_age_ms: float = Field(default=150.0, gt=0)
     #: A command further than this from the current set-point on any joint is refused: hold.
     max_command_step_rad: float = Field(default=0.35, gt=0)
+    #: The same for the calibrator's goals, which jump between distant poses on purpose (the
+    #: follower still moves there within the speed and acceleration limits).
+    max_calibration_step_rad: float = Field(default=3.2, gt=0)
     #: With no joint state younger than this, no set-point is sent (ms).
     max_state_age_ms: float = Field(default=100.0, gt=0)
     #: Follow the commands' own velocity between commands (at most this far ahead).

@@ -173,11 +173,14 @@ class RobotDriverService(Service):
         else:
             q = np.asarray(command.position_rad)
             step = np.abs(q - self.follower.q)
-            if step.max() > s.max_command_step_rad:
+            limit = (
+                s.max_calibration_step_rad
+                if command.goal_source == "calibrator"
+                else s.max_command_step_rad
+            )
+            if step.max() > limit:
                 j = int(np.argmax(step))
-                verdict = Verdict(
-                    "step", f"joint {j} step {step[j]:.3f} rad > {s.max_command_step_rad} rad"
-                )
+                verdict = Verdict("step", f"joint {j} step {step[j]:.3f} rad > {limit} rad")
         if verdict is not None:
             self.target, self.target_qd, self.last_cmd = None, np.zeros(6), None
             return verdict
