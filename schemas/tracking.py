@@ -28,6 +28,10 @@ class HeadPose(Message):
     reason: str = Field(default="", max_length=256)
     #: Time the tracker spent on this frame, ns (for the report's per-stage figures).
     compute_ns: int = Field(default=0, ge=0)
+    #: Identifies the head frame H: the stamp of the frame whose reference model defines it.
+    #: A new reference (rebuilt, or the tracker restarted) is a new H: targets taught in the old
+    #: one no longer apply.
+    reference_stamp_ns: int = Field(default=0, ge=0)
 
     @model_validator(mode="after")
     def _pose_when_tracking(self):

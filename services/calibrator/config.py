@@ -57,6 +57,9 @@ class CalibratorSettings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="TMSBOT_CALIBRATOR_", extra="forbid")
 
+    #: Go back to the arm's pose from before the calibration when it ends (ok or not).
+    return_to_start: bool = True
+
     # ----- the file and the service ------------------------------------------------------
     #: Calibration file (JSON: result + the pose pairs it came from); ``~`` is expanded.
     calibration_file: Path = DEFAULT_CALIBRATION_FILE

@@ -30,10 +30,19 @@ DETAILS = {"handeye": False, "intrinsics+handeye": True, "": False}
 async def run_and_save(
     rig, settings: CalibratorSettings, seed: int, *, intrinsics: bool, version: int, seq: int = 0
 ) -> tuple[procedure.CalibrationOutcome, CalibrationResult]:
-    """Run the procedure on ``rig``, save the calibration file, return (outcome, result)."""
-    outcome = await procedure.collect_and_calibrate(
-        rig, settings, np.random.default_rng(seed), intrinsics=intrinsics
-    )
+    """Run the procedure on ``rig``, save the calibration file, return (outcome, result).
+
+    With ``settings.return_to_start`` the arm goes back to where it was before, whether the
+    procedure succeeded or not: the calibration poses hold the board between camera and head.
+    """
+    T_before = await rig.current_flange() if settings.return_to_start else None
+    try:
+        outcome = await procedure.collect_and_calibrate(
+            rig, settings, np.random.default_rng(seed), intrinsics=intrinsics
+        )
+    finally:
+        if T_before is not None and not await rig.move_flange(T_before):
+            log.warning("event=return_failed detail='could not go back to the pose before'")
     camera = rig.camera_intrinsics() if hasattr(rig, "camera_intrinsics") else None
     camera_id = settings.camera_id or (camera.camera_id if camera is not None else "unknown")
     stamp = now_ns()

@@ -42,6 +42,8 @@ class DemoOperator:
         self.head = bus.subscribe("head_tracker/pose", HeadPose)
         self.goals = bus.subscribe("motion_compensator/goal", CoilGoal)
         self.truth = bus.subscribe("sim/truth/state", SimTruth)
+        #: Tracking counts only in a head reference built after this (set when the coil is on).
+        self.reference_after_ns = 0
 
     def request(self, action: str, detail: str = "", **fields) -> None:
         self.requests.put(
@@ -104,10 +106,12 @@ class DemoOperator:
         raise StageError(f"calibration gave no result within {timeout_s:.0f} s")
 
     async def mount_coil(self) -> None:
+        """Coil on the flange; then a fresh head reference, with nothing in front of the head."""
         self.request("mount_tool", "coil")
-        self.request("home")
-        self.progress("coil mounted, going home")
-        await asyncio.sleep(0.5)
+        await asyncio.sleep(1.0)
+        self.reference_after_ns = now_ns()
+        self.request("rebuild_reference")
+        self.progress("coil mounted, head reference rebuilt")
 
     async def wait_for_tracking(self, timeout_s: float) -> HeadPose:
         """Wait until the head tracker reports TRACKING."""
@@ -117,7 +121,7 @@ class DemoOperator:
                 pose = await self.head.get(timeout=max(0.1, deadline - time.monotonic()))
             except TimeoutError:
                 break
-            if pose.state == "TRACKING":
+            if pose.state == "TRACKING" and pose.reference_stamp_ns >= self.reference_after_ns:
                 rmse_mm = pose.inlier_rmse_m * 1e3
                 self.progress(f"head tracked: fitness {pose.fitness:.2f}, rmse {rmse_mm:.2f} mm")
                 return pose

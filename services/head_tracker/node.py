@@ -48,6 +48,8 @@ class HeadTrackerService(Service):
         self.tracker: HeadTracker | None = None
         self._k: tuple | None = None  # intrinsics the tracker was made for
         self._last_seq: int | None = None
+        self._reference = None  # the tracker's reference model the published H belongs to
+        self._reference_stamp_ns = 0
         self.counts = {
             "frames": 0,
             "tracking": 0,
@@ -146,6 +148,10 @@ class HeadTrackerService(Service):
             result, T, state, reason = None, None, "LOST", f"tracker error: {type(error).__name__}"
         compute_ns = time.perf_counter_ns() - t0
         self.last_compute_ns = compute_ns
+        reference = None if self.tracker is None else self.tracker.reference
+        if reference is not self._reference:
+            self._reference = reference
+            self._reference_stamp_ns = 0 if reference is None else frame.header.stamp_ns
         self.state = state
         self.counts[state.lower()] += 1
         return HeadPose(
@@ -156,6 +162,7 @@ class HeadTrackerService(Service):
             ),
             state=state,
             T_cam_head=T,
+            reference_stamp_ns=self._reference_stamp_ns,
             fitness=0.0 if result is None else _finite_or_zero(result.fitness),
             inlier_rmse_m=0.0 if result is None else _finite_or_zero(result.inlier_rmse_m),
             n_points=0 if result is None else int(result.n_points),

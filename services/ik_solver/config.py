@@ -25,4 +25,4 @@ class IkSolverSettings(BaseSettings):
     #: A chosen solution further than this from the current joints (any joint, rad) is refused.
     max_joint_step_rad: float = Field(default=0.6, gt=0)
     #: The same for calibration goals, which move between distant poses on purpose.
-    max_calibration_step_rad: float = Field(default=2.5, gt=0)
+    max_calibration_step_rad: float = Field(default=3.2, gt=0)

@@ -64,6 +64,8 @@ class MotionCompensatorService(Service):
         self.lower = np.array(s.workspace_lower_m)
         self.upper = np.array(s.workspace_upper_m)
         self.history = PoseHistory(int(s.history_s * 1e9))
+        #: reference_stamp_ns of the head frame the target was taught in (None: not taught).
+        self.target_reference_ns: int | None = None
         self.mode = s.initial_mode
         self.estop = False
         self.latest: HeadPose | None = None
@@ -139,8 +141,10 @@ class MotionCompensatorService(Service):
 
     # ----------------------------------------------------------------- handlers
     def on_calibration(self, result: CalibrationResult, t_now_ns: int) -> None:
-        self.T_base_cam = result.T_base_cam.to_matrix()
-        log.info("event=calibration version=%d method=%s", result.version, result.method)
+        T_base_cam = result.T_base_cam.to_matrix()
+        if self.T_base_cam is None or not np.array_equal(T_base_cam, self.T_base_cam):
+            log.info("event=calibration version=%d method=%s", result.version, result.method)
+        self.T_base_cam = T_base_cam
 
     def on_estop(self, message: EStop, t_now_ns: int) -> None:
         if message.engaged and not self.estop:
@@ -183,10 +187,14 @@ class MotionCompensatorService(Service):
                 return self._announce(safety.Verdict("stale", "no fresh coil pose"), t_now_ns)
         self.T_head_coil = goal.teach_target(self.T_base_cam, found[1], T_base_coil)
         self.target_stamp_ns = stamp
+        self.target_reference_ns = self.latest.reference_stamp_ns if self.latest else None
         self._publish_target()
         log.info("event=target_taught offset_ms=%.1f", (found[0] - stamp) / 1e6)
 
     def on_head_pose(self, pose: HeadPose, t_now_ns: int) -> None:
+        if self.latest is not None and pose.reference_stamp_ns != self.latest.reference_stamp_ns:
+            # A new head frame H: poses of the old one say nothing about this one's velocity.
+            self.history = PoseHistory(int(self.settings.history_s * 1e9))
         previous = self.history.newest()
         self.speed_verdict = None
         if pose.state == "TRACKING":
@@ -263,6 +271,11 @@ class MotionCompensatorService(Service):
 
     def _pose_verdict(self, t_now_ns: int) -> safety.Verdict | None:
         pose, max_age_ns = self.latest, int(self.settings.max_pose_age_ms * 1e6)
+        taught_in = self.target_reference_ns
+        if taught_in is not None and pose.reference_stamp_ns != taught_in:
+            return safety.Verdict(
+                "lost", "the head reference changed since the target was taught: teach again"
+            )
         return (
             safety.gate_lost(pose.state)
             or safety.gate_age(pose.header.stamp_ns, t_now_ns, max_age_ns)

@@ -99,7 +99,7 @@ def plot_trajectories(data: ReportData, path: Path) -> Path:
         (
             axes[0],
             "head position in camera frame",
-            [(s, T) for s, st, T in data.tracker.get(rig, []) if st == "TRACKING"],
+            [(s, T) for s, st, T, _ in data.tracker.get(rig, []) if st == "TRACKING"],
             [(row[0], row[1]) for row in data.truth.get(rig, [])],
             "tracker",
         ),

@@ -62,7 +62,8 @@ class ReportData:
     #: rig -> count of messages (picks the rig the head/coil analysis is about)
     rig_counts: collections.Counter = field(default_factory=collections.Counter)
     #: rig -> [(stamp_ns, state, T_cam_head or None)]
-    tracker: dict[str, list[tuple[int, str, np.ndarray | None]]] = field(default_factory=dict)
+    #: (stamp_ns, state, T_cam_head or None, reference_stamp_ns) per head pose.
+    tracker: dict[str, list[tuple[int, str, np.ndarray | None, int]]] = field(default_factory=dict)
     #: rig -> [(stamp_ns, T_cam_head, T_base_coil, coil_error_mm, coil_error_deg, clearance_mm)]
     truth: dict[str, list[tuple]] = field(default_factory=dict)
     #: rig -> [(stamp_ns, mode, T_base_coil)]
@@ -124,7 +125,9 @@ def collect(messages: Iterable[tuple[str, int, bytes]]) -> ReportData:
                 first[stamp] = header.sent_ns
         if name == TRACKER_NAME:
             T = message.T_cam_head.to_matrix() if message.T_cam_head is not None else None
-            data.tracker.setdefault(rig, []).append((header.stamp_ns, message.state, T))
+            data.tracker.setdefault(rig, []).append(
+                (header.stamp_ns, message.state, T, message.reference_stamp_ns)
+            )
         elif name == TRUTH_NAME:
             data.truth.setdefault(rig, []).append(
                 (
@@ -250,20 +253,22 @@ def head_errors(data: ReportData, rig: str | None = None) -> HeadErrors:
     """Tracker ``T_cam_head`` against the truth at the nearest truth stamp.
 
     The tracker's head frame differs from the simulator's by a constant offset
-    ``X = inv(T_true0) @ T_track0`` (taken at the first tracked frame); the error of frame t is
+    ``X = inv(T_true0) @ T_track0`` (taken at the first tracked frame of each head reference:
+    a rebuilt reference is a new head frame); the error of frame t is
     ``inv(T_true_t @ X) @ T_track_t``, reported as its translation norm and rotation angle.
     """
     rig = primary_rig(data) if rig is None else rig
     empty = HeadErrors(*(np.zeros(0) for _ in range(4)))
     truth = data.truth.get(rig, [])
-    tracked = [(s, T) for s, state, T in data.tracker.get(rig, []) if state == "TRACKING"]
+    tracked = [(s, T, r) for s, state, T, r in data.tracker.get(rig, []) if state == "TRACKING"]
     if not truth or not tracked:
         return empty
     truth = sorted(truth, key=lambda t: t[0])
     truth_stamps = np.asarray([t[0] for t in truth], dtype=np.int64)
     truth_T = np.stack([t[1] for t in truth])
-    stamps = np.asarray([s for s, _ in tracked], dtype=np.int64)
-    T_track = np.stack([T for _, T in tracked])
+    stamps = np.asarray([s for s, _, _ in tracked], dtype=np.int64)
+    T_track = np.stack([T for _, T, _ in tracked])
+    references = np.asarray([r for _, _, r in tracked], dtype=np.int64)
     idx = np.clip(np.searchsorted(truth_stamps, stamps), 1, len(truth_stamps) - 1)
     if len(truth_stamps) == 1:
         idx = np.zeros_like(stamps)
@@ -271,7 +276,10 @@ def head_errors(data: ReportData, rig: str | None = None) -> HeadErrors:
         left_closer = np.abs(stamps - truth_stamps[idx - 1]) <= np.abs(truth_stamps[idx] - stamps)
         idx = np.where(left_closer, idx - 1, idx)
     T_true = truth_T[idx]
-    X = np.linalg.inv(T_true[0]) @ T_track[0]
+    X = np.empty_like(T_track)
+    for reference in np.unique(references):
+        rows = np.flatnonzero(references == reference)
+        X[rows] = np.linalg.inv(T_true[rows[0]]) @ T_track[rows[0]]
     E = np.linalg.inv(T_true @ X) @ T_track
     return HeadErrors(
         stamp_ns=stamps,
@@ -358,7 +366,7 @@ def summarise(data: ReportData) -> dict[str, Any]:
     rig = primary_rig(data)
     head = head_errors(data, rig)
     coil = coil_errors(data, rig)
-    states = collections.Counter(state for _, state, _ in data.tracker.get(rig, []))
+    states = collections.Counter(state for _, state, _, _ in data.tracker.get(rig, []))
     span = None if data.first_log_ns is None else _r((data.last_log_ns - data.first_log_ns) / 1e9)
     return {
         "n_messages": data.n_messages,
