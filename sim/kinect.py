@@ -338,8 +338,12 @@ class DepthRenderer:
             return None
         return u0, u1, v0, v1
 
-    def render(self, T_world_cam: np.ndarray, with_truth: bool = True) -> Frame:
+    def render(
+        self, T_world_cam: np.ndarray, with_truth: bool = True, with_ir: bool = True
+    ) -> Frame:
         """Render one frame from camera pose ``T_world_cam`` (4, 4).
+
+        ``with_ir=False`` skips the infrared image (left all zeros), a third of the cost.
 
         Returns
         -------
@@ -422,7 +426,7 @@ class DepthRenderer:
             ids[v0:v1, u0:u1][closer] = index
             union = [min(union[0], u0), max(union[1], u1), min(union[2], v0), max(union[3], v1)]
 
-        for index, board, T_cam_obj, box in boards:
+        for index, board, T_cam_obj, box in boards if with_ir else ():
             self._supersample_board_albedo(index, board, T_cam_obj, box, ids, albedo)
 
         rng = np.random.default_rng([self.seed, self._frame_index])
@@ -440,7 +444,8 @@ class DepthRenderer:
                 np.einsum("hwc,hwc->hw", normal_cam[v0:v1, u0:u1], self._dirs_unit[v0:v1, u0:u1])
             )
             depth_mm[v0:v1, u0:u1] = self._noisy_depth(z, hit_mask, cos_inc, rng)
-            ir[v0:v1, u0:u1] = self._ir(z, hit_mask, cos_inc, albedo[v0:v1, u0:u1], rng)
+            if with_ir:
+                ir[v0:v1, u0:u1] = self._ir(z, hit_mask, cos_inc, albedo[v0:v1, u0:u1], rng)
         if not with_truth:
             return Frame(depth_mm, ir)
         return Frame(depth_mm, ir, truth.astype(np.float32), ids)

@@ -9,6 +9,7 @@ instant goes out on ``sim/truth/state`` with the same stamp.
 from __future__ import annotations
 
 import asyncio
+import collections
 import logging
 import time
 
@@ -55,7 +56,8 @@ class SimService(Service):
         self._origin = time.monotonic()
         self._contact = False
         self._source_stamp_ns = 0
-        self._render_ms = 0.0
+        #: (render ms, encode + publish ms) of recent frames, for the heartbeat.
+        self._timing: collections.deque[tuple[float, float]] = collections.deque(maxlen=90)
 
     # ----- world -------------------------------------------------------------------------
     def _target(self) -> np.ndarray:
@@ -101,7 +103,7 @@ class SimService(Service):
         if name != "still":
             kwargs |= {
                 "max_speed_m_s": s.max_head_speed_m_s,
-                "max_speed_deg_s": s.max_head_speed_deg_s,
+                "max_angular_speed_rad_s": float(np.radians(s.max_head_speed_deg_s)),
             }
         profile = make_profile(name, **kwargs)
         world = self.world
@@ -219,18 +221,20 @@ class SimService(Service):
             t0 = time.perf_counter()
             world = self.world
             world.place_objects()
+            # The calibrator needs IR while the board is on; 10 Hz is plenty and halves the cost.
+            ir_period = 0.1 if world.tool == "board" else self._ir_period()
+            with_ir = ir_period is not None and loop.time() - last_ir >= ir_period
             # Ray casting on a worker thread: the arm's control loop keeps its period meanwhile.
-            frame = await asyncio.to_thread(world.renderer.render, world.T_base_cam, False)
+            frame = await asyncio.to_thread(world.renderer.render, world.T_base_cam, False, with_ir)
             if world is not self.world:  # the tool was swapped while rendering
                 continue
-            self._render_ms = 1000.0 * (time.perf_counter() - t0)
+            t1 = time.perf_counter()
             header = self.pub_depth.header(stamp_ns, "cam", stamp_ns)
             self.pub_depth.put(
                 DepthFrame.from_array(header, frame.depth_mm, intrinsics=self.intrinsics)
             )
-            # The calibrator needs IR while the board is on; 10 Hz is plenty and halves the cost.
-            ir_period = 0.1 if self.world.tool == "board" else self._ir_period()
-            if ir_period is not None and loop.time() - last_ir >= ir_period:
+            self._timing.append((1000.0 * (t1 - t0), 1000.0 * (time.perf_counter() - t1)))
+            if with_ir:
                 last_ir = loop.time()
                 self.pub_ir.put(
                     InfraredFrame.from_array(
@@ -290,9 +294,18 @@ class SimService(Service):
                 self.last_error = str(error)
                 log.warning("event=request_refused action=%s error=%r", request.action, str(error))
 
+    def _timing_detail(self) -> dict[str, str]:
+        if not self._timing:
+            return {}
+        render, publish = np.percentile(np.asarray(self._timing), [50, 95], axis=0).T
+        return {
+            "render_ms_p50_p95": f"{render[0]:.1f}/{render[1]:.1f}",
+            "publish_ms_p50_p95": f"{publish[0]:.1f}/{publish[1]:.1f}",
+        }
+
     def detail(self) -> dict[str, str]:
         return {
             **{k: str(v) for k, v in self.counts.items()},
-            "render_ms": f"{self._render_ms:.1f}",
+            **self._timing_detail(),
             "tool": getattr(getattr(self, "world", None), "tool", "-"),
         }

@@ -35,7 +35,7 @@ class RobotDriverSettings(BaseSettings):
     #: With no joint state younger than this, no set-point is sent (ms).
     max_state_age_ms: float = Field(default=100.0, gt=0)
     #: Follow the commands' own velocity between commands (at most this far ahead).
-    extrapolate: bool = True
+    extrapolate: bool = False
     extrapolate_max_ms: float = Field(default=50.0, ge=0)
     #: Coil in the flange frame (x, y, z, qx, qy, qz, qw), for robot_driver/coil_pose.
     T_flange_coil: Pose7 = (0.0, 0.0, 0.075, 0.0, 0.0, 0.0, 1.0)

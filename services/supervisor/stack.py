@@ -70,6 +70,9 @@ class ProcessSpec(BaseModel):
     #: Dependants wait at most this long for this process to be ready.
     ready_timeout_s: float = Field(default=20.0, gt=0)
     enabled: bool = True
+    #: Scheduling niceness (-20 .. 19): the latency-critical chain runs below 0, the recorder
+    #: and the calibrator above, so two cores serve the loop first. Below 0 needs root.
+    nice: int = Field(default=0, ge=-20, le=19)
 
     @field_validator("name")
     @classmethod

@@ -233,6 +233,12 @@ class Supervisor:
         finally:
             if output is not subprocess.DEVNULL:
                 output.close()
+        if m.spec.nice:
+            try:  # set from here: a preexec_fn is unsafe next to zenoh's threads
+                os.setpriority(os.PRIO_PROCESS, m.proc.pid, m.spec.nice)
+            except OSError as error:  # a negative nice needs root (or CAP_SYS_NICE)
+                log.warning("event=nice_refused process=%s nice=%d error=%r",
+                            m.spec.name, m.spec.nice, str(error))  # fmt: skip
         m.state, m.started_s = "up", now
         m.pids.append(m.proc.pid)
         log.info("event=process_start process=%s pid=%d", m.spec.name, m.proc.pid)
