@@ -35,7 +35,12 @@ async def run_and_save(
     With ``settings.return_to_start`` the arm goes back to where it was before, whether the
     procedure succeeded or not: the calibration poses hold the board between camera and head.
     """
-    T_before = await rig.current_flange() if settings.return_to_start else None
+    T_before = None
+    if settings.return_to_start:
+        try:
+            T_before = await rig.current_flange()
+        except TimeoutError:  # no arm state: the procedure will say why it cannot start
+            T_before = None
     try:
         outcome = await procedure.collect_and_calibrate(
             rig, settings, np.random.default_rng(seed), intrinsics=intrinsics
