@@ -2,9 +2,9 @@
 
 import re
 
-from support import REPO
-
 from tmsbot.schemas.keys import REGISTRY
+
+from support import REPO
 
 README = (REPO / "README.md").read_text()
 
