@@ -133,3 +133,76 @@ def _collect_all(q: queue.Queue) -> list:
     while not q.empty():
         items.append(q.get_nowait())
     return items
+
+
+@pytest.mark.slow
+def test_an_unauthorised_joint_command_does_not_move_the_simulated_arm(
+    secured_router, processes, tmp_path
+):
+    """The simulator and the driver on the secured bus: the operator user's joint commands are
+    dropped by zenoh, so the arm stays; the same command from the ik-solver user moves it."""
+    import json
+    import time
+
+    import numpy as np
+
+    from tmsbot.schemas import Header, JointCommand, JointState
+    from tmsbot.sim.world import Q_HOME
+
+    users = _users()
+    endpoint = f"tcp/127.0.0.1:{secured_router}"
+    for service in ("sim", "robot-driver"):
+        processes.tmsbot(
+            "run",
+            service,
+            env={
+                "TMSBOT_BUS_MODE": "client",
+                "TMSBOT_BUS_CONNECT": json.dumps([endpoint]),
+                "TMSBOT_BUS_LISTEN": "[]",
+                "TMSBOT_BUS_USER": service,
+                "TMSBOT_BUS_PASSWORD": users[service],
+            },
+        )
+    states: queue.Queue = queue.Queue()
+    q_goal = Q_HOME + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.1])
+
+    def command(seq: int) -> bytes:
+        return JointCommand(
+            header=Header(stamp_ns=time.time_ns(), seq=seq, frame_id="joints"),
+            status="ok",
+            position_rad=tuple(float(x) for x in q_goal),
+        ).to_json()
+
+    def newest_q() -> np.ndarray:
+        q = None
+        while not states.empty():
+            q = states.get_nowait()
+        return q
+
+    with (
+        _session(secured_router, "recorder", users["recorder"]) as watcher,
+        _session(secured_router, "operator", users["operator"]) as operator,
+        _session(secured_router, "ik-solver", users["ik-solver"]) as solver,
+    ):
+        watcher.declare_subscriber(
+            "tmsbot/bench/robot_driver/joint_state",
+            lambda s: states.put(
+                np.asarray(JointState.from_json(s.payload.to_bytes()).position_rad)
+            ),
+        )
+        assert wait_until(lambda: not states.empty(), 40), "the driver never reported the arm"
+        # Two seconds of valid joint commands from a user the rules do not allow.
+        deadline = time.monotonic() + 2.0
+        seq = 0
+        while time.monotonic() < deadline:
+            operator.put(JOINT, command(seq))
+            seq += 1
+            time.sleep(0.03)
+        np.testing.assert_allclose(newest_q(), Q_HOME, atol=1e-6)
+        # The same commands from the ik-solver user move the arm to the goal.
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            solver.put(JOINT, command(seq))
+            seq += 1
+            time.sleep(0.03)
+        np.testing.assert_allclose(newest_q(), q_goal, atol=1e-3)
