@@ -60,6 +60,30 @@ class Transform(Message):
     pose: Pose
 
 
+def check_transform(T: object, name: str = "T") -> np.ndarray:
+    """Validate a rigid transform and return it as a (4, 4) float64 array.
+
+    The one check every pure module uses at its edge (``check_transform(T, "T_cam_head")``).
+
+    Raises
+    ------
+    ValueError
+        If ``T`` is not (4, 4), not finite, its rotation is not orthonormal with det +1
+        (tolerance 1e-6), or its last row is not (0, 0, 0, 1); the message names ``name``.
+    """
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{name} must be (4, 4), got {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise ValueError(f"{name} must be finite")
+    R = T[:3, :3]
+    if np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        raise ValueError(f"{name} rotation must be orthonormal with det +1")
+    if np.abs(T[3] - (0.0, 0.0, 0.0, 1.0)).max() > 1e-12:
+        raise ValueError(f"{name} last row must be (0, 0, 0, 1), got {T[3]}")
+    return T
+
+
 def rotation_from_quaternion(q_xyzw: np.ndarray) -> np.ndarray:
     """(4,) unit quaternion (x, y, z, w) -> (3, 3) rotation matrix."""
     x, y, z, w = np.asarray(q_xyzw, dtype=float) / np.linalg.norm(q_xyzw)

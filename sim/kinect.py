@@ -18,20 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-
-def check_transform(T: np.ndarray, name: str = "T") -> np.ndarray:
-    """Return ``T`` as a float64 (4, 4) rigid transform or raise ValueError."""
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise ValueError(f"{name} must be (4, 4), got {T.shape}")
-    if not np.all(np.isfinite(T)):
-        raise ValueError(f"{name} must be finite")
-    R = T[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0.0:
-        raise ValueError(f"{name} rotation must be orthonormal with det +1")
-    if np.abs(T[3] - np.array([0.0, 0.0, 0.0, 1.0])).max() > 1e-12:
-        raise ValueError(f"{name} last row must be [0, 0, 0, 1]")
-    return T
+from tmsbot.schemas.geometry import check_transform  # noqa: F401 - re-exported
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tmsbot.schemas.geometry import check_transform  # noqa: F401 - re-exported
+
 from .reference import ReferenceModel
 
 
@@ -79,19 +81,6 @@ class Registration:
     inlier_rmse_m: float
     iterations: int
     n_points: int
-
-
-def check_transform(T: np.ndarray, name: str = "T") -> np.ndarray:
-    """Return ``T`` as float64 (4, 4) rigid transform, or raise ValueError naming the fault."""
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise ValueError(f"{name} must be (4, 4), got {T.shape}")
-    if not np.all(np.isfinite(T)):
-        raise ValueError(f"{name} must be finite")
-    R = T[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
-        raise ValueError(f"{name} rotation must be orthonormal with det +1")
-    return T
 
 
 def se3_exp(xi: np.ndarray) -> np.ndarray:

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from tmsbot.schemas.geometry import check_transform  # noqa: F401 - re-exported
+
 __all__ = [
     "PoseHistory",
     "Velocity",
@@ -24,28 +26,6 @@ __all__ = [
     "predict",
     "rotation_angle_rad",
 ]
-
-
-def check_transform(T: object, name: str = "T") -> np.ndarray:
-    """Validate a rigid transform and return it as a (4, 4) float64 array.
-
-    Raises
-    ------
-    ValueError
-        If ``T`` is not (4, 4), not finite, or its rotation is not orthonormal with det +1
-        (tolerance 1e-6), or its last row is not (0, 0, 0, 1).
-    """
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise ValueError(f"{name} must be (4, 4), got {T.shape}")
-    if not np.all(np.isfinite(T)):
-        raise ValueError(f"{name} must be finite")
-    R = T[:3, :3]
-    if np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
-        raise ValueError(f"{name} rotation must be orthonormal with det +1")
-    if np.abs(T[3] - (0.0, 0.0, 0.0, 1.0)).max() > 1e-12:
-        raise ValueError(f"{name} last row must be (0, 0, 0, 1), got {T[3]}")
-    return T
 
 
 def inv(T: np.ndarray) -> np.ndarray:
