@@ -343,10 +343,7 @@ class DepthRenderer:
         T_world_cam = check_transform(T_world_cam, "T_world_cam")
         k = self.intrinsics
         H, W = k.height, k.width
-        depth = np.full((H, W), np.inf)
-        normal_cam = np.zeros((H, W, 3))
-        albedo = np.zeros((H, W))
-        ids = np.full((H, W), -1, dtype=np.int16)
+        depth, normal_cam, albedo, ids = self._scratch(H, W)
         T_cam_world = np.linalg.inv(T_world_cam)
         union = [W, 0, H, 0]  # pixel rectangle holding every hit
 
@@ -433,9 +430,30 @@ class DepthRenderer:
             depth_mm[v0:v1, u0:u1] = self._noisy_depth(z, hit_mask, cos_inc, rng)
             if with_ir:
                 ir[v0:v1, u0:u1] = self._ir(z, hit_mask, cos_inc, albedo[v0:v1, u0:u1], rng)
+        self._dirty = union if union[0] < union[1] else None
         if not with_truth:
             return Frame(depth_mm, ir)
-        return Frame(depth_mm, ir, truth.astype(np.float32), ids)
+        return Frame(depth_mm, ir, truth.astype(np.float32), ids.copy())
+
+    def _scratch(self, H: int, W: int):
+        """Per-frame buffers, reused: only the rectangle the last frame wrote is reset (clearing
+        ~10 MB of full-size buffers cost more than casting the head's rays)."""
+        if getattr(self, "_buffers", None) is None:
+            self._buffers = (
+                np.full((H, W), np.inf),
+                np.zeros((H, W, 3)),
+                np.zeros((H, W)),
+                np.full((H, W), -1, dtype=np.int16),
+            )
+            self._dirty = None
+        depth, normal_cam, albedo, ids = self._buffers
+        if self._dirty is not None:
+            u0, u1, v0, v1 = self._dirty
+            depth[v0:v1, u0:u1] = np.inf
+            normal_cam[v0:v1, u0:u1] = 0.0
+            albedo[v0:v1, u0:u1] = 0.0
+            ids[v0:v1, u0:u1] = -1
+        return self._buffers
 
     def _board_bbox(self, board: _Board, T_cam_obj: np.ndarray):
         hx, hy = board.half_size
