@@ -37,7 +37,8 @@ class RegisterSettings:
     max_iterations : int
         Gauss-Newton iterations at most.
     tol_m : float
-        Stop when an update moves the reference radius by less than this.
+        Stop when an update moves the reference radius by less than this (50 um: a quarter
+        of the tracking noise; 10 um took 1.5 ms more a frame for the same accuracy).
     inlier_m : float
         Pairs within this distance count for ``fitness`` and ``inlier_rmse_m``.
     backend : str
@@ -47,7 +48,7 @@ class RegisterSettings:
     max_corr_m: float = 0.012
     tukey_k_m: float = 0.005
     max_iterations: int = 20
-    tol_m: float = 1e-5
+    tol_m: float = 5e-5
     inlier_m: float = 0.005
     backend: str = "projective"
 
