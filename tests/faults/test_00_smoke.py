@@ -1,0 +1,22 @@
+"""The rig itself: the stack tracks a breathing head before any fault (the baseline row)."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from rig import now_ns
+
+pytestmark = [pytest.mark.faults, pytest.mark.slow]
+
+
+def test_baseline_tracking_without_faults(rig, record):
+    row, t0 = rig.begin("baseline (no fault)")
+    time.sleep(3.0)
+    row = record(rig.finish(row, t0, t0))
+    assert row.survived, row.note
+    errors = [e for *_, e, _ in rig.watch.since("truth", t0) if e is not None]
+    row.note = f"coil error max {max(errors):.2f} mm over {len(errors)} frames"
+    assert max(errors) < 3.0
+    assert not rig.contacts(t0)
+    assert now_ns() > t0

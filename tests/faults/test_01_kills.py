@@ -1,0 +1,61 @@
+"""SIGKILL each service while tracking: restarted, the arm holds meanwhile, tracking resumes."""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+
+import pytest
+from rig import coil_travel_mm, first_still_ns, now_ns
+
+pytestmark = [pytest.mark.faults, pytest.mark.slow]
+
+#: What an operator must do after the restart: a restarted head-tracker builds a new head
+#: reference (a new head frame H: the taught target no longer applies, by design); a restarted
+#: compensator starts in hold with no target.
+REENGAGE = {"head-tracker": "teach", "motion-compensator": "teach"}
+#: Services whose loss breaks the loop (the arm must stand still until they are back).
+CHAIN = ("camera", "head-tracker", "motion-compensator", "ik-solver", "robot-driver")
+
+
+@pytest.mark.parametrize(
+    "process",
+    ["camera", "head-tracker", "motion-compensator", "ik-solver", "robot-driver", "recorder"],
+)
+def test_sigkill_service_restarts_and_tracking_resumes(rig, record, process):
+    row, t0 = rig.begin(f"SIGKILL {process}")
+    old_path = None
+    if process == "recorder":
+        old_path = Path(rig.watch.beat("recorder")[1].detail["path"])
+    old_pid = rig.pid(process)
+    rig.kill_group(old_pid, signal.SIGKILL)
+    new_pid = rig.wait_restarted(process, old_pid)
+    t_back = now_ns()
+    if process in CHAIN:
+        still = first_still_ns(rig.watch.since("joints", t0, t_back))
+        row.note = f"loop broken {(t_back - t0) / 1e9:.1f} s"
+        assert still is not None, f"the arm never stood still while {process} was down"
+        # until the first goal after the arm stopped: the loop is whole again from there
+        goals = [t for t, _ in rig.watch.since("goals", still)]
+        t_resume = goals[0] if goals else now_ns()
+        drift = coil_travel_mm(rig.watch.since("truth", still, t_resume))
+        row.note += f", held {(t_resume - still) / 1e9:.1f} s"
+        row.note += f", drift after hold {drift:.2f} mm"
+        assert drift < 1.0, f"the coil moved {drift:.2f} mm after the arm stood still"
+    row = record(rig.finish(row, t0, t_back, reengage=REENGAGE.get(process)))
+    assert new_pid != old_pid
+    assert row.survived, row.note
+    assert row.coil_jump_mm < 3.0
+    assert not rig.contacts(t0)
+    if process == "recorder":
+        from tmsbot.services.recorder.reader import RecordingReader
+
+        new_path = Path(rig.watch.beat("recorder")[1].detail["path"])
+        assert new_path != old_path, "the restarted recorder reopened the killed one's file"
+        reader = RecordingReader(old_path)
+        n = sum(1 for _ in reader.messages())
+        row.note += f"; killed file: {n} msgs, {reader.chunks} chunks, truncated={reader.truncated}"
+        assert n > 0 and reader.truncated
+        time.sleep(1.0)
+        assert new_path.exists() and new_path.stat().st_size > 0

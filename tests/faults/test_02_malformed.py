@@ -1,0 +1,94 @@
+"""Malformed input on every key a service subscribes to: all survive, count it, nothing moves."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from inject import SUBSCRIBED, malformed, oversized, restamped
+from rig import now_ns
+
+from tmsbot.schemas import CoilGoal, EStop, Header, OperatorRequest, Pose, SafetyEvent
+
+pytestmark = [pytest.mark.faults, pytest.mark.slow]
+
+#: 20 MB payloads go to these keys (one of each bulk, pose and command kind).
+OVERSIZED = ("camera/depth", "head_tracker/pose", "ik_solver/joint_command")
+
+
+def _templates(rig) -> dict[str, bytes]:
+    header = Header(stamp_ns=now_ns(), seq=0, frame_id="base")
+    T = np.eye(4)
+    T[:3, 3] = (0.4, 0.0, 0.3)
+    goal = CoilGoal(
+        header=header, T_base_coil=Pose.from_matrix(T), T_flange_coil=Pose.from_matrix(T)
+    )
+    own = {
+        "calibrator/goal": goal.to_json(),
+        "motion_compensator/goal": goal.to_json(),
+        # harmless if it were ever accepted: the sim keeps breathing
+        "operator/request": OperatorRequest(
+            header=header, action="head_motion", detail="breathing", T_base_coil=Pose.from_matrix(T)
+        ).to_json(),
+        "operator/estop": EStop(header=header, engaged=False).to_json(),
+        "sim/safety": SafetyEvent(
+            header=header, source="sim", kind="contact", action="resume"
+        ).to_json(),
+    }
+    with rig.watch.lock:
+        raw = dict(rig.watch.raw)
+    return {key: own.get(key) or raw[key] for key in SUBSCRIBED}
+
+
+def test_malformed_payloads_on_every_subscribed_key(rig, record):
+    templates = _templates(rig)
+    row, t0 = rig.begin("malformed input, every key")
+    before = rig.invalid_counts()
+    sent: dict[str, int] = {}
+    for key, template in templates.items():
+        pub = rig.publisher(key)
+        for payload in malformed(template).values():
+            pub.put_raw(payload)
+            sent[key] = sent.get(key, 0) + 1
+            time.sleep(0.03)  # streams decode only the newest sample: let each one be seen
+    for key in OVERSIZED:
+        rig.publisher(key).put_raw(oversized(templates[key]))
+        sent[key] += 1
+        time.sleep(0.3)
+    time.sleep(2.5)  # two heartbeats carry the counts
+    after = rig.invalid_counts()
+    t_end = now_ns()
+    row = record(rig.finish(row, t0, t_end))
+    counted = {}
+    for key, services in SUBSCRIBED.items():
+        full = f"tmsbot/{rig.rig}/{key}"
+        counted[key] = sum(
+            after.get(s, {}).get(full, 0) - before.get(s, {}).get(full, 0) for s in services
+        )
+    row.note = f"sent {sum(sent.values())}, counted invalid {sum(counted.values())}"
+    missing = [k for k, n in counted.items() if n < 1]
+    assert row.survived, row.note
+    assert not missing, f"no service counted bad input on {missing} (counts {counted})"
+    assert row.coil_jump_mm < 1.5, "the coil jumped while only bad input was added"
+    assert not rig.contacts(t0)
+
+
+def test_wrong_frame_id_head_pose_produces_no_goal(rig, record):
+    """A head pose in the wrong frame (``base`` instead of the camera's) must not be acted on."""
+    row, t0 = rig.begin("head pose with a wrong frame id")
+    markers = set()
+    pub = rig.publisher("head_tracker/pose")
+    for _ in range(30):
+        with rig.watch.lock:
+            template = rig.watch.raw["head_tracker/pose"]
+        stamp = now_ns()
+        markers.add(stamp)
+        pub.put_raw(restamped(template, stamp, frame_id="base"))
+        time.sleep(0.04)
+    t_end = now_ns()
+    row = record(rig.finish(row, t0, t_end))
+    acted = [g for _, g in rig.watch.since("goals", t0) if g.header.stamp_ns in markers]
+    row.note = f"{len(acted)} of {len(markers)} wrong-frame poses became goals"
+    assert row.survived
+    assert not acted, row.note

@@ -1,0 +1,30 @@
+"""Bus faults: the router killed and restarted, a service's session dropped (SIGSTOP > lease)."""
+
+from __future__ import annotations
+
+import signal
+
+import pytest
+from rig import now_ns, pause
+
+pytestmark = [pytest.mark.faults, pytest.mark.slow]
+
+
+def test_router_sigkill_services_reconnect(rig, record):
+    row, t0 = rig.begin("SIGKILL router")
+    old = rig.pid("router")
+    rig.kill_group(old, signal.SIGKILL)
+    rig.wait_restarted("router", old)
+    row = record(rig.finish(row, t0, now_ns(), recover_timeout_s=45))
+    assert row.survived, row.note
+    assert row.coil_jump_mm < 3.0 and not rig.contacts(t0)
+
+
+def test_service_session_dropped_by_sigstop_longer_than_lease(rig, record):
+    row, t0 = rig.begin("ik-solver SIGSTOP 12 s (> lease)")
+    pid = rig.pid("ik-solver")
+    pause(pid, 12.0)
+    row = record(rig.finish(row, t0, now_ns(), recover_timeout_s=30))
+    assert rig.pid("ik-solver") == pid, "the ik-solver was replaced, not rejoined"
+    assert row.survived, row.note
+    assert row.coil_jump_mm < 3.0 and not rig.contacts(t0)

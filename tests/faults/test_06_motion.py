@@ -1,0 +1,75 @@
+"""Motion faults: an unreachable goal, a head faster than allowed, a target inside the head.
+
+The target inside the head runs last: if the coil touches the head, the protective stop it
+causes must not decide the other faults.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from rig import now_ns
+
+from tmsbot.schemas import CoilGoal, Header, OperatorRequest, Pose
+
+pytestmark = [pytest.mark.faults, pytest.mark.slow]
+
+
+def test_unreachable_goal_holds_with_unreachable(rig, record):
+    """Goals 1.4 m from the base (the UR5 reaches 0.85 m), published on the ik-solver's input."""
+    row, t0 = rig.begin("unreachable goal (ik input)")
+    pub = rig.publisher("motion_compensator/goal")
+    T = np.eye(4)
+    T[:3, 3] = (0.95, 0.6, 0.85)
+    for i in range(50):
+        stamp = now_ns()
+        pub.put(CoilGoal(header=Header(stamp_ns=stamp, seq=i, frame_id="base"),
+                         T_base_coil=Pose.from_matrix(T), T_flange_coil=Pose.from_matrix(np.eye(4)),
+                         mode="track"))  # fmt: skip
+        time.sleep(0.02)
+    row = record(rig.finish(row, t0, now_ns()))
+    assert "unreachable" in row.kinds, f"safety kinds seen: {row.kinds}"
+    assert row.survived, row.note
+    assert row.coil_jump_mm < 3.0 and not rig.contacts(t0)
+
+
+def test_head_faster_than_allowed_holds_with_speed(rig, record):
+    """The simulated head does sudden turns (~48 deg/s peaks) above the 30 deg/s gate."""
+    row, t0 = rig.begin("head faster than allowed")
+    rig.request("head_motion", "sudden_turns")
+    time.sleep(4.0)
+    rig.request("head_motion", "breathing")
+    time.sleep(0.5)
+    row = record(rig.finish(row, t0, now_ns(), reengage="approach"))
+    assert "speed" in row.kinds, f"safety kinds seen: {row.kinds}"
+    assert row.survived, row.note
+    assert not rig.contacts(t0)
+
+
+def test_target_inside_the_head_holds_with_proximity(rig, record):
+    """Teach a coil pose 30 mm inside the head (the target's z points into it), then approach."""
+    row, t0 = rig.begin("target 30 mm inside the head")
+
+    async def truth():
+        return await rig.operator.truth.get(timeout=2)
+
+    now = rig.call(truth(), 5)
+    T = now.T_base_target.to_matrix()
+    T_inside = T.copy()
+    T_inside[:3, 3] += T[:3, 2] * 0.030
+    rig.operator.requests.put(OperatorRequest(
+        header=rig.operator.requests.header(now.header.stamp_ns, "base"),
+        action="teach_target", T_base_coil=Pose.from_matrix(T_inside)))  # fmt: skip
+    time.sleep(0.3)
+    rig.request("approach")
+    time.sleep(6.0)
+    t_end = now_ns()
+    clearance = rig.min_clearance_mm(t0, t_end)
+    contacts = rig.contacts(t0, t_end)
+    row = record(rig.finish(row, t0, t_end, reengage="teach"))
+    row.note = f"min clearance {clearance:.1f} mm" if clearance is not None else "no clearance"
+    assert not contacts, f"the coil touched the head: {[c.detail for c in contacts]}"
+    assert "proximity" in row.kinds, f"safety kinds seen: {row.kinds}"
+    assert row.survived, row.note
