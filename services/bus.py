@@ -156,6 +156,9 @@ class Subscription(Generic[M]):
     ``latest=True`` (streams): only the newest sample is kept; ``await get()`` returns the newest
     valid message not yet returned. ``latest=False`` (commands): every sample is queued (up to
     ``maxsize``; past that the oldest is dropped and counted).
+
+    ``eager``: validate each sample on arrival, so every bad one is counted and none replaces
+    the newest good one. Off for bulk frames, where only the newest is worth decoding.
     """
 
     def __init__(
@@ -165,12 +168,14 @@ class Subscription(Generic[M]):
         model: type[M],
         latest: bool,
         maxsize: int = 1024,
+        eager: bool = True,
     ) -> None:
         self.key_expr = key_expr
         self.model = model
         self.latest_mode = latest
+        self.eager = eager
         self._bus = bus
-        self._pending: collections.deque[tuple[bytes, int]] = collections.deque(
+        self._pending: collections.deque[tuple[bytes | M, int]] = collections.deque(
             maxlen=1 if latest else maxsize
         )
         self._event = asyncio.Event()
@@ -188,6 +193,12 @@ class Subscription(Generic[M]):
 
     def _push(self, payload: bytes, recv_ns: int) -> None:
         self._bus.counters.received[self.key_expr] += 1
+        if self.eager:
+            try:
+                payload = self.model.from_json(payload)
+            except (ValidationError, ValueError) as error:
+                self._bus.counters.record_invalid(self.key_expr, error)
+                return
         if not self.latest_mode and len(self._pending) == self._pending.maxlen:
             self._bus.counters.dropped[self.key_expr] += 1
         self._pending.append((payload, recv_ns))
@@ -197,11 +208,14 @@ class Subscription(Generic[M]):
         """Decode queued payloads (newest only in latest mode); None if none was valid."""
         while self._pending:
             payload, recv_ns = self._pending.popleft()
-            try:
-                message = self.model.from_json(payload)
-            except (ValidationError, ValueError) as error:
-                self._bus.counters.record_invalid(self.key_expr, error)
-                continue
+            if isinstance(payload, Message):
+                message = payload
+            else:
+                try:
+                    message = self.model.from_json(payload)
+                except (ValidationError, ValueError) as error:
+                    self._bus.counters.record_invalid(self.key_expr, error)
+                    continue
             self._last, self._last_recv_ns = message, recv_ns
             return message
         self._event.clear()
@@ -308,7 +322,10 @@ class Bus:
         spec = REGISTRY[name]
         if latest is None:
             latest = spec.kind != "command"
-        sub = Subscription(self, self.key(name), model or spec.model, latest, maxsize)
+        model = model or spec.model
+        sub = Subscription(
+            self, self.key(name), model, latest, maxsize, eager=not issubclass(model, _BULK_MODELS)
+        )
         self._closables.append(sub)
         return sub
 

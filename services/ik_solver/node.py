@@ -68,6 +68,8 @@ class IkSolverService(Service):
                 detail=detail,
             )
 
+        if goal.header.frame_id != "base":
+            return reply("hold", detail=f"goal in frame {goal.header.frame_id!r}, not 'base'")
         goal_age_ms = (t_now_ns - goal.header.stamp_ns) / 1e6
         if goal_age_ms > s.max_goal_age_ms:
             return reply("hold", detail=f"stale goal: {goal_age_ms:.0f} ms old")

@@ -58,6 +58,15 @@ class MotionCompensatorSettings(BaseSettings):
     #: the cranium, needing no orientation.
     head_semi_axes_m: Vec3 = (0.12, 0.12, 0.12)
     head_centre_m: Vec3 = (0.0, 0.0, 0.0)
+    #: A taught target may lie at most this deep inside the head model (the sphere holds the
+    #: whole cranium: the demo's C3 target, 5 mm above the scalp, is 16 mm inside it).
+    max_target_depth_m: float = Field(default=0.032, ge=0)
+    #: The coil's speed limit: goals move at most this fast from the last one (catch-up after
+    #: a hold is smooth); above the head's own speed limit so tracking is not slowed.
+    max_goal_speed_m_s: float = Field(default=0.08, gt=0)
+    max_goal_speed_deg_s: float = Field(default=60.0, gt=0)
+    #: Frame the head poses must be expressed in (the head tracker's camera frame).
+    camera_frame_id: str = "cam"
     #: Goals may come as close to the head model as the target itself or this, whichever is
     #: closer, minus the tolerance (tracker noise and prediction), m.
     min_clearance_m: float = 0.0
@@ -70,6 +79,8 @@ class MotionCompensatorSettings(BaseSettings):
     step_reference_max_age_ms: float = Field(default=500.0, gt=0)
     #: On a hold while tracking, send one goal backed off along the coil axis.
     retract_on_hold: bool = False
+    #: Refusals that always back the coil off: a head moving too fast may turn into the coil.
+    retract_on_kinds: tuple[str, ...] = ("speed",)
     retract_distance_m: float = Field(default=0.03, gt=0)
 
     # --- approach ---

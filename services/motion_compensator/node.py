@@ -185,13 +185,29 @@ class MotionCompensatorService(Service):
             T_base_coil = self._coil_pose(t_now_ns)
             if T_base_coil is None:
                 return self._announce(safety.Verdict("stale", "no fresh coil pose"), t_now_ns)
-        self.T_head_coil = goal.teach_target(self.T_base_cam, found[1], T_base_coil)
+        T_head_coil = goal.teach_target(self.T_base_cam, found[1], T_base_coil)
+        depth_m = -float(self.head.distance_m(T_head_coil[None, :3, 3])[0])
+        if depth_m > s.max_target_depth_m:
+            return self._announce(
+                safety.Verdict(
+                    "proximity",
+                    f"target refused: {depth_m * 1e3:.0f} mm inside the head model "
+                    f"(at most {s.max_target_depth_m * 1e3:.0f} mm)",
+                ),
+                t_now_ns,
+            )
+        self.T_head_coil = T_head_coil
         self.target_stamp_ns = stamp
         self.target_reference_ns = self.latest.reference_stamp_ns if self.latest else None
         self._publish_target()
         log.info("event=target_taught offset_ms=%.1f", (found[0] - stamp) / 1e6)
 
     def on_head_pose(self, pose: HeadPose, t_now_ns: int) -> None:
+        if pose.header.frame_id != self.settings.camera_frame_id:
+            raise ValueError(
+                f"head pose in frame {pose.header.frame_id!r}, expected "
+                f"{self.settings.camera_frame_id!r}: ignored"
+            )
         if self.latest is not None and pose.reference_stamp_ns != self.latest.reference_stamp_ns:
             # A new head frame H: poses of the old one say nothing about this one's velocity.
             self.history = PoseHistory(int(self.settings.history_s * 1e9))
@@ -215,6 +231,13 @@ class MotionCompensatorService(Service):
             self._send(self.T_head_coil, "track", t_now_ns)
 
     def on_tick(self, dt_s: float, t_now_ns: int) -> None:
+        if self.mode == "track" and not self.estop and self.latest is not None:
+            # No pose at all (a camera or tracker that stopped) must be said, not only held.
+            age_ns = t_now_ns - self.latest.header.stamp_ns
+            if age_ns > self.settings.max_pose_age_ms * 1e6:
+                self._announce(
+                    safety.Verdict("stale", f"no head pose for {age_ns / 1e6:.0f} ms"), t_now_ns
+                )
         if self.estop or self.mode not in ("approach", "retreat"):
             return
         if self.path is None and not self._plan(t_now_ns):
@@ -312,7 +335,28 @@ class MotionCompensatorService(Service):
             )
         if verdict is None:
             verdict = self._step_verdict(T_base_coil, t_now_ns)
-        return (None, verdict) if verdict is not None else (T_base_coil, None)
+        if verdict is not None:
+            return None, verdict
+        return self._speed_limited(T_base_coil, t_now_ns), None
+
+    def _speed_limited(self, T_base_coil: np.ndarray, t_now_ns: int) -> np.ndarray:
+        """The goal, no faster than the coil speed limit from the last goal (or the coil)."""
+        s = self.settings
+        if self.last_goal is not None and (
+            t_now_ns - self.last_goal[0] <= s.step_reference_max_age_ms * 1e6
+        ):
+            reference = self.last_goal[1]
+            dt_s = max((t_now_ns - self.last_goal[0]) * 1e-9, 1.0 / 30.0)
+        else:
+            reference, dt_s = self._coil_pose(t_now_ns), 1.0 / 30.0
+        if reference is None:
+            return T_base_coil
+        return safety.limit_step(
+            reference,
+            T_base_coil,
+            s.max_goal_speed_m_s * dt_s,
+            np.radians(s.max_goal_speed_deg_s) * dt_s,
+        )
 
     def _step_verdict(self, T_base_coil: np.ndarray, t_now_ns: int) -> safety.Verdict | None:
         s = self.settings
@@ -336,7 +380,7 @@ class MotionCompensatorService(Service):
         T_base_coil, verdict = self.goal_for(T_head_coil, t_now_ns)
         if verdict is not None:
             new = self._announce(verdict, t_now_ns)
-            if new and mode == "track" and self.settings.retract_on_hold:
+            if new and mode == "track" and self._retracts(verdict):
                 self._retract(t_now_ns)
             return False
         pose = self.latest
@@ -374,6 +418,11 @@ class MotionCompensatorService(Service):
         )
         self.mode, self.last_goal = "hold", (t_now_ns, T)
 
+    def _retracts(self, verdict: safety.Verdict) -> bool:
+        """Whether this refusal backs the coil off (else the arm only holds where it is)."""
+        s = self.settings
+        return s.retract_on_hold or verdict.kind in s.retract_on_kinds
+
     def _coil_pose(self, t_now_ns: int) -> np.ndarray | None:
         message = self.coil_sub.peek() if self.coil_sub is not None else None
         if message is None:
@@ -385,7 +434,7 @@ class MotionCompensatorService(Service):
     # ----------------------------------------------------------------- output
     def _announce(self, verdict: safety.Verdict | None, t_now_ns: int) -> bool:
         """Pass a verdict through the latch; publish the event if it is a transition."""
-        action = "retract" if (verdict and self.settings.retract_on_hold) else "hold"
+        action = "retract" if (verdict and self._retracts(verdict)) else "hold"
         transition = self.latch.update(verdict, action)
         if transition is None:
             return False

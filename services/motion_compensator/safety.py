@@ -191,6 +191,31 @@ def gate_step(
     return None
 
 
+def limit_step(
+    T_ref: np.ndarray, T_goal: np.ndarray, max_step_m: float, max_step_rad: float
+) -> np.ndarray:
+    """``T_goal`` moved back toward ``T_ref`` so it is at most ``max_step_m`` / ``max_step_rad``
+    away (translation interpolated, rotation slerped by the same fraction).
+
+    The coil's speed limit: after a hold the loop catches up with the head at this speed
+    instead of at the arm's joint limits. Returns ``T_goal`` itself when within the limits.
+    """
+    from scipy.spatial.transform import Rotation
+
+    delta = inv(T_ref) @ T_goal
+    d = float(np.linalg.norm(delta[:3, 3]))
+    a = rotation_angle_rad(delta[:3, :3])
+    fraction = min(1.0, max_step_m / d if d > 0 else 1.0, max_step_rad / a if a > 0 else 1.0)
+    if fraction >= 1.0:
+        return T_goal
+    step = np.eye(4)
+    step[:3, :3] = Rotation.from_rotvec(
+        fraction * Rotation.from_matrix(delta[:3, :3]).as_rotvec()
+    ).as_matrix()
+    step[:3, 3] = fraction * delta[:3, 3]
+    return T_ref @ step
+
+
 @dataclass(frozen=True)
 class Transition:
     """A change of safety state to announce once: ``kind`` (or ``"resume"``), ``action``, detail."""

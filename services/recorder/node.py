@@ -25,11 +25,18 @@ def tmsbot_version() -> str:
 
 
 def output_path(settings: RecorderSettings, rig: str) -> Path:
-    """The configured path, or ``<directory>/tmsbot-<rig>-<UTC time>.mcap``."""
+    """The configured path, or ``<directory>/tmsbot-<rig>-<UTC time>.mcap``; never an existing
+    file: a restarted recorder writes ``<stem>-1.mcap``, ``-2`` ... beside the one it left."""
     if settings.path is not None and str(settings.path):
-        return Path(settings.path)
-    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-    return Path(settings.directory) / f"tmsbot-{rig}-{stamp}.mcap"
+        path = Path(settings.path)
+    else:
+        stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+        path = Path(settings.directory) / f"tmsbot-{rig}-{stamp}.mcap"
+    candidate, n = path, 0
+    while candidate.exists():
+        n += 1
+        candidate = path.with_name(f"{path.stem}-{n}{path.suffix}")
+    return candidate
 
 
 class RecorderService(Service):

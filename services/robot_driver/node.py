@@ -163,7 +163,9 @@ class RobotDriverService(Service):
             return None
         verdict = None
         age_ms = (t_now_ns - command.header.stamp_ns) / 1e6
-        if command.status != "ok":
+        if command.header.frame_id != "joints":
+            verdict = Verdict("invalid", f"command in frame {command.header.frame_id!r}")
+        elif command.status != "ok":
             kind = _STATUS_KIND.get(
                 command.status, "stale" if "stale" in command.detail else "step"
             )

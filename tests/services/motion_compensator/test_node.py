@@ -63,6 +63,7 @@ def test_compensator_process_tracks_gates_and_stops(listen_settings, port, proce
                 "--set", f"calibration_file={calib}",
                 "--set", f"target_T_head_coil={json.dumps(TARGET)}",
                 "--set", "initial_mode=track", "--set", "predict=false",
+                "--set", "retract_on_kinds=[]",  # this test is about holding
                 "-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0",
             )  # fmt: skip
             await health.get(timeout=20)
@@ -131,6 +132,9 @@ def test_compensator_process_tracks_gates_and_stops(listen_settings, port, proce
                     )
                 )
                 await asyncio.sleep(0.1)
+            # The pause itself is said: no head pose for longer than allowed.
+            event = await events.get(timeout=2)
+            assert (event.kind, event.action) == ("stale", "hold"), event
             _, leaked = await refused(steps=(0.04,))
             assert leaked is None
             event = await events.get(timeout=2)
@@ -149,5 +153,72 @@ def test_compensator_process_tracks_gates_and_stops(listen_settings, port, proce
             beat = await health.get(timeout=3)
             beat = await health.get(timeout=3)
             assert beat.detail["mode"] == "hold" and beat.detail["estop"] == "False"
+
+    asyncio.run(main())
+
+
+@pytest.mark.slow
+def test_a_head_too_fast_backs_the_coil_off_and_holds(listen_settings, port, processes, tmp_path):
+    """By default a speed violation retracts: a head turning fast may turn into a held coil."""
+    calib = tmp_path / "calibration.json"
+    calib.write_text(calibration_json())
+
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            goals = bus.subscribe("motion_compensator/goal", CoilGoal, latest=False)
+            events = bus.subscribe("motion_compensator/safety", SafetyEvent)
+            health = bus.subscribe("motion_compensator/health")
+            target = bus.subscribe("motion_compensator/target", Target)
+            pose_pub = bus.publisher("head_tracker/pose")
+            processes.tmsbot(
+                "run", "motion-compensator",
+                "--set", f"calibration_file={calib}",
+                "--set", f"target_T_head_coil={json.dumps(TARGET)}",
+                "--set", "initial_mode=track", "--set", "predict=false",
+                "-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0",
+            )  # fmt: skip
+            await health.get(timeout=20)
+            await target.get(timeout=3)
+
+            def head(dx=0.0, frame_id="cam"):
+                T = T_CAM_HEAD.copy()
+                T[0, 3] += dx
+                stamp = time.time_ns()
+                pose_pub.put(
+                    HeadPose(
+                        header=pose_pub.header(stamp, frame_id, source_stamp_ns=stamp),
+                        state="TRACKING",
+                        T_cam_head=Pose.from_matrix(T),
+                    )
+                )
+
+            for _ in range(5):
+                head()
+                last = await goals.get(timeout=3)
+                await asyncio.sleep(0.033)
+            # A pose in the wrong frame is refused, never turned into a goal.
+            head(frame_id="base")
+            assert (await events.get(timeout=2)).kind == "invalid"
+            head()
+            assert (await events.get(timeout=2)).kind == "resume"
+            while goals.poll() is not None:
+                pass
+            # 30 mm in one frame (~0.9 m/s): one retract goal 30 mm back along the coil axis.
+            head(dx=0.03)
+            event = await events.get(timeout=2)
+            assert (event.kind, event.action) == ("speed", "retract")
+            retract = await goals.get(timeout=2)
+            assert retract.mode == "retract"
+            T_last, T_back = last.T_base_coil.to_matrix(), retract.T_base_coil.to_matrix()
+            np.testing.assert_allclose(
+                T_back[:3, 3], T_last[:3, 3] - 0.03 * T_last[:3, 2], atol=1e-3
+            )
+            # Then it holds: normal poses give no goal until the operator asks again.
+            for _ in range(5):
+                head()
+                await asyncio.sleep(0.033)
+            await asyncio.sleep(0.1)
+            assert goals.poll() is None
+            assert (await health.get(timeout=3)).detail["mode"] == "hold"
 
     asyncio.run(main())
