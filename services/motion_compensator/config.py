@@ -79,8 +79,11 @@ class MotionCompensatorSettings(BaseSettings):
     step_reference_max_age_ms: float = Field(default=500.0, gt=0)
     #: On a hold while tracking, send one goal backed off along the coil axis.
     retract_on_hold: bool = False
-    #: Refusals that always back the coil off: a head moving too fast may turn into the coil.
-    retract_on_kinds: tuple[str, ...] = ("speed",)
+    #: Refusals that always back the coil off (e.g. ["speed"]); by default the arm holds, and
+    #: backs off only when the head, still measured, comes closer to the held coil than
+    #: the target allows (``retract_when_closer``).
+    retract_on_kinds: tuple[str, ...] = ()
+    retract_when_closer: bool = True
     retract_distance_m: float = Field(default=0.03, gt=0)
 
     # --- approach ---

@@ -380,7 +380,9 @@ class MotionCompensatorService(Service):
         T_base_coil, verdict = self.goal_for(T_head_coil, t_now_ns)
         if verdict is not None:
             new = self._announce(verdict, t_now_ns)
-            if new and mode == "track" and self._retracts(verdict):
+            if mode == "track" and (
+                (new and self._retracts(verdict)) or self._closing_in(t_now_ns)
+            ):
                 self._retract(t_now_ns)
             return False
         pose = self.latest
@@ -417,6 +419,28 @@ class MotionCompensatorService(Service):
             )
         )
         self.mode, self.last_goal = "hold", (t_now_ns, T)
+
+    def _closing_in(self, t_now_ns: int) -> bool:
+        """While holding: is the measured head closer to the coil than the target allows?
+
+        A held coil stays still; a head that keeps moving (too fast to follow, say) may come
+        into it. Measured with the newest tracked pose and the coil's own pose.
+        """
+        s = self.settings
+        pose = self.latest
+        if not s.retract_when_closer or self.T_head_coil is None or self.T_base_cam is None:
+            return False
+        if pose is None or pose.state != "TRACKING":
+            return False
+        T_base_coil = self._coil_pose(t_now_ns)
+        if T_base_coil is None:
+            return False
+        T_head_coil_now = inv(self.T_base_cam @ pose.T_cam_head.to_matrix()) @ T_base_coil
+        reference = safety.proximity_reference_m(self.head, self.T_head_coil, s.min_clearance_m)
+        return (
+            safety.gate_proximity(T_head_coil_now, self.head, reference, s.proximity_tolerance_m)
+            is not None
+        )
 
     def _retracts(self, verdict: safety.Verdict) -> bool:
         """Whether this refusal backs the coil off (else the arm only holds where it is)."""

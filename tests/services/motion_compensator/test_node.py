@@ -63,7 +63,6 @@ def test_compensator_process_tracks_gates_and_stops(listen_settings, port, proce
                 "--set", f"calibration_file={calib}",
                 "--set", f"target_T_head_coil={json.dumps(TARGET)}",
                 "--set", "initial_mode=track", "--set", "predict=false",
-                "--set", "retract_on_kinds=[]",  # this test is about holding
                 "-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0",
             )  # fmt: skip
             await health.get(timeout=20)
@@ -159,7 +158,7 @@ def test_compensator_process_tracks_gates_and_stops(listen_settings, port, proce
 
 @pytest.mark.slow
 def test_a_head_too_fast_backs_the_coil_off_and_holds(listen_settings, port, processes, tmp_path):
-    """By default a speed violation retracts: a head turning fast may turn into a held coil."""
+    """With retract_on_kinds=["speed"], a speed violation backs the coil off, then holds."""
     calib = tmp_path / "calibration.json"
     calib.write_text(calibration_json())
 
@@ -175,6 +174,7 @@ def test_a_head_too_fast_backs_the_coil_off_and_holds(listen_settings, port, pro
                 "--set", f"calibration_file={calib}",
                 "--set", f"target_T_head_coil={json.dumps(TARGET)}",
                 "--set", "initial_mode=track", "--set", "predict=false",
+                "--set", 'retract_on_kinds=["speed"]',
                 "-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0",
             )  # fmt: skip
             await health.get(timeout=20)
