@@ -84,6 +84,8 @@ class MotionCompensatorSettings(BaseSettings):
     #: the target allows (``retract_when_closer``).
     retract_on_kinds: tuple[str, ...] = ()
     retract_when_closer: bool = True
+    #: ... closer by more than this (tighter than proximity_tolerance_m: the coil is held).
+    retract_margin_m: float = Field(default=0.002, ge=0)
     retract_distance_m: float = Field(default=0.03, gt=0)
 
     # --- approach ---

@@ -346,7 +346,8 @@ class MotionCompensatorService(Service):
             t_now_ns - self.last_goal[0] <= s.step_reference_max_age_ms * 1e6
         ):
             reference = self.last_goal[1]
-            dt_s = max((t_now_ns - self.last_goal[0]) * 1e-9, 1.0 / 30.0)
+            # One frame's worth at most: after a pause the catch-up stays at the speed limit.
+            dt_s = float(np.clip((t_now_ns - self.last_goal[0]) * 1e-9, 1.0 / 30.0, 0.05))
         else:
             reference, dt_s = self._coil_pose(t_now_ns), 1.0 / 30.0
         if reference is None:
@@ -438,7 +439,7 @@ class MotionCompensatorService(Service):
         T_head_coil_now = inv(self.T_base_cam @ pose.T_cam_head.to_matrix()) @ T_base_coil
         reference = safety.proximity_reference_m(self.head, self.T_head_coil, s.min_clearance_m)
         return (
-            safety.gate_proximity(T_head_coil_now, self.head, reference, s.proximity_tolerance_m)
+            safety.gate_proximity(T_head_coil_now, self.head, reference, s.retract_margin_m)
             is not None
         )
 
