@@ -93,18 +93,29 @@ class SimService(Service):
     def _world_time(self) -> float:
         return time.monotonic() - self._origin
 
-    def _set_profile(self, name: str) -> None:
+    def _set_profile(self, spec: str) -> None:
+        """``spec``: a profile name, then optional ``key=value`` numbers for its constructor,
+        e.g. ``"sudden_turns turn_s=0.25"`` (turns faster than the compensator allows)."""
         from tmsbot.sim.motion import make_profile
 
         s = self.settings
+        name, *options = spec.split()
         kwargs = {}
+        for option in options:
+            key, sep, value = option.partition("=")
+            try:
+                kwargs[key] = float(value)
+            except ValueError:
+                raise ValueError(f"profile option must be key=number, got {option!r}") from None
+            if not sep:
+                raise ValueError(f"profile option must be key=number, got {option!r}")
         if name == "random_smooth":
             kwargs["seed"] = s.profile_seed
         if name != "still":
-            kwargs |= {
+            kwargs = {
                 "max_speed_m_s": s.max_head_speed_m_s,
                 "max_angular_speed_rad_s": float(np.radians(s.max_head_speed_deg_s)),
-            }
+            } | kwargs
         profile = make_profile(name, **kwargs)
         world = self.world
         world.step(self._world_time())

@@ -183,12 +183,21 @@ class Watch:
             return self.truth[-1][3] if self.truth else None
 
 
+FRAME_NS = 1e9 / 30
+
+
 def coil_jump_mm(truth: list) -> float:
-    """Largest change of the true coil position between consecutive truth frames (mm)."""
+    """Largest change of the true coil position in one camera frame (mm).
+
+    Between consecutive truth frames, scaled to one frame period when frames were skipped in
+    between (a busy simulator drops frames; two frames' motion is not a jump).
+    """
     if len(truth) < 2:
         return 0.0
     p = np.array([t[2][:3, 3] for t in truth])
-    return float(1e3 * np.linalg.norm(np.diff(p, axis=0), axis=1).max())
+    stamps = np.array([t[1] for t in truth], dtype=np.float64)
+    frames = np.maximum(np.diff(stamps) / FRAME_NS, 1.0)
+    return float(1e3 * (np.linalg.norm(np.diff(p, axis=0), axis=1) / frames).max())
 
 
 def coil_travel_mm(truth: list) -> float:
@@ -230,11 +239,11 @@ class FaultRig:
             calibration_file=calibration_file,
             rig=rig,
             extra_sets={
-                # Let the simulated head turn as fast as sudden_turns wants (its turns peak at
-                # ~48 deg/s), and the compensator's speed gate be 30 deg/s: a head moving faster
+                # Let the simulated head turn as fast as test_06 asks: a head moving faster
                 # than allowed, through the camera and the tracker (see test_06_motion.py).
                 "sim": ["max_head_speed_m_s=0.3", "max_head_speed_deg_s=200"],
-                "motion-compensator": ["max_head_speed_deg_s=30"],
+                # The compensator keeps its defaults (0.10 m/s, 90 deg/s): test_06 turns the
+                # head faster than that with "sudden_turns turn_s=0.25".
             },
         )
         (out / "logs").mkdir(parents=True, exist_ok=True)

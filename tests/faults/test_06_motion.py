@@ -36,9 +36,9 @@ def test_unreachable_goal_holds_with_unreachable(rig, record):
 
 
 def test_head_faster_than_allowed_holds_with_speed(rig, record):
-    """The simulated head does sudden turns (~48 deg/s peaks) above the 30 deg/s gate."""
+    """The simulated head turns at up to ~135 deg/s, above the compensator's 90 deg/s gate."""
     row, t0 = rig.begin("head faster than allowed")
-    rig.request("head_motion", "sudden_turns")
+    rig.request("head_motion", "sudden_turns turn_s=0.25")  # 18 deg turns peak ~135 deg/s
     time.sleep(4.0)
     rig.request("head_motion", "breathing")
     time.sleep(0.5)
