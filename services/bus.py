@@ -157,8 +157,9 @@ class Subscription(Generic[M]):
     valid message not yet returned. ``latest=False`` (commands): every sample is queued (up to
     ``maxsize``; past that the oldest is dropped and counted).
 
-    ``eager``: validate each sample on arrival, so every bad one is counted and none replaces
-    the newest good one. Off for bulk frames, where only the newest is worth decoding.
+    ``eager`` (default): validate each sample on arrival, so every bad one is counted and none
+    replaces the newest good one (a flood of bad frames cannot starve a consumer). A depth frame
+    decodes in ~0.3 ms, 1 % of a core at 30 Hz. ``eager=False`` decodes only what is taken.
     """
 
     def __init__(
@@ -322,10 +323,7 @@ class Bus:
         spec = REGISTRY[name]
         if latest is None:
             latest = spec.kind != "command"
-        model = model or spec.model
-        sub = Subscription(
-            self, self.key(name), model, latest, maxsize, eager=not issubclass(model, _BULK_MODELS)
-        )
+        sub = Subscription(self, self.key(name), model or spec.model, latest, maxsize)
         self._closables.append(sub)
         return sub
 

@@ -63,8 +63,8 @@ class MotionCompensatorSettings(BaseSettings):
     max_target_depth_m: float = Field(default=0.032, ge=0)
     #: The coil's speed limit: goals move at most this fast from the last one (catch-up after
     #: a hold is smooth); above the head's own speed limit so tracking is not slowed.
-    max_goal_speed_m_s: float = Field(default=0.08, gt=0)
-    max_goal_speed_deg_s: float = Field(default=60.0, gt=0)
+    max_goal_speed_m_s: float = Field(default=0.06, gt=0)
+    max_goal_speed_deg_s: float = Field(default=45.0, gt=0)
     #: Frame the head poses must be expressed in (the head tracker's camera frame).
     camera_frame_id: str = "cam"
     #: Goals may come as close to the head model as the target itself or this, whichever is

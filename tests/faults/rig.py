@@ -184,6 +184,10 @@ class Watch:
 
 
 FRAME_NS = 1e9 / 30
+#: Largest coil motion in one frame period a fault may cause (recovery included): the
+#: compensator's coil speed limit is 60 mm/s (2 mm a frame); the arm's follower catching up
+#: after a hold may overshoot that by some, never by a jump toward the head.
+MAX_JUMP_MM = 4.0
 
 
 def coil_jump_mm(truth: list) -> float:

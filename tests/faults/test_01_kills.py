@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 import pytest
-from rig import coil_travel_mm, first_still_ns, now_ns
+from rig import MAX_JUMP_MM, coil_travel_mm, first_still_ns, now_ns
 
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
 
@@ -46,7 +46,7 @@ def test_sigkill_service_restarts_and_tracking_resumes(rig, record, process):
     row = record(rig.finish(row, t0, t_back, reengage=REENGAGE.get(process)))
     assert new_pid != old_pid
     assert row.survived, row.note
-    assert row.coil_jump_mm < 3.0
+    assert row.coil_jump_mm < MAX_JUMP_MM
     assert not rig.contacts(t0)
     if process == "recorder":
         from tmsbot.services.recorder.reader import RecordingReader

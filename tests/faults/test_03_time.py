@@ -6,7 +6,7 @@ import time
 
 import pytest
 from inject import restamped
-from rig import first_still_ns, now_ns, pause
+from rig import MAX_JUMP_MM, first_still_ns, now_ns, pause
 
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
 
@@ -30,7 +30,7 @@ def test_delayed_head_poses_are_stale_and_never_acted_on(rig, record):
     assert row.survived, row.note
     assert "stale" in row.kinds, f"no stale event: {row.kinds}"
     assert not acted
-    assert row.coil_jump_mm < 3.0 and not rig.contacts(t0)
+    assert row.coil_jump_mm < MAX_JUMP_MM and not rig.contacts(t0)
 
 
 def test_delayed_depth_frames_are_dropped_by_the_tracker(rig, record):
@@ -47,7 +47,7 @@ def test_delayed_depth_frames_are_dropped_by_the_tracker(rig, record):
     row.note = f"{len(tracked)} of {len(markers)} old frames gave a head pose"
     assert row.survived, row.note
     assert not tracked, row.note
-    assert row.coil_jump_mm < 3.0 and not rig.contacts(t0)
+    assert row.coil_jump_mm < MAX_JUMP_MM and not rig.contacts(t0)
 
 
 def test_duplicated_head_poses_do_no_harm(rig, record):
@@ -60,7 +60,7 @@ def test_duplicated_head_poses_do_no_harm(rig, record):
         time.sleep(0.03)
     row = record(rig.finish(row, t0, now_ns()))
     assert row.survived, row.note
-    assert row.coil_jump_mm < 3.0 and not rig.contacts(t0)
+    assert row.coil_jump_mm < MAX_JUMP_MM and not rig.contacts(t0)
 
 
 def test_reordered_head_poses_do_no_harm(rig, record):
@@ -77,7 +77,7 @@ def test_reordered_head_poses_do_no_harm(rig, record):
             pub.put_raw(p)
     row = record(rig.finish(row, t0, now_ns()))
     assert row.survived, row.note
-    assert row.coil_jump_mm < 3.0 and not rig.contacts(t0)
+    assert row.coil_jump_mm < MAX_JUMP_MM and not rig.contacts(t0)
 
 
 def test_frozen_depth_frame_is_recognised_by_its_stamp(rig, record):
@@ -96,7 +96,7 @@ def test_frozen_depth_frame_is_recognised_by_its_stamp(rig, record):
     row.note = f"{len(late)} poses from the frozen frame after it was 200 ms old"
     assert row.survived, row.note
     assert not late, row.note
-    assert row.coil_jump_mm < 3.0 and not rig.contacts(t0)
+    assert row.coil_jump_mm < MAX_JUMP_MM and not rig.contacts(t0)
 
 
 def test_camera_sigstop_holds_then_recovers(rig, record):
@@ -114,4 +114,4 @@ def test_camera_sigstop_holds_then_recovers(rig, record):
     assert still is not None, "the arm did not stand still while the camera was stopped"
     assert row.survived, row.note
     assert {"stale", "lost"} & set(row.kinds), f"no stale/lost safety event: {row.kinds}"
-    assert row.coil_jump_mm < 3.0 and not rig.contacts(t0)
+    assert row.coil_jump_mm < MAX_JUMP_MM and not rig.contacts(t0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import signal
 
 import pytest
-from rig import now_ns, pause
+from rig import MAX_JUMP_MM, now_ns, pause
 
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
 
@@ -17,7 +17,7 @@ def test_router_sigkill_services_reconnect(rig, record):
     rig.wait_restarted("router", old)
     row = record(rig.finish(row, t0, now_ns(), recover_timeout_s=45))
     assert row.survived, row.note
-    assert row.coil_jump_mm < 3.0 and not rig.contacts(t0)
+    assert row.coil_jump_mm < MAX_JUMP_MM and not rig.contacts(t0)
 
 
 def test_service_session_dropped_by_sigstop_longer_than_lease(rig, record):
@@ -27,4 +27,4 @@ def test_service_session_dropped_by_sigstop_longer_than_lease(rig, record):
     row = record(rig.finish(row, t0, now_ns(), recover_timeout_s=30))
     assert rig.pid("ik-solver") == pid, "the ik-solver was replaced, not rejoined"
     assert row.survived, row.note
-    assert row.coil_jump_mm < 3.0 and not rig.contacts(t0)
+    assert row.coil_jump_mm < MAX_JUMP_MM and not rig.contacts(t0)

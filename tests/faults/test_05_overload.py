@@ -7,7 +7,7 @@ import sys
 import time
 
 import pytest
-from rig import now_ns
+from rig import MAX_JUMP_MM, now_ns
 
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
 
@@ -29,7 +29,7 @@ def test_one_core_busy_for_ten_seconds(rig, record):
                 f"{max(errors):.2f} mm")  # fmt: skip
     assert hog.poll() is not None
     assert row.survived, row.note
-    assert row.coil_jump_mm < 3.0
+    assert row.coil_jump_mm < MAX_JUMP_MM
     assert not rig.contacts(t0)
     clearance = rig.min_clearance_mm(t0, t_end)
     assert clearance is None or clearance > 0

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from rig import now_ns
+from rig import MAX_JUMP_MM, now_ns
 
 from tmsbot.schemas import CoilGoal, Header, OperatorRequest, Pose
 
@@ -32,7 +32,7 @@ def test_unreachable_goal_holds_with_unreachable(rig, record):
     row = record(rig.finish(row, t0, now_ns()))
     assert "unreachable" in row.kinds, f"safety kinds seen: {row.kinds}"
     assert row.survived, row.note
-    assert row.coil_jump_mm < 3.0 and not rig.contacts(t0)
+    assert row.coil_jump_mm < MAX_JUMP_MM and not rig.contacts(t0)
 
 
 def test_head_faster_than_allowed_holds_with_speed(rig, record):
