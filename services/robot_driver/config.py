@@ -25,6 +25,11 @@ class RobotDriverSettings(BaseSettings):
     #: Limits of the interpolated set-points, per joint.
     max_joint_speed_rad_s: Vec6 = (1.5,) * 6
     max_joint_acc_rad_s2: Vec6 = (8.0,) * 6
+    #: The coil's own speed limit (m/s), whatever the joints may do: near a head, catching
+    #: up after a pause must not become a sweep. Above the compensator's 60 mm/s.
+    max_coil_speed_m_s: float = Field(default=0.08, gt=0)
+    #: The same while following the calibrator (no patient at the rig then).
+    max_coil_speed_calibration_m_s: float = Field(default=0.25, gt=0)
     #: A joint command older than this (now - header.stamp_ns) is not followed: hold.
     max_command_age_ms: float = Field(default=150.0, gt=0)
     #: A command further than this from the current set-point on any joint is refused: hold.

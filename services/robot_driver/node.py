@@ -63,6 +63,7 @@ class RobotDriverService(Service):
         self.target: np.ndarray | None = None
         self.target_qd = np.zeros(6)
         self.target_recv_ns = 0
+        self.last_cmd_source = ""  # goal_source of the command being followed
         self.last_cmd: tuple[int, np.ndarray] | None = None  # (stamp_ns, q) of last accepted
         self.source_stamp_ns = 0
         self.reset_requested = False
@@ -151,9 +152,36 @@ class RobotDriverService(Service):
         else:
             ahead_s = min((t_now_ns - self.target_recv_ns) * 1e-9, s.extrapolate_max_ms * 1e-3)
             target = self.target + self.target_qd * max(ahead_s, 0.0)
+            q_before = self.follower.q.copy()
             q, qd = self.follower.step(target, self.target_qd)
+            q, qd = self._coil_speed_limited(q_before, q, qd)
         self._put_servo(q, qd, t_now_ns)
         self.backend.servo(q, qd)
+
+    def _coil_speed_limited(self, q_before: np.ndarray, q: np.ndarray, qd: np.ndarray):
+        """The set-point, scaled back so the coil moves at most ``max_coil_speed_m_s``.
+
+        Joint limits alone let the coil, half a metre out, sweep at metres per second when the
+        arm catches up with a command that jumped (an ik-solver back after a restart, say).
+        """
+        s = self.settings
+        step_m = np.linalg.norm(
+            (kinematics.forward(q, s.model) @ self.T_flange_coil)[:3, 3]
+            - (kinematics.forward(q_before, s.model) @ self.T_flange_coil)[:3, 3]
+        )
+        speed = (
+            s.max_coil_speed_calibration_m_s
+            if self.last_cmd_source == "calibrator"
+            else s.max_coil_speed_m_s
+        )
+        limit_m = speed * s.control_period_ms * 1e-3
+        if step_m <= limit_m:
+            return q, qd
+        scale = limit_m / step_m
+        q = q_before + scale * (q - q_before)
+        qd = qd * scale
+        self.follower.q, self.follower.qd = q.copy(), qd.copy()
+        return q, qd
 
     def _take_command(self, t_now_ns: int) -> Verdict | None:
         """Accept the newest joint command, or say why not (the follower then brakes)."""
@@ -193,6 +221,7 @@ class RobotDriverService(Service):
                 v = np.asarray(self.follower.v_max)
                 qd = np.clip((q - self.last_cmd[1]) / dt_s, -v, v)
         self.target, self.target_qd, self.target_recv_ns = q, qd, t_now_ns
+        self.last_cmd_source = command.goal_source
         self.last_cmd = (command.header.stamp_ns, q)
         self.source_stamp_ns = command.header.source_stamp_ns
         self._announce(None, t_now_ns)

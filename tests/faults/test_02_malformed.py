@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 from inject import SUBSCRIBED, malformed, oversized, restamped
-from rig import now_ns
+from rig import MAX_JUMP_MM, now_ns
 
 from tmsbot.schemas import CoilGoal, EStop, Header, OperatorRequest, Pose, SafetyEvent
 
@@ -70,7 +70,9 @@ def test_malformed_payloads_on_every_subscribed_key(rig, record):
     missing = [k for k, n in counted.items() if n < 1]
     assert row.survived, row.note
     assert not missing, f"no service counted bad input on {missing} (counts {counted})"
-    assert row.coil_jump_mm < 1.5, "the coil jumped while only bad input was added"
+    # The flood (20 MB payloads among it) may delay good frames: the arm holds (stale) and
+    # then catches up within the coil speed limit; no jump beyond that, nothing acted on.
+    assert row.coil_jump_mm < MAX_JUMP_MM, "the coil jumped while only bad input was added"
     assert not rig.contacts(t0)
 
 

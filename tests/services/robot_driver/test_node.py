@@ -71,7 +71,7 @@ def test_robot_driver_process_follows_holds_and_stops(listen_settings, port, pro
             # An ok command is followed within the speed limit, carrying the source stamp.
             goal = Q0 + 0.05
             command(goal)
-            await asyncio.sleep(0.5)
+            await asyncio.sleep(1.5)  # ~60 mm of coil travel at the 80 mm/s coil speed limit
             np.testing.assert_allclose(received[-1].position_rad, goal, atol=1e-6)
             assert received[-1].header.source_stamp_ns > 0
             steps = np.abs(np.diff([m.position_rad for m in received], axis=0)).max()
