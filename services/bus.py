@@ -316,14 +316,19 @@ class Bus:
         *,
         latest: bool | None = None,
         maxsize: int = 1024,
+        eager: bool = True,
     ) -> Subscription[M]:
-        """Typed subscription to a registered key; streams keep the newest, commands queue."""
+        """Typed subscription to a registered key; streams keep the newest, commands queue.
+
+        ``eager=False`` for a stream only looked at now and then (a calibrator grabbing
+        frames): its samples are decoded only when taken.
+        """
         if name not in REGISTRY:
             raise ValueError(f"unknown key {name!r}")
         spec = REGISTRY[name]
         if latest is None:
             latest = spec.kind != "command"
-        sub = Subscription(self, self.key(name), model or spec.model, latest, maxsize)
+        sub = Subscription(self, self.key(name), model or spec.model, latest, maxsize, eager)
         self._closables.append(sub)
         return sub
 

@@ -51,12 +51,16 @@ class BusRig:
         self.bus = bus
         self.settings = settings
         self.goal_pub = bus.publisher("calibrator/goal", CoilGoal)
-        self.state_sub = bus.subscribe("robot_driver/joint_state", JointState)
-        self.flange_sub = bus.subscribe("robot_driver/flange_pose", Transform)
-        self.command_sub = bus.subscribe("ik_solver/joint_command", JointCommand, latest=False)
-        self.ir_sub = bus.subscribe("camera/ir", InfraredFrame)
-        self.depth_sub = bus.subscribe("camera/depth", DepthFrame)
-        self.intrinsics_sub = bus.subscribe("camera/intrinsics", CameraIntrinsics)
+        # Looked at only while calibrating: decoded when taken, not on arrival.
+        lazy = {"eager": False}
+        self.state_sub = bus.subscribe("robot_driver/joint_state", JointState, **lazy)
+        self.flange_sub = bus.subscribe("robot_driver/flange_pose", Transform, **lazy)
+        self.command_sub = bus.subscribe(
+            "ik_solver/joint_command", JointCommand, latest=False, maxsize=64, **lazy
+        )
+        self.ir_sub = bus.subscribe("camera/ir", InfraredFrame, **lazy)
+        self.depth_sub = bus.subscribe("camera/depth", DepthFrame, **lazy)
+        self.intrinsics_sub = bus.subscribe("camera/intrinsics", CameraIntrinsics, **lazy)
         self._settled_ns = 0
         self._last_depth: DepthFrame | None = None
         self.last_reason = ""
