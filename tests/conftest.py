@@ -35,3 +35,9 @@ def processes() -> Iterator[Processes]:
         yield procs
     finally:
         procs.reap()
+
+
+def pytest_collection_modifyitems(config, items):
+    """The fault suite last: it keeps one whole stack running until the session ends, and no
+    other test should share the two cores with it (the closed-loop test would starve)."""
+    items.sort(key=lambda item: "/tests/faults/" in str(item.path))
