@@ -90,16 +90,24 @@ def run(
     log_level: Annotated[str, typer.Option(help="DEBUG, INFO, WARNING.")] = "INFO",
 ) -> None:
     """Run one service as this process until SIGINT/SIGTERM."""
-    from tmsbot.services.service import configure_logging, load_service, make_settings, serve
+    from tmsbot.services.service import load_service
 
-    configure_logging(log_level)
     try:
         cls = load_service(service)
     except ValueError as error:
         raise typer.BadParameter(str(error)) from error
-    settings = make_settings(cls, parse_sets(set_))
-    code = asyncio.run(serve(cls, settings, bus_settings(rig, mode, connect, listen, config)))
-    raise typer.Exit(code)
+    serve_as_process(
+        cls, parse_sets(set_), bus_settings(rig, mode, connect, listen, config), log_level
+    )
+
+
+def serve_as_process(cls, overrides: dict[str, object], bus, log_level: str) -> None:
+    """Run service class ``cls`` with these setting overrides and exit with its code."""
+    from tmsbot.services.service import configure_logging, make_settings, serve
+
+    configure_logging(log_level)
+    settings = make_settings(cls, overrides)
+    raise typer.Exit(asyncio.run(serve(cls, settings, bus)))
 
 
 @app.command("config")

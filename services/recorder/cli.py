@@ -42,6 +42,7 @@ def register(app: typer.Typer) -> None:
         RigOpt,
         bus_settings,
         parse_sets,
+        serve_as_process,
     )
 
     @app.command()
@@ -64,17 +65,14 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Record every key (tmsbot/**) to an MCAP file until SIGINT/SIGTERM or --duration."""
         from tmsbot.services.recorder.node import RecorderService
-        from tmsbot.services.service import configure_logging, make_settings, serve
 
-        configure_logging(log_level)
         overrides = parse_sets(set_)
         if out is not None:
             overrides["path"] = out
         if duration is not None:
             overrides["duration_s"] = duration
-        settings = make_settings(RecorderService, overrides)
         bus = bus_settings(rig, mode, connect, listen, config)
-        raise typer.Exit(asyncio.run(serve(RecorderService, settings, bus)))
+        serve_as_process(RecorderService, overrides, bus, log_level)
 
     @app.command()
     def play(
