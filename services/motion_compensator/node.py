@@ -330,8 +330,13 @@ class MotionCompensatorService(Service):
                 self.head, self.T_head_coil if self.T_head_coil is not None else T_head_coil,
                 s.min_clearance_m,
             )  # fmt: skip
+            T_base_coil_now = self._coil_pose(t_now_ns)
+            from_m = None
+            if T_base_coil_now is not None:
+                T_head_coil_now = inv(self.T_base_cam @ T_cam_head) @ T_base_coil_now
+                from_m = float(self.head.distance_m(T_head_coil_now[:3, 3]))
             verdict = safety.gate_proximity(
-                T_head_goal, self.head, reference, s.proximity_tolerance_m
+                T_head_goal, self.head, reference, s.proximity_tolerance_m, from_m
             )
         if verdict is None:
             verdict = self._step_verdict(T_base_coil, t_now_ns)

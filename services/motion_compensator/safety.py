@@ -151,7 +151,11 @@ def proximity_reference_m(head: HeadModel, T_head_target: np.ndarray, min_cleara
 
 
 def gate_proximity(
-    T_head_coil: np.ndarray, head: HeadModel, reference_m: float, tolerance_m: float
+    T_head_coil: np.ndarray,
+    head: HeadModel,
+    reference_m: float,
+    tolerance_m: float,
+    from_m: float | None = None,
 ) -> Verdict | None:
     """Refuse a coil pose (head frame) closer to the head than ``reference_m - tolerance_m``.
 
@@ -164,8 +168,14 @@ def gate_proximity(
         From :func:`proximity_reference_m`.
     tolerance_m : float
         Slack for tracker noise and prediction (m).
+    from_m : float, optional
+        The coil's present distance from the head model (m). A goal that is no deeper than the
+        coil already is moves it out (or keeps it), which is never refused: a coil the head has
+        come into must be able to back away, not be frozen there.
     """
     d = float(head.distance_m(T_head_coil[:3, 3]))
+    if from_m is not None and d >= from_m:
+        return None
     if d < reference_m - tolerance_m:
         return Verdict(
             "proximity",

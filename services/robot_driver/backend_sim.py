@@ -53,7 +53,8 @@ class SimBackend:
         """Protective stops reported since the last call (details of ``sim/safety`` events)."""
         reasons = []
         while (event := self._safety.poll()) is not None:
-            if event.kind in ("protective_stop", "contact") or event.action == "stop":
+            # Stops only: a "resume" (contact over, stop reset) must not stop the arm again.
+            if event.action == "stop":
                 reasons.append(f"{event.kind}: {event.detail}")
         return reasons
 

@@ -73,6 +73,21 @@ def test_proximity_gate_allows_the_target_and_refuses_deeper():
     assert safety.gate_proximity(translated(0, 0, 0.135), HEAD, ref_far, 0.002).kind == "proximity"
 
 
+def test_proximity_gate_lets_a_coil_the_head_came_into_back_out():
+    T_target = translated(0, 0, 0.121)
+    ref = safety.proximity_reference_m(HEAD, T_target, min_clearance_m=0.0)
+    deep, less_deep = translated(0, 0, 0.105), translated(0, 0, 0.110)
+    d_now = float(HEAD.distance_m([0, 0, 0.105]))
+    # The coil is already 16 mm deeper than the target (the head moved into it): a goal 5 mm
+    # further out is allowed, standing still is allowed, going deeper still is refused.
+    assert safety.gate_proximity(less_deep, HEAD, ref, 0.002, from_m=d_now) is None
+    assert safety.gate_proximity(deep, HEAD, ref, 0.002, from_m=d_now) is None
+    deeper = safety.gate_proximity(translated(0, 0, 0.100), HEAD, ref, 0.002, from_m=d_now)
+    assert deeper.kind == "proximity"
+    # Without the present distance the same outward goal is refused, as before.
+    assert safety.gate_proximity(less_deep, HEAD, ref, 0.002).kind == "proximity"
+
+
 def test_step_gate():
     T = translated(0.5, 0, 0.3)
     assert safety.gate_step(T, translated(0.504, 0, 0.3), 0.005, np.radians(3)) is None

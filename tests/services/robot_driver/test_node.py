@@ -29,6 +29,7 @@ def test_robot_driver_process_follows_holds_and_stops(listen_settings, port, pro
             state_pub = bus.publisher("sim/joint_state")
             cmd_pub = bus.publisher("ik_solver/joint_command")
             estop_pub = bus.publisher("operator/estop")
+            sim_safety = bus.publisher("sim/safety")
             processes.tmsbot(
                 "run", "robot-driver", "-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0"
             )
@@ -90,6 +91,20 @@ def test_robot_driver_process_follows_holds_and_stops(listen_settings, port, pro
             assert len(received) > n
             held = np.array([m.position_rad for m in received[n:]])
             np.testing.assert_allclose(held, np.broadcast_to(goal, held.shape), atol=1e-6)
+
+            # The simulator saying a contact is over (action "resume") is not a stop.
+            header = sim_safety.header(time.time_ns(), "none")
+            sim_safety.put(
+                SafetyEvent(header=header, source="sim", kind="contact", action="resume")
+            )
+            await asyncio.sleep(0.1)
+            goal = goal - 0.01
+            command(goal)
+            await asyncio.sleep(0.5)
+            np.testing.assert_allclose(received[-1].position_rad, goal, atol=1e-6)
+            event = await events.get(timeout=2)  # the step hold is over: nothing else
+            assert (event.kind, event.action) == ("resume", "resume")
+            assert events.poll() is None
 
             # E-stop: the measured position once, then nothing until released.
             estop_pub.put(EStop(header=estop_pub.header(time.time_ns(), "none"), engaged=True))
