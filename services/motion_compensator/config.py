@@ -38,13 +38,16 @@ class MotionCompensatorSettings(BaseSettings):
 
     # --- prediction ---
     predict: bool = True
-    #: ik + driver interpolation + controller delay added to (now - source stamp), ms.
-    downstream_delay_ms: float = Field(default=16.0, ge=0)
+    #: ik + driver interpolation + controller delay added to (now - source stamp), ms: about
+    #: 16 ms of ik, follower and controller delay plus the robot-driver's command smoothing
+    #: (its ``command_smoothing_ms``, 50 ms by default: a first-order filter lags a steady
+    #: motion by its time constant).
+    downstream_delay_ms: float = Field(default=66.0, ge=0)
     #: Poses the constant-velocity fit uses, and the largest gap it spans.
     predict_window: int = Field(default=5, ge=2)
     predict_max_gap_ms: float = Field(default=120.0, gt=0)
     #: Never predict further ahead than this (ms).
-    max_predict_ms: float = Field(default=100.0, ge=0)
+    max_predict_ms: float = Field(default=150.0, ge=0)
 
     # --- safety gates ---
     max_pose_age_ms: float = Field(default=100.0, gt=0)

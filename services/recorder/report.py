@@ -68,6 +68,8 @@ class ReportData:
     truth: dict[str, list[tuple]] = field(default_factory=dict)
     #: rig -> [(stamp_ns, mode, T_base_coil)]
     goals: dict[str, list[tuple[int, str, np.ndarray]]] = field(default_factory=dict)
+    #: rig -> source stamps of the frames that drove a goal of mode ``track``
+    track_sources: dict[str, set[int]] = field(default_factory=dict)
     safety_by_kind: collections.Counter = field(default_factory=collections.Counter)
     safety_by_key: collections.Counter = field(default_factory=collections.Counter)
     n_messages: int = 0
@@ -143,6 +145,8 @@ def collect(messages: Iterable[tuple[str, int, bytes]]) -> ReportData:
             data.goals.setdefault(rig, []).append(
                 (header.stamp_ns, message.mode, message.T_base_coil.to_matrix())
             )
+            if message.mode == "track" and header.source_stamp_ns > 0:
+                data.track_sources.setdefault(rig, set()).add(header.source_stamp_ns)
         if name.endswith("/safety"):
             data.safety_by_kind[message.kind] += 1
             data.safety_by_key[name] += 1
@@ -210,12 +214,17 @@ def primary_rig(data: ReportData) -> str | None:
     return data.rig_counts.most_common(1)[0][0] if data.rig_counts else None
 
 
-def stage_latencies(data: ReportData) -> dict[str, dict[str, np.ndarray]]:
+def stage_latencies(
+    data: ReportData, tracking_only: bool = False
+) -> dict[str, dict[str, np.ndarray]]:
     """Latencies in ms: ``stage`` (hop from the previous stage) and ``since_frame`` per stage.
 
     A hop is ``sent_ns(stage) - sent_ns(previous)`` for the same (rig, source_stamp_ns);
     since-frame is ``sent_ns(stage) - source_stamp_ns``. Messages with ``sent_ns == 0`` are
-    left out (they were not stamped by the bus runtime).
+    left out (they were not stamped by the bus runtime). ``tracking_only``: only the frames
+    that drove a ``track`` goal (in a rig with goals): the loop that follows the head, not the
+    approach, hold or calibration moves, whose goals come from a timer and only carry the
+    newest frame's stamp.
     """
     hops: dict[str, np.ndarray] = {}
     since: dict[str, np.ndarray] = {}
@@ -225,6 +234,9 @@ def stage_latencies(data: ReportData) -> dict[str, dict[str, np.ndarray]]:
         since_values: list[int] = []
         for rig in rigs:
             current = data.sent.get((rig, stage), {})
+            if tracking_only and rig in data.goals:
+                keep = data.track_sources.get(rig, set())
+                current = {src: sent for src, sent in current.items() if src in keep}
             since_values += [sent - src for src, sent in current.items() if sent > 0]
             if i > 0:
                 previous = data.sent.get((rig, CHAIN[i - 1]), {})
@@ -347,7 +359,8 @@ def summarise(data: ReportData) -> dict[str, Any]:
             entry["jitter_ms"] = _r(periods.std())
         keys[key_expr] = entry
 
-    lat = stage_latencies(data)
+    lat_all = stage_latencies(data)
+    lat = stage_latencies(data, tracking_only=True)
     e2e = latency_stats(lat["since_frame"][END_TO_END_STAGE])
     e2e["target_p50_ms"] = TARGET_P50_MS
     e2e["target_p99_ms"] = TARGET_P99_MS
@@ -360,6 +373,7 @@ def summarise(data: ReportData) -> dict[str, Any]:
         "stages": {name: latency_stats(v) for name, v in lat["stage"].items()},
         "since_frame": {name: latency_stats(v) for name, v in lat["since_frame"].items()},
         "end_to_end": e2e,
+        "end_to_end_all_goals": latency_stats(lat_all["since_frame"][END_TO_END_STAGE]),
         "to_servo": latency_stats(lat["since_frame"][SERVO_STAGE]),
     }
 

@@ -39,6 +39,10 @@ class RobotDriverSettings(BaseSettings):
     max_calibration_step_rad: float = Field(default=3.2, gt=0)
     #: With no joint state younger than this, no set-point is sent (ms).
     max_state_age_ms: float = Field(default=100.0, gt=0)
+    #: Time constant (ms) of the low-pass on the commanded joint vector (interpolate.py's
+    #: CommandSmoother; servoJ's lookahead does the same on a UR); 0 = off. The motion
+    #: compensator's ``downstream_delay_ms`` includes it.
+    command_smoothing_ms: float = Field(default=50.0, ge=0, le=200)
     #: Follow the commands' own velocity between commands (at most this far ahead).
     extrapolate: bool = False
     extrapolate_max_ms: float = Field(default=50.0, ge=0)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Follower", "braking_distance", "follow_step"]
+__all__ = ["CommandSmoother", "Follower", "braking_distance", "follow_step"]
 
 
 def _vec6(x: object, name: str) -> np.ndarray:
@@ -105,3 +105,44 @@ class Follower:
     def hold(self) -> tuple[np.ndarray, np.ndarray]:
         """Brake to rest at the acceleration limit (target: the current set-point)."""
         return self.step(self.q, np.zeros(6))
+
+
+class CommandSmoother:
+    """First-order low-pass of the commanded joint vector, the same for every joint.
+
+    Commands arrive at camera rate (~30 Hz) and each carries the tracker's noise. Followed one
+    by one, every joint races to its own new angle and stops (the follower is per joint), so
+    between commands the coil leaves the line between them; IK also spreads a sub-millimetre
+    coil change over joints that partly cancel, which makes those excursions larger than the
+    change itself. Filtering the whole vector with one time constant keeps every set-point a
+    blend of commands (so the coil stays between them) and averages the noise, at the price of
+    a lag of ``tau_s`` on a steadily moving target: the motion compensator predicts that far
+    further ahead (its ``downstream_delay_ms``). This plays the part of servoJ's
+    ``lookahead_time``, which smooths a real UR's set-points the same way.
+
+    Parameters
+    ----------
+    tau_s : float
+        Time constant (s); 0 passes commands through unchanged.
+    dt_s : float
+        Control period (s), > 0.
+    """
+
+    def __init__(self, tau_s: float, dt_s: float) -> None:
+        if not tau_s >= 0 or not dt_s > 0:
+            raise ValueError(f"tau_s must be >= 0 and dt_s > 0, got {tau_s}, {dt_s}")
+        self.alpha = 1.0 if tau_s == 0 else float(1.0 - np.exp(-dt_s / tau_s))
+        self.q: np.ndarray | None = None
+
+    def reset(self, q: np.ndarray | None = None) -> None:
+        """Start again from ``q`` (6,) rad (the current set-point), or from the next command."""
+        self.q = None if q is None else _vec6(q, "q").copy()
+
+    def step(self, q_command: np.ndarray) -> np.ndarray:
+        """The smoothed command (6,) rad after one more period toward ``q_command`` (6,)."""
+        q_command = _vec6(q_command, "q_command")
+        if self.q is None:
+            self.q = q_command.copy()
+        else:
+            self.q = self.q + self.alpha * (q_command - self.q)
+        return self.q.copy()

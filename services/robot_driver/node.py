@@ -38,7 +38,7 @@ from tmsbot.services.ik_solver import kinematics
 from tmsbot.services.motion_compensator.goal import pose_from_vector
 from tmsbot.services.motion_compensator.safety import SafetyLatch, Verdict
 from tmsbot.services.robot_driver.config import RobotDriverSettings
-from tmsbot.services.robot_driver.interpolate import Follower
+from tmsbot.services.robot_driver.interpolate import CommandSmoother, Follower
 from tmsbot.services.service import Service
 
 log = logging.getLogger("tmsbot.robot_driver")
@@ -55,6 +55,7 @@ class RobotDriverService(Service):
         s = settings
         self.dt_s = s.control_period_ms * 1e-3
         self.follower = Follower(s.max_joint_speed_rad_s, s.max_joint_acc_rad_s2, self.dt_s)
+        self.smoother = CommandSmoother(s.command_smoothing_ms * 1e-3, self.dt_s)
         self.T_flange_coil = pose_from_vector(s.T_flange_coil, "T_flange_coil")
         self.latch = SafetyLatch()
         self.estop = False
@@ -148,12 +149,15 @@ class RobotDriverService(Service):
         if verdict is not None:
             self._announce(verdict, t_now_ns)
         if self.target is None:
+            self.smoother.reset()
             q, qd = self.follower.hold()
         else:
             ahead_s = min((t_now_ns - self.target_recv_ns) * 1e-9, s.extrapolate_max_ms * 1e-3)
             target = self.target + self.target_qd * max(ahead_s, 0.0)
             q_before = self.follower.q.copy()
-            q, qd = self.follower.step(target, self.target_qd)
+            if self.smoother.q is None:  # after a hold or a stop: blend in from here
+                self.smoother.reset(q_before)
+            q, qd = self.follower.step(self.smoother.step(target), self.target_qd)
             q, qd = self._coil_speed_limited(q_before, q, qd)
         self._put_servo(q, qd, t_now_ns)
         self.backend.servo(q, qd)

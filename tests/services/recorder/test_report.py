@@ -270,3 +270,25 @@ def test_plots_are_written(tmp_path):
     paths = write_plots(collect(messages), tmp_path)
     assert [p.name for p in paths] == ["latency.png", "errors.png", "trajectories.png"]
     assert all(p.stat().st_size > 1000 for p in paths)
+
+
+def test_end_to_end_counts_the_tracked_frames_only():
+    """Approach goals come from a timer with the newest frame's stamp: kept out of the headline."""
+    rng = np.random.default_rng(2)
+    messages, e2e, _ = chain_messages(rng, n=40)
+    # Re-label the first 10 frames' goals as approach moves.
+    relabelled = []
+    for k, t, payload in messages:
+        if k == key("motion_compensator/goal"):
+            goal = CoilGoal.from_json(payload)
+            if goal.header.seq < 10:
+                goal = goal.model_copy(update={"mode": "approach"})
+                payload = goal.to_json()
+        relabelled.append((k, t, payload))
+    latency = build_report(relabelled)["latency"]
+    assert latency["end_to_end"]["n"] == 30
+    np.testing.assert_allclose(
+        latency["end_to_end"]["p50_ms"], np.percentile(e2e[10:], 50), atol=1e-3
+    )
+    assert latency["end_to_end_all_goals"]["n"] == 40
+    np.testing.assert_allclose(latency["end_to_end_all_goals"]["max_ms"], e2e.max(), atol=1e-3)

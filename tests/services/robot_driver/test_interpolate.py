@@ -3,7 +3,12 @@
 import numpy as np
 import pytest
 
-from tmsbot.services.robot_driver.interpolate import Follower, braking_distance, follow_step
+from tmsbot.services.robot_driver.interpolate import (
+    CommandSmoother,
+    Follower,
+    braking_distance,
+    follow_step,
+)
 
 V = np.full(6, 1.5)
 A = np.full(6, 8.0)
@@ -63,3 +68,33 @@ def test_rejections():
         follow_step(np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(6), 0.0, V, A)
     with pytest.raises(ValueError, match="reset"):
         Follower(V, A, DT).step(np.zeros(6))
+
+
+def test_smoother_blends_commands_with_one_time_constant():
+    tau, dt = 0.05, 0.008
+    sm = CommandSmoother(tau, dt)
+    q0, q1 = np.zeros(6), np.array([0.01, -0.02, 0.005, 0.0, 0.03, -0.01])
+    sm.reset(q0)
+    out = np.array([sm.step(q1) for _ in range(int(round(tau / dt)) * 6)])
+    # Every set-point lies on the segment q0 -> q1 (all joints in step: the coil stays between
+    # the commands), reaching 1 - 1/e of the way after tau.
+    s = out @ q1 / (q1 @ q1)
+    np.testing.assert_allclose(out, s[:, None] * q1, atol=1e-15)
+    assert np.all(np.diff(s) > 0) and s[-1] > 0.995
+    k = int(round(tau / dt)) - 1
+    assert abs(s[k] - (1 - np.exp(-1))) < 0.01
+    # Noise averages out: white noise on a fixed command shrinks by sqrt(alpha / (2 - alpha)).
+    rng = np.random.default_rng(0)
+    sm.reset(q0)
+    noisy = np.array([sm.step(rng.normal(0, 1e-3, 6)) for _ in range(5000)])[100:]
+    assert noisy.std() < 1e-3 * np.sqrt(sm.alpha / (2 - sm.alpha)) * 1.1
+
+
+def test_smoother_off_and_from_first_command():
+    sm = CommandSmoother(0.0, 0.008)
+    q = np.arange(6) * 0.1
+    np.testing.assert_array_equal(sm.step(q), q)
+    sm = CommandSmoother(0.05, 0.008)
+    np.testing.assert_array_equal(sm.step(q), q)  # no reset: starts at the first command
+    with pytest.raises(ValueError, match="tau_s must be >= 0"):
+        CommandSmoother(-1.0, 0.008)
