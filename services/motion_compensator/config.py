@@ -32,6 +32,11 @@ class MotionCompensatorSettings(BaseSettings):
     initial_mode: Literal["hold", "track", "approach"] = "hold"
     #: Teaching uses the head pose nearest the request stamp; it must be at most this far off.
     teach_max_offset_ms: float = Field(default=100.0, gt=0)
+    #: The head pose a target is taught with is a constant-velocity line fitted to the poses of
+    #: this long before the teach stamp (ms), evaluated at the stamp: a single pose would put
+    #: its tracking error (a few tenths of a mm at the coil) into every goal after. 0 = the
+    #: nearest pose alone.
+    teach_window_ms: float = Field(default=500.0, ge=0, le=2000)
     #: The coil pose used for teaching (when the request has none) must be at most this old.
     max_coil_pose_age_ms: float = Field(default=200.0, gt=0)
     history_s: float = Field(default=2.0, gt=0)

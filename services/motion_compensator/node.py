@@ -31,7 +31,7 @@ from tmsbot.schemas import (
 )
 from tmsbot.services.motion_compensator import approach, goal, safety
 from tmsbot.services.motion_compensator.config import MotionCompensatorSettings
-from tmsbot.services.motion_compensator.predict import PoseHistory, inv, predict
+from tmsbot.services.motion_compensator.predict import PoseHistory, fit_pose, inv, predict
 from tmsbot.services.service import Service
 
 log = logging.getLogger("tmsbot.motion_compensator")
@@ -185,7 +185,19 @@ class MotionCompensatorService(Service):
             T_base_coil = self._coil_pose(t_now_ns)
             if T_base_coil is None:
                 return self._announce(safety.Verdict("stale", "no fresh coil pose"), t_now_ns)
-        T_head_coil = goal.teach_target(self.T_base_cam, found[1], T_base_coil)
+        T_cam_head = found[1]
+        if s.teach_window_ms > 0:
+            window = self.history.between(
+                stamp - int(s.teach_window_ms * 1e6), stamp + int(s.teach_max_offset_ms * 1e6)
+            )
+            gaps = [i for i in range(1, len(window))
+                    if window[i][0] - window[i - 1][0] > s.predict_max_gap_ms * 1e6]  # fmt: skip
+            window = window[gaps[-1] :] if gaps else window  # a lost stretch cuts the line
+            if len(window) >= 3:
+                T_cam_head = fit_pose(
+                    np.array([t for t, _ in window]), np.stack([T for _, T in window]), stamp
+                )
+        T_head_coil = goal.teach_target(self.T_base_cam, T_cam_head, T_base_coil)
         depth_m = -float(self.head.distance_m(T_head_coil[None, :3, 3])[0])
         if depth_m > s.max_target_depth_m:
             return self._announce(

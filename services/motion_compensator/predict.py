@@ -21,6 +21,7 @@ __all__ = [
     "PoseHistory",
     "Velocity",
     "check_transform",
+    "fit_pose",
     "fit_velocity",
     "inv",
     "predict",
@@ -91,6 +92,36 @@ def fit_velocity(stamps_ns: np.ndarray, Ts: np.ndarray) -> Velocity:
     return Velocity(coef[0, :3].copy(), coef[0, 3:].copy(), float(-t[0]))
 
 
+def fit_pose(stamps_ns: np.ndarray, Ts: np.ndarray, at_ns: int) -> np.ndarray:
+    """The pose (4, 4) at ``at_ns`` of a constant-velocity line fitted to a pose sequence.
+
+    Least squares over every pose (position, and rotation vectors relative to the newest), so
+    the tracker's frame-to-frame noise averages out: over n poses the fit's error at the end
+    of the window is about ``sqrt(4 / n)`` of one pose's. ``stamps_ns`` (N,) strictly
+    increasing, ``Ts`` (N, 4, 4); one pose is returned as it is.
+    """
+    stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
+    Ts = np.asarray(Ts, dtype=np.float64)
+    if Ts.ndim != 3 or Ts.shape[1:] != (4, 4) or Ts.shape[0] != stamps_ns.shape[0]:
+        raise ValueError(f"Ts must be (N, 4, 4) with N = len(stamps_ns), got {Ts.shape}")
+    if stamps_ns.shape[0] == 0:
+        raise ValueError("fit_pose needs at least one pose")
+    if stamps_ns.shape[0] == 1:
+        return Ts[0].copy()
+    if np.any(np.diff(stamps_ns) <= 0):
+        raise ValueError("stamps_ns must be strictly increasing")
+    t = (stamps_ns - stamps_ns[-1]).astype(np.float64) * 1e-9
+    R_last = Ts[-1, :3, :3]
+    rotvecs = Rotation.from_matrix(Ts[:, :3, :3] @ R_last.T).as_rotvec()
+    A = np.column_stack([t, np.ones_like(t)])
+    coef, *_ = np.linalg.lstsq(A, np.column_stack([Ts[:, :3, 3], rotvecs]), rcond=None)
+    y = coef[1] + coef[0] * (int(at_ns) - int(stamps_ns[-1])) * 1e-9
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_rotvec(y[3:]).as_matrix() @ R_last
+    out[:3, 3] = y[:3]
+    return out
+
+
 def predict(T: np.ndarray, velocity: Velocity, horizon_s: float) -> np.ndarray:
     """Move pose ``T`` (4, 4) forward by ``horizon_s`` seconds at constant ``velocity``."""
     out = np.eye(4)
@@ -137,6 +168,10 @@ class PoseHistory:
         if not self._items:
             return None
         return min(self._items, key=lambda item: abs(item[0] - stamp_ns))
+
+    def between(self, start_ns: int, end_ns: int) -> list[tuple[int, np.ndarray]]:
+        """The stored (stamp_ns, T) with ``start_ns <= stamp_ns <= end_ns``, oldest first."""
+        return [item for item in self._items if start_ns <= item[0] <= end_ns]
 
     def velocity(self, window: int, max_gap_ns: int) -> Velocity:
         """Fitted velocity of the newest ``window`` poses, cut at the newest gap > ``max_gap_ns``.

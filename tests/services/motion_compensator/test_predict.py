@@ -7,6 +7,7 @@ from scipy.spatial.transform import Rotation
 from tmsbot.services.motion_compensator.predict import (
     PoseHistory,
     check_transform,
+    fit_pose,
     fit_velocity,
     predict,
 )
@@ -38,6 +39,26 @@ def test_noisy_fit_beats_holding_the_last_pose():
     held = np.linalg.norm(Ts[-1, :3, 3] - truth[:3, 3])
     ahead = np.linalg.norm(predict(Ts[-1], fit_velocity(stamps, Ts), 0.05)[:3, 3] - truth[:3, 3])
     assert ahead < 0.5 * held
+
+
+def test_fit_pose_is_exact_on_a_line_and_averages_noise():
+    stamps = np.arange(15) * 33_000_000
+    Ts = np.stack([moving_pose(s * 1e-9) for s in stamps])
+    mid = int(stamps[-1] - 40_000_000)
+    np.testing.assert_allclose(fit_pose(stamps, Ts, mid), moving_pose(mid * 1e-9), atol=1e-6)
+    np.testing.assert_allclose(fit_pose(stamps[:1], Ts[:1], 5), Ts[0])
+    # 0.2 mm of noise per pose: the fitted pose at the last stamp is better than that pose.
+    rng = np.random.default_rng(4)
+    errors_fit, errors_last = [], []
+    for _ in range(200):
+        noisy = Ts.copy()
+        noisy[:, :3, 3] += rng.normal(0, 0.0002, (15, 3))
+        truth = Ts[-1, :3, 3]
+        errors_fit.append(np.linalg.norm(fit_pose(stamps, noisy, stamps[-1])[:3, 3] - truth))
+        errors_last.append(np.linalg.norm(noisy[-1, :3, 3] - truth))
+    assert np.sqrt(np.mean(np.square(errors_fit))) < 0.6 * np.sqrt(np.mean(np.square(errors_last)))
+    with pytest.raises(ValueError, match="at least one pose"):
+        fit_pose(stamps[:0], Ts[:0], 0)
 
 
 def test_history_nearest_velocity_and_gaps():
