@@ -77,12 +77,11 @@ def test_smoother_blends_commands_with_one_time_constant():
     sm.reset(q0)
     out = np.array([sm.step(q1) for _ in range(int(round(tau / dt)) * 6)])
     # Every set-point lies on the segment q0 -> q1 (all joints in step: the coil stays between
-    # the commands), reaching 1 - 1/e of the way after tau.
+    # the commands), a first-order step response (1 - 1/e of the way after tau).
     s = out @ q1 / (q1 @ q1)
     np.testing.assert_allclose(out, s[:, None] * q1, atol=1e-15)
     assert np.all(np.diff(s) > 0) and s[-1] > 0.995
-    k = int(round(tau / dt)) - 1
-    assert abs(s[k] - (1 - np.exp(-1))) < 0.01
+    np.testing.assert_allclose(s, 1 - np.exp(-np.arange(1, len(s) + 1) * dt / tau), atol=1e-12)
     # Noise averages out: white noise on a fixed command shrinks by sqrt(alpha / (2 - alpha)).
     rng = np.random.default_rng(0)
     sm.reset(q0)
