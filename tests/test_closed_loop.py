@@ -71,20 +71,11 @@ def coil_error(demo_run) -> dict:
     return coil
 
 
-def test_coil_follows_the_moving_head(demo_run):
-    """What the loop reliably does on this machine (8 runs: RMS 0.80-1.00 mm, max 2.6-3.5 mm)."""
-    coil = coil_error(demo_run)
-    assert coil["position"]["rms_mm"] <= 1.25, coil
-    assert coil["orientation"]["rms_deg"] <= 0.5, coil
-    assert coil["position"]["max_mm"] <= 4.5, coil
-
-
-@pytest.mark.xfail(
-    strict=False,
-    reason="the issue's target is at the edge of what is measured: RMS 0.80-1.00 mm and max "
-    "2.6-3.5 mm over 8 runs (head tracking noise ~0.2 deg at 1.15 m is most of it)",
-)
 def test_coil_meets_the_target_while_the_head_moves(demo_run):
+    """The issue's target, with the calibrator's result and the tracker's poses (never the
+    truth). ``random_smooth`` moves the head at up to ~12 mm/s and ~7 deg/s here (measured
+    from the truth); faster turns are the fault suite's and the README's business. Measured
+    over runs: RMS 0.42-0.62 mm / 0.22-0.29 deg, max 1.55-2.05 mm."""
     coil = coil_error(demo_run)
     assert coil["position"]["rms_mm"] <= 1.0, coil
     assert coil["orientation"]["rms_deg"] <= 0.5, coil

@@ -90,8 +90,10 @@ def demo_stack(options: DemoOptions, port: int):
     return stack
 
 
-def print_summary(report: dict, stream=sys.stdout) -> bool:
-    """The short table a user reads first; returns whether every target was met."""
+def print_summary(report: dict, stream=None) -> bool:
+    """The short table a user reads first (to ``stream``, default the current ``sys.stdout``,
+    so a caller's redirection holds); returns whether every target was met."""
+    stream = sys.stdout if stream is None else stream
     coil = report.get("coil_error") or {}
     head = report.get("head_error") or {}
     e2e = (report.get("latency") or {}).get("end_to_end") or {}
