@@ -27,6 +27,7 @@ def calibration_file(tmp_path_factory) -> Path:
     """A calibration made in-process on a simulated rig (~15 s), served by the calibrator."""
     from calibration import make_calibration
 
+    _TIMES.setdefault("start", time.monotonic())
     return make_calibration(tmp_path_factory.mktemp("calibration") / "calibration.json")
 
 
@@ -72,6 +73,8 @@ def record():
 
 
 def pytest_sessionstart(session) -> None:
+    # Only called when this conftest is loaded at start-up (``pytest tests/faults``); in a
+    # whole-suite run the calibration fixture, the suite's first, sets the start instead.
     _TIMES["start"] = time.monotonic()
 
 
