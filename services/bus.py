@@ -332,6 +332,15 @@ class Bus:
         self._closables.append(sub)
         return sub
 
+    def query_latest(self, name: str, model: type[M], timeout_s: float) -> M | None:
+        """Ask a registered key's queryable for its current value (blocking: run it in a
+        thread). None when nobody answers within ``timeout_s``; an invalid answer raises
+        pydantic's ValidationError."""
+        for reply in self.session.get(self.key(name), timeout=timeout_s):
+            if reply.ok is not None:
+                return model.from_json(reply.ok.payload.to_bytes())
+        return None
+
     def subscribe_raw(self, key_expr: str, callback: RawCallback, in_loop: bool = True) -> object:
         """Raw samples on any key expression: ``callback(key, payload, recv_ns)``.
 

@@ -19,6 +19,21 @@ class HeadTrackerSettings(BaseSettings):
 
     #: A frame older than this (now - header.stamp_ns) when taken up is dropped, never tracked.
     max_frame_age_ms: float = Field(default=100.0, gt=0)
+    #: Drop the coil's points from the head cloud: a box in the coil frame (x0, x1, y0, y1,
+    #: z0, z1; m), placed by robot_driver/coil_pose and the calibration's T_base_cam. Default:
+    #: the figure-of-eight coil (wings +-72 mm along y, handle toward -x, body -15..0 mm and
+    #: its mount behind it) plus 8-10 mm; it ends 4 mm in front of the face, short of a scalp
+    #: 5 mm away.
+    exclude_coil: bool = True
+    coil_box_m: tuple[float, float, float, float, float, float] = (
+        -0.20, 0.045, -0.082, 0.082, -0.09, 0.004,
+    )  # fmt: skip
+    #: The arm's forearm and wrist too (robot_driver/joint_state): capsules of this radius
+    #: (m) on the DH chain from the elbow to the flange (a UR5's links are 45-60 mm thick;
+    #: 0 = off). An IK branch can put the forearm beside the head.
+    arm_link_radius_m: float = Field(default=0.07, ge=0, le=0.2)
+    #: How long to wait for the calibrator's queryable at start (s).
+    calibration_query_timeout_s: float = Field(default=2.0, gt=0)
 
     # tracker (tracker.TrackerSettings)
     #: Pixel stride of the live cloud (1 = every pixel).

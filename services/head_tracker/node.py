@@ -16,9 +16,25 @@ import time
 
 import numpy as np
 
-from tmsbot.schemas import CameraIntrinsics, DepthFrame, HeadPose, OperatorRequest, Pose, now_ns
+from tmsbot.schemas import (
+    CalibrationResult,
+    CameraIntrinsics,
+    DepthFrame,
+    HeadPose,
+    JointState,
+    OperatorRequest,
+    Pose,
+    Transform,
+    now_ns,
+)
 from tmsbot.services.head_tracker.config import HeadTrackerSettings
-from tmsbot.services.head_tracker.tracker import TRACKING, HeadTracker
+from tmsbot.services.head_tracker.tracker import (
+    TRACKING,
+    CapsuleExclusion,
+    Exclusion,
+    HeadTracker,
+)
+from tmsbot.services.ik_solver.kinematics import joint_frames
 from tmsbot.services.service import Service
 
 log = logging.getLogger("tmsbot.head_tracker")
@@ -68,10 +84,59 @@ class HeadTrackerService(Service):
         self.depth_sub = bus.subscribe("camera/depth", DepthFrame)
         self.intrinsics_sub = bus.subscribe("camera/intrinsics", CameraIntrinsics)
         self.request_sub = bus.subscribe("operator/request", OperatorRequest)
+        self.coil_sub = bus.subscribe("robot_driver/coil_pose", Transform)
+        self.joints_sub = bus.subscribe("robot_driver/joint_state", JointState)
+        self.calibration_sub = bus.subscribe("calibrator/result", CalibrationResult)
+        self.T_cam_base: np.ndarray | None = None
         self.pub = bus.publisher("head_tracker/pose", HeadPose)
+        box = np.asarray(settings.coil_box_m, dtype=np.float32)
+        self._coil_lower, self._coil_upper = box[0::2], box[1::2]
 
     async def run(self) -> None:
-        await asyncio.gather(self._track_frames(), self._serve_requests())
+        await asyncio.gather(
+            self._track_frames(), self._serve_requests(), self._follow_calibration()
+        )
+
+    async def _follow_calibration(self) -> None:
+        """T_base_cam from the calibrator: its queryable at start, then its stream."""
+        if not self.settings.exclude_coil:
+            return
+        try:
+            result = await asyncio.to_thread(
+                self.bus.query_latest,
+                "calibrator/result",
+                CalibrationResult,
+                self.settings.calibration_query_timeout_s,
+            )
+            if result is not None:
+                self.on_calibration(result)
+        except Exception as error:  # noqa: BLE001 - no queryable yet: wait for the stream
+            log.info("event=calibration_query_failed error=%r", error)
+        async for result in self.calibration_sub:
+            self.on_calibration(result)
+
+    def on_calibration(self, result: CalibrationResult) -> None:
+        T = result.T_base_cam.to_matrix()
+        self.T_cam_base = np.linalg.inv(T)
+
+    def exclusions(self) -> tuple[Exclusion, ...]:
+        """The coil's box in the camera, when both the coil pose and the calibration are known."""
+        coil = self.coil_sub.peek()
+        if not self.settings.exclude_coil or coil is None or self.T_cam_base is None:
+            return ()
+        if coil.header.frame_id != "base":
+            return ()
+        T_cam_coil = self.T_cam_base @ coil.pose.to_matrix()
+        boxes: list = [Exclusion(T_cam_coil, self._coil_lower, self._coil_upper)]
+        joints = self.joints_sub.peek()
+        if joints is not None and self.settings.arm_link_radius_m > 0:
+            # Forearm and wrist, the links that come near the head: capsules on the DH chain
+            # (elbow -> wrist 1 -> wrist 2 -> wrist 3 -> flange).
+            origins = joint_frames(joints.position_rad, joints.model)[2:, :3, 3]
+            cam = origins @ self.T_cam_base[:3, :3].T + self.T_cam_base[:3, 3]
+            r = self.settings.arm_link_radius_m
+            boxes += [CapsuleExclusion(cam[i], cam[i + 1], r) for i in range(len(cam) - 1)]
+        return tuple(boxes)
 
     async def _track_frames(self) -> None:
         async for frame in self.depth_sub:
@@ -138,7 +203,7 @@ class HeadTrackerService(Service):
         tracker = self._tracker_for(intrinsics)
         t0 = time.perf_counter_ns()
         try:
-            result = tracker.update(depth_mm, frame.header.stamp_ns)
+            result = tracker.update(depth_mm, frame.header.stamp_ns, self.exclusions())
             T = None if result.state != TRACKING else Pose.from_matrix(result.T_cam_head)
             state, reason = result.state, result.reason
         except Exception as error:  # noqa: BLE001 - a service never dies of one bad frame

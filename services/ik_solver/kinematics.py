@@ -364,6 +364,26 @@ def forward(
     return T
 
 
+def joint_frames(q: object, model: str | RobotModel = "ur5") -> np.ndarray:
+    """Every DH frame along the arm: ``(7, 4, 4)`` poses in the base, from the base frame
+    (index 0) through joints 1-5 to the flange (index 6 = :func:`forward`), metres.
+
+    For geometry near the arm (self-filtering a camera's view, say); plain numpy, slower than
+    :func:`forward`. Raises ValueError like :func:`forward`.
+    """
+    m = get_model(model)
+    qs = _check_q(q, "q")
+    frames = [np.eye(4)]
+    for theta, d, a, alpha in zip(qs, m.d, m.a, m.alpha, strict=True):
+        ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+        A = np.array(
+            [[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st],
+             [0.0, sa, ca, d], [0.0, 0.0, 0.0, 1.0]]
+        )  # fmt: skip
+        frames.append(frames[-1] @ A)
+    return np.stack(frames)
+
+
 def _forward_rows(q1, q2, q3, q4, q5, q6, k) -> list[list[float]]:
     d1, a2, a3, d4, d5, d6 = k[:6]
     c1, s1 = math.cos(q1), math.sin(q1)

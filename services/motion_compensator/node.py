@@ -124,18 +124,15 @@ class MotionCompensatorService(Service):
             )
             return
 
-        def query() -> bytes | None:
-            for reply in self.bus.session.get(
-                self.bus.key("calibrator/result"), timeout=s.calibration_query_timeout_s
-            ):
-                if reply.ok is not None:
-                    return reply.ok.payload.to_bytes()
-            return None
-
         try:
-            payload = await asyncio.to_thread(query)
-            if payload is not None and self.T_base_cam is None:
-                self.on_calibration(CalibrationResult.from_json(payload), now_ns())
+            result = await asyncio.to_thread(
+                self.bus.query_latest,
+                "calibrator/result",
+                CalibrationResult,
+                s.calibration_query_timeout_s,
+            )
+            if result is not None and self.T_base_cam is None:
+                self.on_calibration(result, now_ns())
         except Exception as error:  # noqa: BLE001 - no queryable yet: wait for the stream
             log.info("event=calibration_query_failed error=%r", error)
 

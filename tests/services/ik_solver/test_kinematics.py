@@ -465,3 +465,13 @@ def test_urdf_frames_match_the_documented_constants():
             np.testing.assert_allclose(T_urdfbase_tool0, expected, atol=1e-6)
     finally:
         pb.disconnect(cid)
+
+
+def test_joint_frames_end_at_the_flange():
+    rng = np.random.default_rng(7)
+    for model in ("ur3", "ur5", "ur10"):
+        for q in rng.uniform(-np.pi, np.pi, (20, 6)):
+            F = kin.joint_frames(q, model)
+            assert F.shape == (7, 4, 4)
+            np.testing.assert_allclose(F[0], np.eye(4))
+            np.testing.assert_allclose(F[6], kin.forward(q, model), atol=1e-12)
