@@ -170,7 +170,7 @@ def test_exclusions_blank_exactly_the_pixels_of_known_objects():
     link = CapsuleExclusion(np.array([-0.3, 0.1, 1.0]), np.array([-0.1, 0.1, 1.0]), 0.03)
     masked = mask_exclusions(depth, k, (link,))
     np.testing.assert_array_equal(masked == 0, link.inside(p))
-    clip = (0, 0, int(K.cx) - 120, K.height)
+    clip = (0, 0, int(K.cx) - 70, K.height)  # the link spans u = cx - 121 ... cx - 25
     clipped = mask_exclusions(depth, k, (link,), clip)
     assert 0 < (clipped == 0).sum() < (masked == 0).sum()
     assert not (clipped[:, clip[2] :] == 0).any()
