@@ -34,7 +34,7 @@ from tmsbot.services.head_tracker.tracker import (
     Exclusion,
     HeadTracker,
 )
-from tmsbot.services.ik_solver.kinematics import joint_frames
+from tmsbot.services.ik_solver.kinematics import link_segments
 from tmsbot.services.service import Service
 
 log = logging.getLogger("tmsbot.head_tracker")
@@ -130,12 +130,12 @@ class HeadTrackerService(Service):
         boxes: list = [Exclusion(T_cam_coil, self._coil_lower, self._coil_upper)]
         joints = self.joints_sub.peek()
         if joints is not None and self.settings.arm_link_radius_m > 0:
-            # Forearm and wrist, the links that come near the head: capsules on the DH chain
-            # (elbow -> wrist 1 -> wrist 2 -> wrist 3 -> flange).
-            origins = joint_frames(joints.position_rad, joints.model)[2:, :3, 3]
-            cam = origins @ self.T_cam_base[:3, :3].T + self.T_cam_base[:3, 3]
+            # Every link from the upper arm to the flange: an IK branch can put any of them
+            # beside the head.
+            ends = link_segments(joints.position_rad, joints.model)
+            cam = ends @ self.T_cam_base[:3, :3].T + self.T_cam_base[:3, 3]
             r = self.settings.arm_link_radius_m
-            boxes += [CapsuleExclusion(cam[i], cam[i + 1], r) for i in range(len(cam) - 1)]
+            boxes += [CapsuleExclusion(a, b, r) for a, b in cam]
         return tuple(boxes)
 
     async def _track_frames(self) -> None:

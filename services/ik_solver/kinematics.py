@@ -384,6 +384,40 @@ def joint_frames(q: object, model: str | RobotModel = "ur5") -> np.ndarray:
     return np.stack(frames)
 
 
+#: Lateral offsets (m) of the physical links from the DH chain, along the shoulder-lift and
+#: elbow axes: the upper arm sits ``shoulder`` out along joint 2's axis, the forearm
+#: ``shoulder - elbow`` (the ur_description URDFs' shoulder and elbow offsets).
+LINK_OFFSETS_M: dict[str, tuple[float, float]] = {
+    "ur3": (0.1198, 0.0925),
+    "ur5": (0.13585, 0.1197),
+    "ur10": (0.220941, 0.1719),
+}
+
+
+def link_segments(q: object, model: str = "ur5") -> np.ndarray:
+    """Centre lines of the arm's links from the shoulder to the flange: ``(6, 2, 3)`` segment
+    end points in the base frame (m): upper arm, elbow housing, forearm, wrist 1, wrist 2,
+    wrist 3. With a radius (a UR5's links are 45-60 mm thick) they bound the arm, e.g. to
+    take it out of a depth camera's view of the head."""
+    name = get_model(model).name
+    if name not in LINK_OFFSETS_M:
+        raise ValueError(f"no link geometry for {name!r}; known: {sorted(LINK_OFFSETS_M)}")
+    shoulder, elbow = LINK_OFFSETS_M[name]
+    F = joint_frames(q, model)
+    o, z2, z3 = F[:, :3, 3], F[2, :3, 2], F[3, :3, 2]
+    forearm = shoulder - elbow
+    return np.array(
+        [
+            [o[1] + shoulder * z2, o[2] + shoulder * z2],  # upper arm (z1 = z2: parallel axes)
+            [o[2] + shoulder * z2, o[2] + forearm * z2],  # elbow housing
+            [o[2] + forearm * z2, o[3] + forearm * z3],  # forearm
+            [o[3] + forearm * z3, o[4]],  # wrist 1
+            [o[4], o[5]],  # wrist 2
+            [o[5], o[6]],  # wrist 3 to the flange
+        ]
+    )
+
+
 def _forward_rows(q1, q2, q3, q4, q5, q6, k) -> list[list[float]]:
     d1, a2, a3, d4, d5, d6 = k[:6]
     c1, s1 = math.cos(q1), math.sin(q1)

@@ -122,6 +122,27 @@ def test_urdf_tool0_matches_dh_forward_kinematics(model):
     assert rot_err < 3e-6
 
 
+@pytest.mark.parametrize("model", ["ur3", "ur5", "ur10"])
+def test_link_segments_run_through_every_urdf_link(model):
+    """kinematics.link_segments (the head tracker's self-filter) against the URDF's links."""
+    kin = pytest.importorskip("tmsbot.services.ik_solver.kinematics")
+    rng = np.random.default_rng(5)
+    names = ("upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link")
+    with SimRobot(model) as r:
+        worst = 0.0
+        for q in rng.uniform(r.joint_limits[:, 0], r.joint_limits[:, 1], size=(100, 6)):
+            r.reset(q)
+            links = r.link_poses()
+            seg = kin.link_segments(q, model)
+            a, ab = seg[:, 0], seg[:, 1] - seg[:, 0]
+            for name in names:
+                p = links[name][:3, 3]
+                t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
+                d = np.linalg.norm(p - a - t[:, None] * ab, axis=1).min()
+                worst = max(worst, d)
+    assert worst < 1e-6
+
+
 def test_constructor_validation():
     with pytest.raises(ValueError, match="model must be one of"):
         SimRobot("ur7")
