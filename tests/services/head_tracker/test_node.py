@@ -274,3 +274,48 @@ def test_settings_reach_the_tracker(monkeypatch):
     np.testing.assert_allclose(t.max_angular_speed_rad_s, math.pi / 2, rtol=1e-12)
     with pytest.raises(ValueError, match="max_frame_age_ms"):
         HeadTrackerSettings(max_frame_age_ms=0)
+
+
+def test_the_coil_and_the_arm_are_placed_in_the_camera_for_the_self_filter(listen_settings):
+    """robot_driver/coil_pose, robot_driver/joint_state and the calibration, over the bus."""
+    from tmsbot.schemas import CalibrationResult, JointState, Pose, ResidualStats, Transform
+    from tmsbot.services.head_tracker.tracker import CapsuleExclusion, Exclusion
+    from tmsbot.services.ik_solver.kinematics import forward, link_segments
+    from tmsbot.sim.world import T_BASE_CAM, T_FLANGE_COIL
+
+    q = (2.685, -0.112, -1.887, -3.843, 1.16, -0.189)  # an elbow-down branch seen in a demo
+    T_base_coil = forward(q) @ T_FLANGE_COIL
+    stats = ResidualStats(n=1, rms_mm=0.1, max_mm=0.1, rms_deg=0.01, max_deg=0.01)
+
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            svc = HeadTrackerService(HeadTrackerSettings(), bus)
+            assert svc.exclusions() == ()  # nothing known yet: nothing blanked
+            coil_pub = bus.publisher("robot_driver/coil_pose")
+            joints_pub = bus.publisher("robot_driver/joint_state")
+            header = coil_pub.header(now_ns(), "base")
+            pose = Pose.from_matrix(T_base_coil)
+            coil_pub.put(
+                Transform(header=header, parent_frame="base", child_frame="coil", pose=pose)
+            )
+            joints_pub.put(JointState(header=joints_pub.header(now_ns(), "joints"), position_rad=q))
+            await svc.coil_sub.get(timeout=2)
+            await svc.joints_sub.get(timeout=2)
+            assert svc.exclusions() == ()  # no calibration yet
+            svc.on_calibration(CalibrationResult(
+                header=Header(stamp_ns=now_ns(), seq=0, frame_id="base"), created_iso="now",
+                robot_id="sim", camera_id="sim", T_base_cam=Pose.from_matrix(T_BASE_CAM),
+                T_flange_marker=Pose.from_matrix(np.eye(4)), sigma_T_base_cam=(0.0,) * 6,
+                sigma_T_flange_marker=(0.0,) * 6, train=stats, test=stats, rss=0.0, n_poses=20,
+            ))  # fmt: skip
+            return svc.exclusions()
+
+    boxes = asyncio.run(main())
+    assert isinstance(boxes[0], Exclusion) and len(boxes) == 7
+    assert all(isinstance(b, CapsuleExclusion) for b in boxes[1:])
+    T_cam_base = np.linalg.inv(T_BASE_CAM)
+    coil_cam = (T_cam_base @ T_base_coil)[:3, 3]
+    assert boxes[0].inside(coil_cam.astype(np.float32)[None])[0]
+    elbow = link_segments(q)[1].mean(axis=0)  # the elbow housing, in the base frame
+    elbow_cam = (T_cam_base[:3, :3] @ elbow + T_cam_base[:3, 3]).astype(np.float32)
+    assert any(b.inside(elbow_cam[None])[0] for b in boxes[1:])
