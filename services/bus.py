@@ -341,6 +341,15 @@ class Bus:
                 return model.from_json(reply.ok.payload.to_bytes())
         return None
 
+    async def fetch_latest(self, name: str, model: type[M], timeout_s: float) -> M | None:
+        """:meth:`query_latest` off the event loop; None (logged) when it fails for any reason,
+        so a service can start before the one that serves the value."""
+        try:
+            return await asyncio.to_thread(self.query_latest, name, model, timeout_s)
+        except Exception as error:  # noqa: BLE001 - nobody serving yet: the stream will tell
+            log.info("event=query_failed key=%s error=%r", self.key(name), error)
+            return None
+
     def subscribe_raw(self, key_expr: str, callback: RawCallback, in_loop: bool = True) -> object:
         """Raw samples on any key expression: ``callback(key, payload, recv_ns)``.
 

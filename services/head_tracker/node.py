@@ -101,17 +101,12 @@ class HeadTrackerService(Service):
         """T_base_cam from the calibrator: its queryable at start, then its stream."""
         if not self.settings.exclude_coil:
             return
-        try:
-            result = await asyncio.to_thread(
-                self.bus.query_latest,
-                "calibrator/result",
-                CalibrationResult,
-                self.settings.calibration_query_timeout_s,
-            )
-            if result is not None:
-                self.on_calibration(result)
-        except Exception as error:  # noqa: BLE001 - no queryable yet: wait for the stream
-            log.info("event=calibration_query_failed error=%r", error)
+        s = self.settings
+        result = await self.bus.fetch_latest(
+            "calibrator/result", CalibrationResult, s.calibration_query_timeout_s
+        )
+        if result is not None:
+            self.on_calibration(result)
         async for result in self.calibration_sub:
             self.on_calibration(result)
 

@@ -124,17 +124,11 @@ class MotionCompensatorService(Service):
             )
             return
 
-        try:
-            result = await asyncio.to_thread(
-                self.bus.query_latest,
-                "calibrator/result",
-                CalibrationResult,
-                s.calibration_query_timeout_s,
-            )
-            if result is not None and self.T_base_cam is None:
-                self.on_calibration(result, now_ns())
-        except Exception as error:  # noqa: BLE001 - no queryable yet: wait for the stream
-            log.info("event=calibration_query_failed error=%r", error)
+        result = await self.bus.fetch_latest(
+            "calibrator/result", CalibrationResult, s.calibration_query_timeout_s
+        )
+        if result is not None and self.T_base_cam is None:
+            self.on_calibration(result, now_ns())
 
     # ----------------------------------------------------------------- handlers
     def on_calibration(self, result: CalibrationResult, t_now_ns: int) -> None:
