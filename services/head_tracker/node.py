@@ -99,9 +99,9 @@ class HeadTrackerService(Service):
 
     async def _follow_calibration(self) -> None:
         """T_base_cam from the calibrator: its queryable at start, then its stream."""
-        if not self.settings.exclude_coil:
-            return
         s = self.settings
+        if not s.exclude_coil:
+            return
         result = await self.bus.fetch_latest(
             "calibrator/result", CalibrationResult, s.calibration_query_timeout_s
         )
@@ -114,8 +114,9 @@ class HeadTrackerService(Service):
         T = result.T_base_cam.to_matrix()
         self.T_cam_base = np.linalg.inv(T)
 
-    def exclusions(self) -> tuple[Exclusion, ...]:
-        """The coil's box in the camera, when both the coil pose and the calibration are known."""
+    def exclusions(self) -> tuple[Exclusion | CapsuleExclusion, ...]:
+        """The coil's box and the arm's link capsules in the camera, once the coil pose and the
+        calibration are known (the arm's once a joint state is too); () before."""
         coil = self.coil_sub.peek()
         if not self.settings.exclude_coil or coil is None or self.T_cam_base is None:
             return ()

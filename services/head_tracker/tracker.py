@@ -425,11 +425,11 @@ class HeadTracker:
             Depth in millimetres, 0 = invalid.
         stamp_ns : int
             Measurement time of the frame, nanoseconds.
-        exclude : tuple of Exclusion
-            Boxes whose pixels are blanked before anything else (localisation, reference,
-            registration): the coil. Near the scalp its points pull the fit, and since the coil
-            follows the tracked pose that pull feeds back into the loop; at its home pose it can
-            end up in the reference model.
+        exclude : tuple of Exclusion and CapsuleExclusion
+            Boxes and capsules whose pixels are blanked before anything else (localisation,
+            reference, registration): the coil and the arm. Near the scalp the coil's points
+            pull the fit, and since the coil follows the tracked pose that pull feeds back
+            into the loop; an arm link beside the head can end up in the reference model.
 
         Returns
         -------

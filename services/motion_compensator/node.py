@@ -179,11 +179,10 @@ class MotionCompensatorService(Service):
         T_cam_head = found[1]
         if s.teach_window_ms > 0:
             window = self.history.between(
-                stamp - int(s.teach_window_ms * 1e6), stamp + int(s.teach_max_offset_ms * 1e6)
+                stamp - int(s.teach_window_ms * 1e6),
+                stamp + int(s.teach_max_offset_ms * 1e6),
+                int(s.predict_max_gap_ms * 1e6),
             )
-            gaps = [i for i in range(1, len(window))
-                    if window[i][0] - window[i - 1][0] > s.predict_max_gap_ms * 1e6]  # fmt: skip
-            window = window[gaps[-1] :] if gaps else window  # a lost stretch cuts the line
             if len(window) >= 3:
                 T_cam_head = fit_pose(
                     np.array([t for t, _ in window]), np.stack([T for _, T in window]), stamp

@@ -55,6 +55,28 @@ class Velocity:
 ZERO_VELOCITY = Velocity(np.zeros(3), np.zeros(3), 0.0)
 
 
+def _checked_sequence(stamps_ns, Ts) -> tuple[np.ndarray, np.ndarray]:
+    stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
+    Ts = np.asarray(Ts, dtype=np.float64)
+    if Ts.ndim != 3 or Ts.shape[1:] != (4, 4) or Ts.shape[0] != stamps_ns.shape[0]:
+        raise ValueError(f"Ts must be (N, 4, 4) with N = len(stamps_ns), got {Ts.shape}")
+    if np.any(np.diff(stamps_ns) <= 0):
+        raise ValueError("stamps_ns must be strictly increasing")
+    return stamps_ns, Ts
+
+
+def _fit_line(stamps_ns: np.ndarray, Ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares line through (position, rotation vector relative to the newest pose)
+    against time (s, 0 at the newest stamp): ``coef`` (2, 6) = (slope, value at 0), and the
+    newest rotation (3, 3) the rotation vectors are relative to. N >= 2 checked poses."""
+    t = (stamps_ns - stamps_ns[-1]).astype(np.float64) * 1e-9
+    R_last = Ts[-1, :3, :3]
+    rotvecs = Rotation.from_matrix(Ts[:, :3, :3] @ R_last.T).as_rotvec()
+    A = np.column_stack([t, np.ones_like(t)])
+    coef, *_ = np.linalg.lstsq(A, np.column_stack([Ts[:, :3, 3], rotvecs]), rcond=None)
+    return coef, R_last
+
+
 def fit_velocity(stamps_ns: np.ndarray, Ts: np.ndarray) -> Velocity:
     """Least-squares constant velocity of a pose sequence.
 
@@ -75,21 +97,11 @@ def fit_velocity(stamps_ns: np.ndarray, Ts: np.ndarray) -> Velocity:
     ValueError
         If shapes disagree or stamps do not increase.
     """
-    stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
-    Ts = np.asarray(Ts, dtype=np.float64)
-    if Ts.ndim != 3 or Ts.shape[1:] != (4, 4) or Ts.shape[0] != stamps_ns.shape[0]:
-        raise ValueError(f"Ts must be (N, 4, 4) with N = len(stamps_ns), got {Ts.shape}")
+    stamps_ns, Ts = _checked_sequence(stamps_ns, Ts)
     if stamps_ns.shape[0] < 2:
         return ZERO_VELOCITY
-    if np.any(np.diff(stamps_ns) <= 0):
-        raise ValueError("stamps_ns must be strictly increasing")
-    t = (stamps_ns - stamps_ns[-1]).astype(np.float64) * 1e-9
-    p = Ts[:, :3, 3]
-    R_last = Ts[-1, :3, :3]
-    rotvecs = Rotation.from_matrix(Ts[:, :3, :3] @ R_last.T).as_rotvec()
-    A = np.column_stack([t, np.ones_like(t)])
-    coef, *_ = np.linalg.lstsq(A, np.column_stack([p, rotvecs]), rcond=None)
-    return Velocity(coef[0, :3].copy(), coef[0, 3:].copy(), float(-t[0]))
+    coef, _ = _fit_line(stamps_ns, Ts)
+    return Velocity(coef[0, :3].copy(), coef[0, 3:].copy(), (stamps_ns[-1] - stamps_ns[0]) * 1e-9)
 
 
 def fit_pose(stamps_ns: np.ndarray, Ts: np.ndarray, at_ns: int) -> np.ndarray:
@@ -100,21 +112,12 @@ def fit_pose(stamps_ns: np.ndarray, Ts: np.ndarray, at_ns: int) -> np.ndarray:
     of the window is about ``sqrt(4 / n)`` of one pose's. ``stamps_ns`` (N,) strictly
     increasing, ``Ts`` (N, 4, 4); one pose is returned as it is.
     """
-    stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
-    Ts = np.asarray(Ts, dtype=np.float64)
-    if Ts.ndim != 3 or Ts.shape[1:] != (4, 4) or Ts.shape[0] != stamps_ns.shape[0]:
-        raise ValueError(f"Ts must be (N, 4, 4) with N = len(stamps_ns), got {Ts.shape}")
+    stamps_ns, Ts = _checked_sequence(stamps_ns, Ts)
     if stamps_ns.shape[0] == 0:
         raise ValueError("fit_pose needs at least one pose")
     if stamps_ns.shape[0] == 1:
         return Ts[0].copy()
-    if np.any(np.diff(stamps_ns) <= 0):
-        raise ValueError("stamps_ns must be strictly increasing")
-    t = (stamps_ns - stamps_ns[-1]).astype(np.float64) * 1e-9
-    R_last = Ts[-1, :3, :3]
-    rotvecs = Rotation.from_matrix(Ts[:, :3, :3] @ R_last.T).as_rotvec()
-    A = np.column_stack([t, np.ones_like(t)])
-    coef, *_ = np.linalg.lstsq(A, np.column_stack([Ts[:, :3, 3], rotvecs]), rcond=None)
+    coef, R_last = _fit_line(stamps_ns, Ts)
     y = coef[1] + coef[0] * (int(at_ns) - int(stamps_ns[-1])) * 1e-9
     out = np.eye(4)
     out[:3, :3] = Rotation.from_rotvec(y[3:]).as_matrix() @ R_last
@@ -169,22 +172,24 @@ class PoseHistory:
             return None
         return min(self._items, key=lambda item: abs(item[0] - stamp_ns))
 
-    def between(self, start_ns: int, end_ns: int) -> list[tuple[int, np.ndarray]]:
-        """The stored (stamp_ns, T) with ``start_ns <= stamp_ns <= end_ns``, oldest first."""
-        return [item for item in self._items if start_ns <= item[0] <= end_ns]
-
-    def velocity(self, window: int, max_gap_ns: int) -> Velocity:
-        """Fitted velocity of the newest ``window`` poses, cut at the newest gap > ``max_gap_ns``.
-
-        A gap (a lost stretch) breaks the sequence: only poses after it are used.
-        """
-        items = list(self._items)[-max(window, 1) :]
-        start = 0
+    @staticmethod
+    def _after_last_gap(items: list, max_gap_ns: int) -> list:
+        """``items`` after the newest gap longer than ``max_gap_ns`` (a lost stretch breaks
+        the sequence: poses before it say nothing about the motion after it)."""
         for i in range(len(items) - 1, 0, -1):
             if items[i][0] - items[i - 1][0] > max_gap_ns:
-                start = i
-                break
-        items = items[start:]
+                return items[i:]
+        return items
+
+    def between(self, start_ns: int, end_ns: int, max_gap_ns: int) -> list[tuple[int, np.ndarray]]:
+        """The stored (stamp_ns, T) with ``start_ns <= stamp_ns <= end_ns``, oldest first, cut
+        at the newest gap > ``max_gap_ns``."""
+        items = [item for item in self._items if start_ns <= item[0] <= end_ns]
+        return self._after_last_gap(items, max_gap_ns)
+
+    def velocity(self, window: int, max_gap_ns: int) -> Velocity:
+        """Fitted velocity of the newest ``window`` poses, after the newest gap > ``max_gap_ns``."""
+        items = self._after_last_gap(list(self._items)[-max(window, 1) :], max_gap_ns)
         if len(items) < 2:
             return ZERO_VELOCITY
         return fit_velocity(np.array([s for s, _ in items]), np.stack([T for _, T in items]))
