@@ -146,6 +146,21 @@ class Publisher(Generic[M]):
         self._zpub.put(payload)
         self._bus.counters.published[self.key_expr] += 1
 
+    @property
+    def matched(self) -> bool:
+        """True while at least one subscriber (here or on a peer) matches this key."""
+        return bool(self._zpub.matching_status.matching)
+
+    async def wait_matched(self, timeout: float) -> None:
+        """Wait until a subscriber matches this key; raises TimeoutError after ``timeout`` s.
+
+        A put before a remote subscriber's declaration has reached this session goes nowhere;
+        a one-shot sender (a test, a tool sending one request) waits here first.
+        """
+        async with asyncio.timeout(timeout):
+            while not self.matched:
+                await asyncio.sleep(0.02)
+
     def close(self) -> None:
         self._zpub.undeclare()
 

@@ -171,3 +171,18 @@ def test_header_helper_numbers_messages(listen_settings):
             assert isinstance(pub.header(1, "head"), Header)
 
     asyncio.run(main())
+
+
+def test_wait_matched_until_a_remote_subscriber_is_known(listen_settings, connect_settings):
+    async def main():
+        async with Bus(listen_settings, "a") as a, Bus(connect_settings, "b") as b:
+            pub = a.publisher("motion_compensator/target")
+            assert not pub.matched
+            with pytest.raises(TimeoutError):
+                await pub.wait_matched(0.2)
+            sub = b.subscribe("motion_compensator/target")
+            await pub.wait_matched(5)
+            pub.put(target(pub))  # the first put after the match is delivered
+            assert (await sub.get(timeout=2)).T_head_coil.position_m[2] == pytest.approx(0.1)
+
+    asyncio.run(main())

@@ -73,6 +73,7 @@ def test_sim_frames_relayed_with_stamps_intrinsics_gaps_and_bad_input_counted(
             health = bus.subscribe("camera/health", Health)
             proc = processes.tmsbot("run", "camera", "--set", "source=sim", *endpoints(port))
             await ready(health)
+            await asyncio.gather(depth_pub.wait_matched(10), ir_pub.wait_matched(10))
             sent, got = [], []
             for seq in (0, 1, 2, 5):  # 3 and 4 never sent: a gap of 2
                 frame = depth_frame(seq, now_ns())

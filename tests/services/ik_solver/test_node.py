@@ -41,7 +41,7 @@ def test_ik_solver_process_answers_goals(listen_settings, port, processes):
                 "run", "ik-solver", "-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0"
             )
             await health.get(timeout=20)
-            await asyncio.sleep(0.3)
+            await asyncio.gather(goal_pub.wait_matched(10), state_pub.wait_matched(10))
 
             # A goal slightly away from the current pose: solved, nearest to the current joints.
             q_goal = Q_HOME + 0.02

@@ -66,6 +66,7 @@ def test_compensator_process_tracks_gates_and_stops(listen_settings, port, proce
                 "-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0",
             )  # fmt: skip
             await health.get(timeout=20)
+            await asyncio.gather(pose_pub.wait_matched(10), estop_pub.wait_matched(10))
             published = await target.get(timeout=3)
             np.testing.assert_allclose(published.T_head_coil.position_m, TARGET[:3])
             offset = [0.0]
@@ -178,6 +179,7 @@ def test_a_head_too_fast_backs_the_coil_off_and_holds(listen_settings, port, pro
                 "-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0",
             )  # fmt: skip
             await health.get(timeout=20)
+            await pose_pub.wait_matched(10)
             await target.get(timeout=3)
 
             def head(dx=0.0, frame_id="cam"):

@@ -34,6 +34,9 @@ def test_robot_driver_process_follows_holds_and_stops(listen_settings, port, pro
                 "run", "robot-driver", "-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0"
             )
             await health.get(timeout=20)
+            await asyncio.gather(
+                *(p.wait_matched(10) for p in (state_pub, cmd_pub, estop_pub, sim_safety))
+            )
             q_arm = Q0.copy()
             running = True
 
