@@ -192,7 +192,9 @@ class SimService(Service):
             robot.reset_protective_stop()
             self._safety("protective_stop", "resume", "reset by the driver")
         was_stopped = robot.protective_stop is not None
-        stop = robot.command(np.asarray(servo.position_rad), servo.header.stamp_ns)
+        stop = robot.command(
+            np.asarray(servo.position_rad), servo.header.stamp_ns, np.asarray(servo.velocity_rad_s)
+        )
         self.counts["servo"] += 1
         self._source_stamp_ns = servo.header.source_stamp_ns
         if stop is not None and not was_stopped:

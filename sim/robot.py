@@ -98,6 +98,11 @@ class ProtectiveStop:
     stamp_ns: int
 
 
+#: A set-point's velocity is fed forward for at most this many control periods after it took
+#: effect; a stream that stops leaves the arm braking to its last set-point.
+FEED_FORWARD_CYCLES = 2
+
+
 class SimRobot:
     """A UR arm moved kinematically toward joint targets, one control period per ``step()``.
 
@@ -125,9 +130,12 @@ class SimRobot:
     -----
     Motion per joint: the commanded velocity is the fastest that still stops at the target
     under the acceleration limit (``sqrt(2 a |e|)``), capped by the speed limit and by
-    ``|e| / dt`` (no overshoot), and reached from the current velocity within ``a * dt``. A
-    protective stop halts the arm at once (zero velocity, holding position) and every later
-    command is refused until ``reset_protective_stop()``.
+    ``|e| / dt`` (no overshoot), plus the set-point's own velocity when the command gave one
+    (a servoJ stream is followed without braking toward every set-point; dropped
+    ``FEED_FORWARD_CYCLES`` after the newest set-point took effect), and reached from the
+    current velocity within ``a * dt``. A protective stop halts the arm at once (zero
+    velocity, holding position) and every later command is refused until
+    ``reset_protective_stop()``.
     """
 
     def __init__(
@@ -262,7 +270,9 @@ class SimRobot:
         self._q = q
         self._qd = np.zeros(6)
         self._target = q.copy()
-        self._queue: deque[tuple[int, np.ndarray, int]] = deque()
+        self._target_qd = np.zeros(6)
+        self._target_step = 0
+        self._queue: deque[tuple[int, np.ndarray, int, np.ndarray]] = deque()
         self._stop: ProtectiveStop | None = None
         self._step_count = 0
         self.last_applied_stamp_ns: int | None = None
@@ -274,8 +284,14 @@ class SimRobot:
         if bad.size:
             raise ValueError(f"q[{bad[0]}] = {q[bad[0]]:.4f} outside [{lo[bad[0]]}, {hi[bad[0]]}]")
 
-    def command(self, q_target: np.ndarray, stamp_ns: int) -> ProtectiveStop | None:
+    def command(
+        self, q_target: np.ndarray, stamp_ns: int, qd_target: np.ndarray | None = None
+    ) -> ProtectiveStop | None:
         """Ask the arm to move to ``q_target`` (6,) rad; effective after ``delay_cycles``.
+
+        ``qd_target`` (6,) rad/s, optional: the set-point's own velocity (servoJ streams carry
+        it implicitly), fed forward so a moving set-point is followed without the lag of
+        braking toward each one; zeros (the default) brake to every set-point.
 
         Returns
         -------
@@ -309,21 +325,33 @@ class SimRobot:
             self._stop = ProtectiveStop(reason, int(stamp_ns))
             self._qd = np.zeros(6)
             self._target = self._q.copy()
+            self._target_qd = np.zeros(6)
             self._queue.clear()
             self._apply_q()
             return self._stop
-        self._queue.append((self._step_count + self.delay_cycles, q.copy(), int(stamp_ns)))
+        qd = np.zeros(6) if qd_target is None else np.asarray(qd_target, dtype=np.float64)
+        if qd.shape != (6,) or not np.all(np.isfinite(qd)):
+            qd = np.zeros(6)  # a bad feed-forward is dropped, the position still counts
+        qd = np.clip(qd, -self.v_max, self.v_max)
+        self._queue.append(
+            (self._step_count + self.delay_cycles, q.copy(), int(stamp_ns), qd.copy())
+        )
         return None
 
     def reset_protective_stop(self) -> None:
         """Clear the protective stop; the arm holds where it stopped until commanded."""
         self._stop = None
         self._target = self._q.copy()
+        self._target_qd = np.zeros(6)
 
     def step(self) -> None:
         """Advance one control period."""
         while self._queue and self._queue[0][0] <= self._step_count:
-            _, self._target, self.last_applied_stamp_ns = self._queue.popleft()
+            _, self._target, self.last_applied_stamp_ns, self._target_qd = self._queue.popleft()
+            self._target_step = self._step_count
+        if self._step_count - self._target_step > FEED_FORWARD_CYCLES:
+            # The stream stopped: the last set-point is a place to stop at, not a motion.
+            self._target_qd = np.zeros(6)
         self._step_count += 1
         if self._stop is not None:
             return
@@ -333,14 +361,22 @@ class SimRobot:
         # stops within |e| (n periods with e = a dt^2 n (n + 1) / 2), so arrival is at <= a*dt.
         adt = self.a_max * dt
         n_brake = 0.5 * (np.sqrt(1.0 + 8.0 * np.abs(e) / (adt * dt)) - 1.0)
-        v_des = np.sign(e) * np.minimum(np.minimum(self.v_max, adt * n_brake), np.abs(e) / dt)
+        v_ff = self._target_qd
+        v_des = v_ff + np.sign(e) * np.minimum(
+            np.minimum(self.v_max, adt * n_brake), np.abs(e) / dt
+        )
+        v_des = np.clip(v_des, -self.v_max, self.v_max)
         qd_prev = self._qd
         dv = np.clip(v_des - qd_prev, -adt, adt)
         self._qd = qd_prev + dv
         self._q = self._q + self._qd * dt
         # Arrived: within half a braking step of the target and slow enough to stop in one
         # period without exceeding the acceleration limit.
-        done = (np.abs(self._target - self._q) <= 0.5 * adt * dt) & (np.abs(qd_prev) <= adt)
+        done = (
+            (np.abs(self._target - self._q) <= 0.5 * adt * dt)
+            & (np.abs(qd_prev) <= adt)
+            & (v_ff == 0.0)
+        )
         self._q = np.where(done, self._target, self._q)
         self._qd = np.where(done, 0.0, self._qd)
         self._apply_q()

@@ -44,9 +44,10 @@ class MotionCompensatorSettings(BaseSettings):
     # --- prediction ---
     predict: bool = True
     #: ik + driver interpolation + controller delay added to (now - source stamp), ms: about
-    #: 16 ms of ik, follower and controller delay plus the robot-driver's command smoothing
-    #: (its ``command_smoothing_ms``, 50 ms by default: a first-order filter lags a steady
-    #: motion by its time constant).
+    #: 16 ms of ik, driver period and the arm's one-period delay, plus the robot-driver's
+    #: command smoothing (its ``command_smoothing_ms``, 50 ms by default: the smoothed path
+    #: lags a steady motion by exactly that; the follower and the arm, fed the path's
+    #: velocity, add no lag of their own).
     downstream_delay_ms: float = Field(default=66.0, ge=0)
     #: Poses the constant-velocity fit uses, and the largest gap it spans.
     predict_window: int = Field(default=5, ge=2)

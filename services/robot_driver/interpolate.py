@@ -108,22 +108,27 @@ class Follower:
 
 
 class CommandSmoother:
-    """First-order low-pass of the commanded joint vector, the same for every joint.
+    """Second-order low-pass of the commanded joint vector, the same for every joint.
 
     Commands arrive at camera rate (~30 Hz) and each carries the tracker's noise. Followed one
     by one, every joint races to its own new angle and stops (the follower is per joint), so
     between commands the coil leaves the line between them; IK also spreads a sub-millimetre
     coil change over joints that partly cancel, which makes those excursions larger than the
-    change itself. Filtering the whole vector with one time constant keeps every set-point a
-    blend of commands (so the coil stays between them) and averages the noise, at the price of
-    a lag of ``tau_s`` on a steadily moving target: the motion compensator predicts that far
-    further ahead (its ``downstream_delay_ms``). This plays the part of servoJ's
-    ``lookahead_time``, which smooths a real UR's set-points the same way.
+    change itself. Filtering the whole vector keeps every set-point a blend of commands (so the
+    coil stays between them) and averages the noise, at the price of a lag of ``tau_s`` on a
+    steadily moving target: the motion compensator predicts that far further ahead (its
+    ``downstream_delay_ms``). This plays the part of servoJ's ``lookahead_time``, which smooths
+    a real UR's set-points the same way.
+
+    Two first-order stages of ``tau_s / 2`` each (critically damped): a command step moves the
+    output with a *continuous* velocity, which the follower and the arm feed forward. With one
+    stage the velocity would jump at every command, and a follower fed those jumps chatters.
 
     Parameters
     ----------
     tau_s : float
-        Time constant (s); 0 passes commands through unchanged.
+        Total lag on a ramp (s), the sum of the two stages' time constants; 0 passes commands
+        through unchanged.
     dt_s : float
         Control period (s), > 0.
     """
@@ -131,18 +136,30 @@ class CommandSmoother:
     def __init__(self, tau_s: float, dt_s: float) -> None:
         if not tau_s >= 0 or not dt_s > 0:
             raise ValueError(f"tau_s must be >= 0 and dt_s > 0, got {tau_s}, {dt_s}")
-        self.alpha = 1.0 if tau_s == 0 else float(1.0 - np.exp(-dt_s / tau_s))
+        # Per stage x += alpha (u - x) lags a ramp by dt (1 - alpha) / alpha: tau / 2 each.
+        self.alpha = 1.0 if tau_s == 0 else float(dt_s / (dt_s + 0.5 * tau_s))
+        self.dt_s = float(dt_s)
         self.q: np.ndarray | None = None
+        self._inner: np.ndarray | None = None
 
     def reset(self, q: np.ndarray | None = None) -> None:
-        """Start again from ``q`` (6,) rad (the current set-point), or from the next command."""
+        """Start again at rest at ``q`` (6,) rad (the current set-point), or from the next
+        command."""
         self.q = None if q is None else _vec6(q, "q").copy()
+        self._inner = None if q is None else self.q.copy()
 
-    def step(self, q_command: np.ndarray) -> np.ndarray:
-        """The smoothed command (6,) rad after one more period toward ``q_command`` (6,)."""
+    def step(self, q_command: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One more period toward ``q_command`` (6,) rad: the smoothed command (6,) rad and its
+        velocity (6,) rad/s, for the follower to feed forward (else it would lag a moving
+        command by braking toward every set-point)."""
         q_command = _vec6(q_command, "q_command")
-        if self.q is None:
-            self.q = q_command.copy()
-        else:
-            self.q = self.q + self.alpha * (q_command - self.q)
-        return self.q.copy()
+        if self.q is None or self._inner is None:
+            self.q, self._inner = q_command.copy(), q_command.copy()
+            return self.q.copy(), np.zeros(6)
+        if self.alpha == 1.0:  # off: commands pass through, no velocity to speak of
+            self.q, self._inner = q_command.copy(), q_command.copy()
+            return self.q.copy(), np.zeros(6)
+        self._inner = self._inner + self.alpha * (q_command - self._inner)
+        step = self.alpha * (self._inner - self.q)
+        self.q = self.q + step
+        return self.q.copy(), step / self.dt_s

@@ -1,8 +1,11 @@
 """robot-driver wiring: joint commands in, controller-rate set-points and the arm's state out.
 
 Each control period: read the arm (backend), republish its state and the flange and coil poses,
-then send one set-point on ``robot_driver/servo`` (and to the backend) from the follower of
-:mod:`interpolate`, which moves toward the newest accepted command.
+then send one set-point on ``robot_driver/servo`` (and to the backend). The newest accepted
+command is smoothed into a path (:class:`interpolate.CommandSmoother`, its coil speed capped at
+``max_coil_speed_m_s``) that the :class:`interpolate.Follower` tracks within the joint speed and
+acceleration limits, fed the path's velocity; the set-point carries that velocity, as a servoJ
+stream implies it, so the arm follows without braking toward every set-point.
 
 Safety, announced once per transition on ``robot_driver/safety``:
 
@@ -157,13 +160,25 @@ class RobotDriverService(Service):
             q_before = self.follower.q.copy()
             if self.smoother.q is None:  # after a hold or a stop: blend in from here
                 self.smoother.reset(q_before)
-            q, qd = self.follower.step(self.smoother.step(target), self.target_qd)
-            q, qd = self._coil_speed_limited(q_before, q, qd)
+            if self.smoother.alpha < 1.0:
+                # The coil speed limit shapes the smoothed path; the follower, fed the path's
+                # velocity, keeps every joint on it. (Limiting the follower's output instead
+                # fights its per-joint catch-up: on a fast turn the arm fell ever further behind.)
+                path_before = self.smoother.q.copy()
+                q_path, qd_path = self.smoother.step(target)
+                q_path, qd_path = self._coil_speed_limited(path_before, q_path, qd_path)
+                self.smoother.q = q_path.copy()
+                q, qd = self.follower.step(q_path, qd_path)
+            else:  # no smoothing: each command is a step, limited where the follower takes it
+                q, qd = self.follower.step(target, self.target_qd)
+                q, qd = self._coil_speed_limited(q_before, q, qd)
+                self.follower.q, self.follower.qd = q.copy(), qd.copy()
         self._put_servo(q, qd, t_now_ns)
         self.backend.servo(q, qd)
 
     def _coil_speed_limited(self, q_before: np.ndarray, q: np.ndarray, qd: np.ndarray):
-        """The set-point, scaled back so the coil moves at most ``max_coil_speed_m_s``.
+        """``(q, qd)`` scaled back toward ``q_before`` so the coil moves at most
+        ``max_coil_speed_m_s`` (the calibrator's own limit while it drives) in one period.
 
         Joint limits alone let the coil, half a metre out, sweep at metres per second when the
         arm catches up with a command that jumped (an ik-solver back after a restart, say).
@@ -182,10 +197,7 @@ class RobotDriverService(Service):
         if step_m <= limit_m:
             return q, qd
         scale = limit_m / step_m
-        q = q_before + scale * (q - q_before)
-        qd = qd * scale
-        self.follower.q, self.follower.qd = q.copy(), qd.copy()
-        return q, qd
+        return q_before + scale * (q - q_before), qd * scale
 
     def _take_command(self, t_now_ns: int) -> Verdict | None:
         """Accept the newest joint command, or say why not (the follower then brakes)."""

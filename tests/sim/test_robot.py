@@ -51,6 +51,23 @@ def test_speed_limit_bounds_progress():
         assert r.q()[0] - Q0[0] > 0.1
 
 
+def test_moving_set_points_with_their_velocity_are_followed_without_lag(robot):
+    """A servoJ-like stream: a set-point every period moving at 0.5 rad/s on every joint."""
+    lag = {}
+    for feed_forward in (False, True):
+        robot.reset(Q0)
+        v = np.full(6, 0.5) * np.array([1, -1, 1, -1, 1, -1])
+        for k in range(1, 100):
+            q_set = Q0 + v * k * robot.dt
+            robot.command(q_set, stamp_ns=k, qd_target=v if feed_forward else None)
+            robot.step()
+        lag[feed_forward] = np.abs(q_set - robot.q()).max()
+    # Braking toward every set-point lags about v^2 / (2 a) + a period (~0.008 rad); with the
+    # set-points' velocity only the controller's one-period delay is left.
+    assert lag[False] > 0.006
+    assert lag[True] <= 0.5 * robot.dt * (robot.delay_cycles + 1) + 1e-9
+
+
 def test_out_of_limit_command_is_a_protective_stop_with_no_motion(robot):
     robot.reset(Q0)
     bad = Q0.copy()

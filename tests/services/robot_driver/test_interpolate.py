@@ -70,30 +70,49 @@ def test_rejections():
         Follower(V, A, DT).step(np.zeros(6))
 
 
-def test_smoother_blends_commands_with_one_time_constant():
+def test_smoother_blends_commands_with_a_continuous_velocity():
     tau, dt = 0.05, 0.008
     sm = CommandSmoother(tau, dt)
     q0, q1 = np.zeros(6), np.array([0.01, -0.02, 0.005, 0.0, 0.03, -0.01])
     sm.reset(q0)
-    out = np.array([sm.step(q1) for _ in range(int(round(tau / dt)) * 6)])
+    steps = [sm.step(q1) for _ in range(int(round(tau / dt)) * 8)]
+    out = np.array([q for q, _ in steps])
     # Every set-point lies on the segment q0 -> q1 (all joints in step: the coil stays between
-    # the commands), a first-order step response (1 - 1/e of the way after tau).
+    # the commands): the step response of two equal first-order stages, in closed form.
     s = out @ q1 / (q1 @ q1)
     np.testing.assert_allclose(out, s[:, None] * q1, atol=1e-15)
     assert np.all(np.diff(s) > 0) and s[-1] > 0.995
-    np.testing.assert_allclose(s, 1 - np.exp(-np.arange(1, len(s) + 1) * dt / tau), atol=1e-12)
-    # Noise averages out: white noise on a fixed command shrinks by sqrt(alpha / (2 - alpha)).
+    a, n = sm.alpha, np.arange(1, len(s) + 1)
+    np.testing.assert_allclose(s, 1 - (1 - a) ** n - n * a * (1 - a) ** n, atol=1e-12)
+    # Its velocity is the set-points' own (what the follower feeds forward). It rises over
+    # periods, not at once: per period it changes by at most about half of what one
+    # first-order stage with the same lag would jump (alpha_1 / dt) on a command step.
+    velocity = np.array([v for _, v in steps])
+    np.testing.assert_allclose(velocity, np.diff(np.vstack([q0, out]), axis=0) / dt, atol=1e-12)
+    speed = velocity @ q1 / (q1 @ q1)
+    one_stage_jump = (1 - np.exp(-dt / tau)) / dt
+    assert np.abs(np.diff(np.r_[0.0, speed])).max() < 0.55 * one_stage_jump
+    # A ramp is followed at its own speed, tau behind (what the compensator predicts away).
+    sm.reset(q0)
+    v = q1 / 0.2
+    for k in range(1, 200):
+        q_s, qd_s = sm.step(v * k * dt)
+    np.testing.assert_allclose(qd_s, v, rtol=1e-6)
+    np.testing.assert_allclose(v * 199 * dt - q_s, v * tau, rtol=1e-6)
+    # Noise averages out: white noise on a fixed command shrinks at least as much as through
+    # one stage, by sqrt(alpha / (2 - alpha)).
     rng = np.random.default_rng(0)
     sm.reset(q0)
-    noisy = np.array([sm.step(rng.normal(0, 1e-3, 6)) for _ in range(5000)])[100:]
-    assert noisy.std() < 1e-3 * np.sqrt(sm.alpha / (2 - sm.alpha)) * 1.1
+    noisy = np.array([sm.step(rng.normal(0, 1e-3, 6))[0] for _ in range(5000)])[100:]
+    assert noisy.std() < 1e-3 * np.sqrt(sm.alpha / (2 - sm.alpha))
 
 
 def test_smoother_off_and_from_first_command():
     sm = CommandSmoother(0.0, 0.008)
     q = np.arange(6) * 0.1
-    np.testing.assert_array_equal(sm.step(q), q)
+    np.testing.assert_array_equal(sm.step(q)[0], q)
+    np.testing.assert_array_equal(sm.step(2 * q)[1], 0.0)  # off: no velocity
     sm = CommandSmoother(0.05, 0.008)
-    np.testing.assert_array_equal(sm.step(q), q)  # no reset: starts at the first command
+    np.testing.assert_array_equal(sm.step(q)[0], q)  # no reset: starts at the first command
     with pytest.raises(ValueError, match="tau_s must be >= 0"):
         CommandSmoother(-1.0, 0.008)
