@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from tmsbot.sim.coil_model import coil_face_points, coil_mesh
+from tmsbot.sim.distance_field import head_distance
 from tmsbot.sim.head_model import head_mesh, scalp_target
 from tmsbot.sim.kinect import (
     KINECT_V2,
@@ -123,26 +124,6 @@ def _link_collision_meshes(model: str) -> dict[str, tuple[np.ndarray, np.ndarray
     return meshes
 
 
-def _surface_samples(vertices: np.ndarray, triangles: np.ndarray, n: int = 200_000, seed: int = 0):
-    """Area-uniform surface samples (n, 3) m, their outward normals (n, 3), and a KD-tree."""
-    from scipy.spatial import cKDTree
-
-    a, b, c = (vertices[triangles[:, k]] for k in range(3))
-    cross = np.cross(b - a, c - a)
-    area = 0.5 * np.linalg.norm(cross, axis=1)
-    rng = np.random.default_rng(seed)
-    face = rng.choice(len(triangles), size=n, p=area / area.sum())
-    r1, r2 = rng.random((2, n))
-    s1 = np.sqrt(r1)
-    points = (
-        (1 - s1)[:, None] * a[face]
-        + (s1 * (1 - r2))[:, None] * b[face]
-        + (s1 * r2)[:, None] * c[face]
-    )
-    normals = cross[face] / (2.0 * area[face])[:, None]
-    return points, normals, cKDTree(points)
-
-
 class SimWorld:
     """Robot + head + camera, stepped in time, with rendering and ground truth.
 
@@ -224,12 +205,8 @@ class SimWorld:
             for name, (v, f) in _link_collision_meshes(model).items():
                 self.renderer.add_mesh(f"link:{name}", v, f, albedo=0.4, occluder_only=True)
                 self._link_names.append(name)
-        self._head_surface, self._head_normals, self._head_tree = _surface_samples(
-            self.head_vertices, self.head_triangles
-        )
-        self._head_coarse, self._head_coarse_normals, self._head_coarse_tree = _surface_samples(
-            self.head_vertices, self.head_triangles, n=2000, seed=1
-        )
+        #: Signed distance to the head surface, head frame (m); shared by worlds in a process.
+        self._head_distance = head_distance()
         self._coil_points = coil_face_points()
         self.t_s = 0.0
         self.T_base_head = self.T_base_head0 @ self.profile.pose(0.0)
@@ -276,19 +253,7 @@ class SimWorld:
             np.linalg.inv(self.T_base_head) @ self.robot.T_base_tool0() @ self.T_flange_coil
         )
         p = self._coil_points @ T_head_coil[:3, :3].T + T_head_coil[:3, 3]
-        # Signed distance to the nearest dense surface sample along its normal: a point-to-plane
-        # distance, exact to well under 0.1 mm near the scalp, and ~50x cheaper than open3d's
-        # compute_signed_distance (ray parity) for the coil's ~900 points at 30 Hz.
-        # A k-d tree is slow for points far from a sphere-like cloud (every sample is almost
-        # equally near): far points (> 10 mm) use a coarse 2,000-sample tree instead.
-        dist, nearest = self._head_tree.query(p, distance_upper_bound=0.010)
-        near = np.isfinite(dist)
-        if near.any():
-            q, k = p[near], nearest[near]
-            sd = np.einsum("ij,ij->i", q - self._head_surface[k], self._head_normals[k])
-        else:
-            _, k = self._head_coarse_tree.query(p)
-            sd = np.einsum("ij,ij->i", p - self._head_coarse[k], self._head_coarse_normals[k])
+        sd = self._head_distance(p)
         clearance = float(sd.min())
         return Contact(contact=clearance < 0.0, clearance_mm=1000.0 * clearance)
 
