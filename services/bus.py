@@ -175,6 +175,12 @@ class Subscription(Generic[M]):
     ``eager`` (default): validate each sample on arrival, so every bad one is counted and none
     replaces the newest good one (a flood of bad frames cannot starve a consumer). A depth frame
     decodes in ~0.3 ms, 1 % of a core at 30 Hz. ``eager=False`` decodes only what is taken.
+
+    ``wake=False`` (streams only read with :meth:`peek`, e.g. a 125 Hz robot state that a 30 Hz
+    consumer looks up): each sample is validated and counted on zenoh's thread and kept as the
+    newest, without waking the event loop. Waking it 125 times a second cost the ik-solver
+    and the compensator a third of their CPU time, and the head tracker time mid-frame.
+    :meth:`get` then polls.
     """
 
     def __init__(
@@ -185,11 +191,19 @@ class Subscription(Generic[M]):
         latest: bool,
         maxsize: int = 1024,
         eager: bool = True,
+        wake: bool = True,
     ) -> None:
+        if not wake and not latest:
+            raise ValueError(f"{key_expr}: wake=False is for latest-only streams")
         self.key_expr = key_expr
         self.model = model
         self.latest_mode = latest
         self.eager = eager
+        self.wake = wake
+        #: wake=False: (message, recv_ns) of the newest valid sample, set on zenoh's thread in
+        #: one assignment; the loop copies it into _last when it reads.
+        self._slot: tuple[M, int] | None = None
+        self._taken_recv_ns = 0
         self._bus = bus
         self._pending: collections.deque[tuple[bytes | M, int]] = collections.deque(
             maxlen=1 if latest else maxsize
@@ -205,7 +219,18 @@ class Subscription(Generic[M]):
             payload = sample.payload.to_bytes()
             loop.call_soon_threadsafe(self._push, payload, time.time_ns())
 
-        self._zsub = bus.session.declare_subscriber(key_expr, on_sample)
+        def keep_newest(sample: zenoh.Sample) -> None:
+            # zenoh thread: validate and keep (single assignments; the loop only reads them).
+            recv_ns = time.time_ns()
+            self._bus.counters.received[self.key_expr] += 1
+            try:
+                message = self.model.from_json(sample.payload.to_bytes())
+            except (ValidationError, ValueError) as error:
+                self._bus.counters.record_invalid(self.key_expr, error)
+                return
+            self._slot = (message, recv_ns)
+
+        self._zsub = bus.session.declare_subscriber(key_expr, on_sample if wake else keep_newest)
 
     def _push(self, payload: bytes, recv_ns: int) -> None:
         self._bus.counters.received[self.key_expr] += 1
@@ -240,6 +265,11 @@ class Subscription(Generic[M]):
     async def get(self, timeout: float | None = None) -> M:
         """Wait for the next valid message; raises TimeoutError after ``timeout`` seconds."""
         async with asyncio.timeout(timeout):
+            while not self.wake:  # nothing wakes us: look every 5 ms
+                message = self.poll()
+                if message is not None:
+                    return message
+                await asyncio.sleep(0.005)
             while True:
                 message = self._decode_pending()
                 if message is not None:
@@ -248,10 +278,23 @@ class Subscription(Generic[M]):
 
     def poll(self) -> M | None:
         """The next valid message if one has arrived, else None (never waits)."""
+        if not self.wake:
+            if self._take_slot() is None or self._last_recv_ns == self._taken_recv_ns:
+                return None
+            self._taken_recv_ns = self._last_recv_ns
+            return self._last
         return self._decode_pending()
+
+    def _take_slot(self) -> M | None:
+        slot = self._slot
+        if slot is not None:
+            self._last, self._last_recv_ns = slot
+        return self._last
 
     def peek(self) -> M | None:
         """Newest valid message seen so far (decoding what has arrived), or None."""
+        if not self.wake:
+            return self._take_slot()
         if self.latest_mode:
             self._decode_pending()
         return self._last
@@ -332,18 +375,22 @@ class Bus:
         latest: bool | None = None,
         maxsize: int = 1024,
         eager: bool = True,
+        wake: bool = True,
     ) -> Subscription[M]:
         """Typed subscription to a registered key; streams keep the newest, commands queue.
 
         ``eager=False`` for a stream only looked at now and then (a calibrator grabbing
-        frames): its samples are decoded only when taken.
+        frames): its samples are decoded only when taken. ``wake=False`` for a fast stream
+        only read with ``peek()``: kept up to date on zenoh's thread, the loop never woken.
         """
         if name not in REGISTRY:
             raise ValueError(f"unknown key {name!r}")
         spec = REGISTRY[name]
         if latest is None:
             latest = spec.kind != "command"
-        sub = Subscription(self, self.key(name), model or spec.model, latest, maxsize, eager)
+        sub = Subscription(
+            self, self.key(name), model or spec.model, latest, maxsize, eager, wake=wake
+        )
         self._closables.append(sub)
         return sub
 

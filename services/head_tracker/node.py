@@ -84,8 +84,8 @@ class HeadTrackerService(Service):
         self.depth_sub = bus.subscribe("camera/depth", DepthFrame)
         self.intrinsics_sub = bus.subscribe("camera/intrinsics", CameraIntrinsics)
         self.request_sub = bus.subscribe("operator/request", OperatorRequest)
-        self.coil_sub = bus.subscribe("robot_driver/coil_pose", Transform)
-        self.joints_sub = bus.subscribe("robot_driver/joint_state", JointState)
+        self.coil_sub = bus.subscribe("robot_driver/coil_pose", Transform, wake=False)
+        self.joints_sub = bus.subscribe("robot_driver/joint_state", JointState, wake=False)
         self.calibration_sub = bus.subscribe("calibrator/result", CalibrationResult)
         self.T_cam_base: np.ndarray | None = None
         self.pub = bus.publisher("head_tracker/pose", HeadPose)

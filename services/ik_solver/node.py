@@ -34,7 +34,7 @@ class IkSolverService(Service):
         self._weights = np.asarray(settings.weights, dtype=float)
 
     async def run(self) -> None:
-        self.state_sub = self.bus.subscribe("robot_driver/joint_state", JointState)
+        self.state_sub = self.bus.subscribe("robot_driver/joint_state", JointState, wake=False)
         self.pub = self.bus.publisher("ik_solver/joint_command", JointCommand)
         await asyncio.gather(
             *(self._serve(name, self.bus.subscribe(name, CoilGoal)) for name in GOAL_KEYS)

@@ -83,7 +83,7 @@ class MotionCompensatorService(Service):
         self.goal_pub = b.publisher("motion_compensator/goal", CoilGoal)
         self.target_pub = b.publisher("motion_compensator/target", Target)
         self.safety_pub = b.publisher("motion_compensator/safety", SafetyEvent)
-        self.coil_sub = b.subscribe("robot_driver/coil_pose", Transform)
+        self.coil_sub = b.subscribe("robot_driver/coil_pose", Transform, wake=False)
         poses = b.subscribe("head_tracker/pose", HeadPose)
         calib = b.subscribe("calibrator/result", CalibrationResult)
         requests = b.subscribe("operator/request", OperatorRequest)

@@ -33,7 +33,7 @@ class SimBackend:
     name = "sim"
 
     def __init__(self, bus) -> None:
-        self._state = bus.subscribe("sim/joint_state", JointState)
+        self._state = bus.subscribe("sim/joint_state", JointState, wake=False)
         self._safety = bus.subscribe("sim/safety", SafetyEvent)
 
     def read(self) -> ArmState | None:

@@ -186,3 +186,33 @@ def test_wait_matched_until_a_remote_subscriber_is_known(listen_settings, connec
             assert (await sub.get(timeout=2)).T_head_coil.position_m[2] == pytest.approx(0.1)
 
     asyncio.run(main())
+
+
+def test_unwoken_stream_keeps_the_newest_valid_and_counts_every_bad_one(
+    listen_settings, connect_settings
+):
+    async def main():
+        async with Bus(listen_settings, "a") as a, Bus(connect_settings, "b") as b:
+            sub = b.subscribe("motion_compensator/target", wake=False)
+            pub = a.publisher("motion_compensator/target")
+            await connected(sub, pub, lambda: target(pub))
+            assert sub.poll() is None  # the one connected() returned was taken
+            for i in range(20):
+                pub.put(target(pub, z=float(i)))
+            bad = target(pub, z=0.5).to_json()
+            pub.put_raw(bad.replace(b"0.5", b"NaN"))
+            pub.put_raw(b"{not json")
+            await asyncio.sleep(0.5)
+            # Validated on arrival: both bad ones counted, neither replaced the newest good one.
+            assert b.counters.invalid[sub.key_expr] == 2
+            assert sub.peek().T_head_coil.position_m[2] == 19.0
+            assert sub.poll().T_head_coil.position_m[2] == 19.0
+            assert sub.poll() is None  # taken once
+            assert sub.last_recv_ns > 0
+            pub.put(target(pub, z=7.0))
+            assert (await sub.get(timeout=2)).T_head_coil.position_m[2] == 7.0
+        with pytest.raises(ValueError, match="latest-only"):
+            async with Bus(listen_settings, "c") as c:
+                c.subscribe("motion_compensator/safety", wake=False)
+
+    asyncio.run(main())
