@@ -154,7 +154,7 @@ class SimService(Service):
         self.pub_ir = self.bus.publisher("sim/ir")
         self.pub_truth = self.bus.publisher("sim/truth/state")
         self.pub_safety = self.bus.publisher("sim/safety")
-        self.servo = self.bus.subscribe("robot_driver/servo", ServoCommand)
+        self.servo = self.bus.subscribe("robot_driver/servo", ServoCommand, wake=False)
         self.requests = self.bus.subscribe("operator/request", OperatorRequest)
         log.info("event=sim_ready model=%s tool=%s fps=%.1f", s.model, s.tool, s.fps)
         await asyncio.gather(self._control_loop(), self._camera_loop(), self._request_loop())
