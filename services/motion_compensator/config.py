@@ -44,11 +44,13 @@ class MotionCompensatorSettings(BaseSettings):
     # --- prediction ---
     predict: bool = True
     #: ik + driver interpolation + controller delay added to (now - source stamp), ms: about
-    #: 16 ms of ik, driver period and the arm's one-period delay, plus the robot-driver's
+    #: 24 ms of ik, the driver's and the arm's periods (half a period of phase each, a period
+    #: until a set-point is reached) and the arm's one-period delay, plus the robot-driver's
     #: command smoothing (its ``command_smoothing_ms``, 50 ms by default: the smoothed path
     #: lags a steady motion by exactly that; the follower and the arm, fed the path's
-    #: velocity, add no lag of their own).
-    downstream_delay_ms: float = Field(default=66.0, ge=0)
+    #: velocity, add no lag of their own). Measured on 30 deg/s turns: 66 -> 74 ms took the
+    #: coil's max error from 3.6 to 2.3 mm.
+    downstream_delay_ms: float = Field(default=74.0, ge=0)
     #: Poses the constant-velocity fit uses, and the largest gap it spans.
     predict_window: int = Field(default=5, ge=2)
     predict_max_gap_ms: float = Field(default=120.0, gt=0)

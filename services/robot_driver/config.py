@@ -22,9 +22,12 @@ class RobotDriverSettings(BaseSettings):
     model: Literal["ur3", "ur5", "ur10"] = "ur5"
     #: Period of the servo loop (ms): 8 for CB3 (125 Hz), 2 for e-Series (500 Hz).
     control_period_ms: float = Field(default=8.0, ge=1.0, le=100.0)
-    #: Limits of the interpolated set-points, per joint.
+    #: Limits of the interpolated set-points, per joint (the simulated arm allows 3.14 rad/s
+    #: and 20 rad/s^2). Where a set-point would break them every joint slows together
+    #: (interpolate.Follower.step_together). 8 rad/s^2 slowed the wrist on 30 deg/s head
+    #: turns and, under load, after a stale hold; 15 does not.
     max_joint_speed_rad_s: Vec6 = (1.5,) * 6
-    max_joint_acc_rad_s2: Vec6 = (8.0,) * 6
+    max_joint_acc_rad_s2: Vec6 = (15.0,) * 6
     #: The coil's own speed limit (m/s), whatever the joints may do: near a head, catching
     #: up after a pause must not become a sweep. Above the compensator's 60 mm/s.
     max_coil_speed_m_s: float = Field(default=0.08, gt=0)

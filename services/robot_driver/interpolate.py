@@ -102,6 +102,33 @@ class Follower:
         )
         return self.q, self.qd
 
+    def step_together(self, q_path) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Advance one period onto the path point ``q_path`` (6,) rad if every joint can, else
+        as far toward it as the limits allow with *every* joint's velocity changed by the same
+        fraction, so the joints stay in step and the coil on its line.
+
+        Per-joint limiting (:meth:`step`) lets a saturated joint fall behind the others; on a
+        path that then turns back, it overshoots while the rest follow, and the coil leaves
+        its line by millimetres. Returns ``(q, qd, limited)``; when ``limited`` the caller
+        slows its path down to ``q`` (the path is followed later, never left).
+        """
+        if self.q is None:
+            raise ValueError("Follower.reset(q) must be called before step_together()")
+        q_path = _vec6(q_path, "q_path")
+        dv = (q_path - self.q) / self.dt_s - self.qd
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(np.abs(dv) > 0.0, self.a_max * self.dt_s / np.abs(dv), np.inf)
+        scale = min(1.0, float(room.min()))
+        qd = self.qd + scale * dv
+        with np.errstate(divide="ignore", invalid="ignore"):
+            fast = np.where(np.abs(qd) > 0.0, self.v_max / np.abs(qd), np.inf)
+        speed_scale = min(1.0, float(fast.min()))
+        qd = qd * speed_scale
+        limited = scale < 1.0 or speed_scale < 1.0
+        self.q = q_path.copy() if not limited else self.q + qd * self.dt_s
+        self.qd = qd
+        return self.q.copy(), self.qd.copy(), limited
+
     def hold(self) -> tuple[np.ndarray, np.ndarray]:
         """Brake to rest at the acceleration limit (target: the current set-point)."""
         return self.step(self.q, np.zeros(6))

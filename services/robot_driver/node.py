@@ -3,8 +3,9 @@
 Each control period: read the arm (backend), republish its state and the flange and coil poses,
 then send one set-point on ``robot_driver/servo`` (and to the backend). The newest accepted
 command is smoothed into a path (:class:`interpolate.CommandSmoother`, its coil speed capped at
-``max_coil_speed_m_s``) that the :class:`interpolate.Follower` tracks within the joint speed and
-acceleration limits, fed the path's velocity; the set-point carries that velocity, as a servoJ
+``max_coil_speed_m_s``); the set-point is the path's point, or, where the joint speed and
+acceleration limits cannot reach it, as far as all joints together can go
+(:meth:`interpolate.Follower.step_together`). The set-point carries its velocity, as a servoJ
 stream implies it, so the arm follows without braking toward every set-point.
 
 Safety, announced once per transition on ``robot_driver/safety``:
@@ -161,14 +162,16 @@ class RobotDriverService(Service):
             if self.smoother.q is None:  # after a hold or a stop: blend in from here
                 self.smoother.reset(q_before)
             if self.smoother.alpha < 1.0:
-                # The coil speed limit shapes the smoothed path; the follower, fed the path's
-                # velocity, keeps every joint on it. (Limiting the follower's output instead
-                # fights its per-joint catch-up: on a fast turn the arm fell ever further behind.)
+                # The set-point is the smoothed path's point, its coil speed capped; where the
+                # joint limits cannot reach it, every joint slows by the same fraction and the
+                # path is held back to the set-point (it is followed later, never left). Per-joint
+                # limiting instead let joints fall out of step: the coil left its line by up to
+                # 8 mm under load, and on fast turns fell ever further behind.
                 path_before = self.smoother.q.copy()
-                q_path, qd_path = self.smoother.step(target)
-                q_path, qd_path = self._coil_speed_limited(path_before, q_path, qd_path)
-                self.smoother.q = q_path.copy()
-                q, qd = self.follower.step(q_path, qd_path)
+                q_path, _ = self.smoother.step(target)
+                q_path, _ = self._coil_speed_limited(path_before, q_path, np.zeros(6))
+                q, qd, _ = self.follower.step_together(q_path)
+                self.smoother.q = q.copy()
             else:  # no smoothing: each command is a step, limited where the follower takes it
                 q, qd = self.follower.step(target, self.target_qd)
                 q, qd = self._coil_speed_limited(q_before, q, qd)

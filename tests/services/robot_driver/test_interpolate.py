@@ -116,3 +116,26 @@ def test_smoother_off_and_from_first_command():
     np.testing.assert_array_equal(sm.step(q)[0], q)  # no reset: starts at the first command
     with pytest.raises(ValueError, match="tau_s must be >= 0"):
         CommandSmoother(-1.0, 0.008)
+
+
+def test_step_together_lands_on_the_path_or_slows_every_joint_alike():
+    dt, a = 0.008, np.full(6, 10.0)
+    f = Follower(np.full(6, 1.5), a, dt)
+    f.reset(np.zeros(6))
+    # A reachable path point: landed on exactly, the velocity is the step's.
+    near = np.array([1e-4, -2e-4, 0.0, 3e-4, 0.0, 1e-4])
+    q, qd, limited = f.step_together(near)
+    assert not limited
+    np.testing.assert_array_equal(q, near)
+    np.testing.assert_allclose(qd, near / dt)
+    # A jump: every joint's velocity changes by the same fraction of what landing needs, the
+    # largest within the acceleration limit, so the set-point moves along the jump's line.
+    f.reset(np.zeros(6))
+    jump = np.array([0.05, -0.10, 0.02, 0.0, 0.08, -0.01])
+    q, qd, limited = f.step_together(jump)
+    assert limited
+    assert np.abs(qd).max() == pytest.approx(a[0] * dt)  # the joint with most to do is at a*dt
+    np.testing.assert_allclose(np.cross(q[:3], jump[:3]), 0.0, atol=1e-15)
+    np.testing.assert_allclose(q / np.linalg.norm(q), jump / np.linalg.norm(jump), atol=1e-12)
+    with pytest.raises(ValueError, match="reset"):
+        Follower(np.full(6, 1.5), a, dt).step_together(jump)
