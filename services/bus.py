@@ -53,6 +53,10 @@ class BusSettings(BaseSettings):
     password: str | None = None
 
 
+#: See :func:`zenoh_config`; deploy/zenoh/peer.json5 says the same.
+GOSSIP_AUTOCONNECT_STRATEGY = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
+
+
 def zenoh_config(settings: BusSettings) -> zenoh.Config:
     """Translate settings into a ``zenoh.Config`` (config file first, then explicit fields)."""
     if settings.config_file:
@@ -70,6 +74,15 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
         conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
     if "listen" in given and settings.listen:
         conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    if not settings.config_file:
+        # Peers that learn of each other by gossip dial one way only (the greater zenoh id
+        # dials). Both dialing let a session whose lease expired on one side (a process
+        # stalled past the 10 s lease) be merged into the stale transport on reconnect: in
+        # the fault suite the ik-solver came back but never again received the compensator's
+        # goals (zenoh issue eclipse-zenoh/zenoh#2806, open upstream).
+        conf.insert_json5(
+            "scouting/gossip/autoconnect_strategy", json.dumps(GOSSIP_AUTOCONNECT_STRATEGY)
+        )
     if settings.user is not None:
         conf.insert_json5(
             "transport/auth/usrpwd",

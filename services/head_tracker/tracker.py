@@ -32,6 +32,10 @@ TRACKING = "TRACKING"
 LOST = "LOST"
 
 
+#: The tracker's own motion prediction spans at most this gap (ns); past it, the last pose.
+PREDICT_MAX_GAP_NS = 200_000_000
+
+
 @dataclass(frozen=True)
 class TrackerSettings:
     """Tracker parameters (lengths metres, angles radians, speeds per second).
@@ -292,13 +296,18 @@ class HeadTracker:
         return self._result(LOST, None, reg, n, reason)
 
     def _predict(self, stamp_ns: int) -> np.ndarray:
-        """Constant-velocity prediction of T_cam_head at ``stamp_ns`` (camera-frame twist)."""
+        """Constant-velocity prediction of T_cam_head at ``stamp_ns`` (camera-frame twist).
+
+        Only across a short gap (``PREDICT_MAX_GAP_NS``): after a camera that stalled for
+        seconds, the last frame-to-frame step (a few tenths of a millimetre of noise) scaled by
+        the gap put registration's start centimetres off, and it converged beside the head.
+        """
         t1, T1 = self._last
         if self._prev is None:
             return T1
         t0, T0 = self._prev
         dt0, dt1 = t1 - t0, stamp_ns - t1
-        if dt0 <= 0 or dt1 <= 0:
+        if dt0 <= 0 or dt1 <= 0 or dt1 > PREDICT_MAX_GAP_NS or dt0 > PREDICT_MAX_GAP_NS:
             return T1
         a = dt1 / dt0
         w = _log_rotation(T1[:3, :3] @ T0[:3, :3].T) * a

@@ -31,6 +31,8 @@ def test_config_loads_with_multicast_off(name: str):
 def test_peer_config_connects_to_the_local_router():
     assert _get(ZENOH / "peer.json5", "mode") == "peer"
     assert _get(ZENOH / "peer.json5", "connect/endpoints") == ["tcp/127.0.0.1:7447"]
+    strategy = _get(ZENOH / "peer.json5", "scouting/gossip/autoconnect_strategy")
+    assert strategy == {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 
 
 def test_modes():

@@ -25,6 +25,7 @@ from tmsbot.schemas import (
     CoilGoal,
     HeadPose,
     Health,
+    JointCommand,
     JointState,
     SafetyEvent,
     SimTruth,
@@ -404,10 +405,29 @@ class FaultRig:
         with self.watch.lock:
             return {s: dict(h.invalid) for s, (_, h) in self.watch.health.items()}
 
+    def ik_follows(self, after_ns: int) -> bool:
+        """True if the newest joint command is an ``ok`` answer to a compensator goal stamped
+        after ``after_ns``: the loop runs through the ik-solver again (a coil that stands still
+        near its target would pass the error test alone)."""
+        with self.watch.lock:
+            raw = self.watch.raw.get("ik_solver/joint_command")
+        if raw is None:
+            return False
+        try:
+            command = JointCommand.from_json(raw)
+        except ValueError:
+            return False
+        return (
+            command.status == "ok"
+            and command.goal_source == "motion_compensator"
+            and command.header.stamp_ns > after_ns
+        )
+
     def tracking(self, after_ns: int) -> int | None:
-        """Time (ns) tracking was back after ``after_ns``: a track goal, then coil error < 2 mm."""
+        """Time (ns) tracking was back after ``after_ns``: a track goal, the ik-solver answering
+        the compensator again, then coil error < 2 mm."""
         goals = [t for t, g in self.watch.since("goals", after_ns) if g.mode == "track"]
-        if not goals:
+        if not goals or not self.ik_follows(after_ns):
             return None
         for t, _, _, err, _ in self.watch.since("truth", goals[0]):
             if err is not None and err < RECOVERED_MM:

@@ -1,6 +1,7 @@
 """Tests of services/bus.py on real zenoh sessions over loopback (multicast off)."""
 
 import asyncio
+import json
 import time
 
 import numpy as np
@@ -155,6 +156,9 @@ def test_config_from_settings():
     assert '"client"' in conf.get_json("mode")
     assert "tcp/127.0.0.1:1" in conf.get_json("connect/endpoints")
     assert conf.get_json("scouting/multicast/enabled") == "false"
+    # Gossiping peers dial one way only (eclipse-zenoh/zenoh#2806).
+    strategy = json.loads(conf.get_json("scouting/gossip/autoconnect_strategy"))
+    assert strategy == {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 
 
 def test_bad_rig_is_refused():

@@ -174,3 +174,15 @@ def test_exclusions_blank_exactly_the_pixels_of_known_objects():
     clipped = mask_exclusions(depth, k, (link,), clip)
     assert 0 < (clipped == 0).sum() < (masked == 0).sum()
     assert not (clipped[:, clip[2] :] == 0).any()
+
+
+def test_prediction_does_not_extrapolate_across_a_camera_stall():
+    """The last frame-to-frame step (noise, here 0.3 mm) is continued over a frame period, not
+    scaled by a 3 s stall (that put registration's start 27 mm off)."""
+    tracker = HeadTracker(K)
+    T0, T1 = np.eye(4), np.eye(4)
+    T1[0, 3] = 0.0003
+    period = 33_000_000
+    tracker._prev, tracker._last = (0, T0), (period, T1)
+    np.testing.assert_allclose(tracker._predict(2 * period)[:3, 3], [0.0006, 0, 0], atol=1e-12)
+    np.testing.assert_array_equal(tracker._predict(period + 3_000_000_000), T1)
