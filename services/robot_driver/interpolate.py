@@ -148,8 +148,9 @@ class CommandSmoother:
     a real UR's set-points the same way.
 
     Two first-order stages of ``tau_s / 2`` each (critically damped): a command step moves the
-    output with a *continuous* velocity, which the follower and the arm feed forward. With one
-    stage the velocity would jump at every command, and a follower fed those jumps chatters.
+    output with a *continuous* velocity, which the set-points carry and the arm feeds forward.
+    With one stage the velocity would jump at every command, and an arm fed those jumps
+    chatters.
 
     Parameters
     ----------
