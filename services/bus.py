@@ -236,22 +236,25 @@ class Subscription(Generic[M]):
             # zenoh thread: validate and keep (single assignments; the loop only reads them).
             recv_ns = time.time_ns()
             self._bus.counters.received[self.key_expr] += 1
-            try:
-                message = self.model.from_json(sample.payload.to_bytes())
-            except (ValidationError, ValueError) as error:
-                self._bus.counters.record_invalid(self.key_expr, error)
-                return
-            self._slot = (message, recv_ns)
+            message = self._decode(sample.payload.to_bytes())
+            if message is not None:
+                self._slot = (message, recv_ns)
 
         self._zsub = bus.session.declare_subscriber(key_expr, on_sample if wake else keep_newest)
+
+    def _decode(self, payload: bytes) -> M | None:
+        """The validated message, or None (counted and logged as invalid)."""
+        try:
+            return self.model.from_json(payload)
+        except (ValidationError, ValueError) as error:
+            self._bus.counters.record_invalid(self.key_expr, error)
+            return None
 
     def _push(self, payload: bytes, recv_ns: int) -> None:
         self._bus.counters.received[self.key_expr] += 1
         if self.eager:
-            try:
-                payload = self.model.from_json(payload)
-            except (ValidationError, ValueError) as error:
-                self._bus.counters.record_invalid(self.key_expr, error)
+            payload = self._decode(payload)
+            if payload is None:
                 return
         if not self.latest_mode and len(self._pending) == self._pending.maxlen:
             self._bus.counters.dropped[self.key_expr] += 1
@@ -262,14 +265,9 @@ class Subscription(Generic[M]):
         """Decode queued payloads (newest only in latest mode); None if none was valid."""
         while self._pending:
             payload, recv_ns = self._pending.popleft()
-            if isinstance(payload, Message):
-                message = payload
-            else:
-                try:
-                    message = self.model.from_json(payload)
-                except (ValidationError, ValueError) as error:
-                    self._bus.counters.record_invalid(self.key_expr, error)
-                    continue
+            message = payload if isinstance(payload, Message) else self._decode(payload)
+            if message is None:
+                continue
             self._last, self._last_recv_ns = message, recv_ns
             return message
         self._event.clear()

@@ -36,6 +36,12 @@ def surface_samples(vertices: np.ndarray, triangles: np.ndarray, n: int = 200_00
     return points, normals, cKDTree(points)
 
 
+def _along_normal(p: np.ndarray, samples, k: np.ndarray) -> np.ndarray:
+    """Distances (n,) of points ``p`` (n, 3) along the normals of samples ``k`` (n,)."""
+    points, normals, _ = samples
+    return np.einsum("ij,ij->i", p - points[k], normals[k])
+
+
 class SurfaceDistance:
     """Signed distance (m, negative inside) to the surface of a closed, outward-wound mesh.
 
@@ -79,9 +85,8 @@ class SurfaceDistance:
 
     @staticmethod
     def _from_samples(p: np.ndarray, samples) -> np.ndarray:
-        points, normals, tree = samples
-        _, k = tree.query(p)
-        return np.einsum("ij,ij->i", p - points[k], normals[k])
+        _, k = samples[2].query(p)
+        return _along_normal(p, samples, k)
 
     def exact(self, p: np.ndarray) -> np.ndarray:
         """Signed distances (n,) of points ``p`` (n, 3) from the dense samples (slow, exact)."""
@@ -90,9 +95,7 @@ class SurfaceDistance:
         sd = self._from_samples(p, self._coarse)
         near = np.isfinite(dist)
         if near.any():
-            points, normals, _ = self._dense
-            q, kk = p[near], k[near]
-            sd[near] = np.einsum("ij,ij->i", q - points[kk], normals[kk])
+            sd[near] = _along_normal(p[near], self._dense, k[near])
         return sd
 
     def __call__(self, p: np.ndarray) -> np.ndarray:

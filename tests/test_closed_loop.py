@@ -74,9 +74,9 @@ def coil_error(demo_run) -> dict:
 def test_coil_meets_the_target_while_the_head_moves(demo_run):
     """The issue's target, with the calibrator's result and the tracker's poses (never the
     truth). ``random_smooth`` moves the head at up to ~12 mm/s and ~7 deg/s here (measured
-    from the truth); 30 deg/s turns are the README's business (``sudden_turns``, 2 runs: 0.65-0.71 mm
-    / 0.44-0.45 deg, max 2.3-5.7 mm). Measured over runs: RMS 0.35-0.56 mm / 0.21-0.29 deg,
-    max 1.0-2.2 mm."""
+    from the truth); 30 deg/s turns are the README's business (``sudden_turns``, 2 runs:
+    0.65-0.71 mm / 0.44-0.45 deg, max 2.3-5.7 mm). Measured over runs: RMS 0.35-0.56 mm /
+    0.21-0.29 deg, max 1.0-2.2 mm."""
     coil = coil_error(demo_run)
     assert coil["position"]["rms_mm"] <= 1.0, coil
     assert coil["orientation"]["rms_deg"] <= 0.5, coil

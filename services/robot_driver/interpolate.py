@@ -72,6 +72,13 @@ def follow_step(q, qd, q_target, qd_target, dt_s, v_max, a_max) -> tuple[np.ndar
     return q_next, qd_next
 
 
+def _common_scale(x: np.ndarray, limit: np.ndarray) -> float:
+    """The largest factor in [0, 1] that keeps every ``|factor * x_j| <= limit_j``."""
+    ax = np.abs(x)
+    moving = ax > 0.0
+    return min(1.0, float(np.min(limit[moving] / ax[moving]))) if moving.any() else 1.0
+
+
 def braking_distance(qd: np.ndarray, a_max: np.ndarray) -> np.ndarray:
     """Distance (rad) each joint travels braking from ``qd`` (6,) at ``a_max`` (6,)."""
     return np.asarray(qd) ** 2 / (2.0 * np.asarray(a_max))
@@ -116,13 +123,9 @@ class Follower:
             raise ValueError("Follower.reset(q) must be called before step_together()")
         q_path = _vec6(q_path, "q_path")
         dv = (q_path - self.q) / self.dt_s - self.qd
-        with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(np.abs(dv) > 0.0, self.a_max * self.dt_s / np.abs(dv), np.inf)
-        scale = min(1.0, float(room.min()))
+        scale = _common_scale(dv, self.a_max * self.dt_s)
         qd = self.qd + scale * dv
-        with np.errstate(divide="ignore", invalid="ignore"):
-            fast = np.where(np.abs(qd) > 0.0, self.v_max / np.abs(qd), np.inf)
-        speed_scale = min(1.0, float(fast.min()))
+        speed_scale = _common_scale(qd, self.v_max)
         qd = qd * speed_scale
         limited = scale < 1.0 or speed_scale < 1.0
         self.q = q_path.copy() if not limited else self.q + qd * self.dt_s

@@ -169,19 +169,21 @@ class RobotDriverService(Service):
                 # 8 mm under load, and on fast turns fell ever further behind.
                 path_before = self.smoother.q.copy()
                 q_path, _ = self.smoother.step(target)
-                q_path, _ = self._coil_speed_limited(path_before, q_path, np.zeros(6))
+                k = self._coil_step_scale(path_before, q_path)
+                q_path = path_before + k * (q_path - path_before)
                 q, qd, _ = self.follower.step_together(q_path)
                 self.smoother.q = q.copy()
             else:  # no smoothing: each command is a step, limited where the follower takes it
                 q, qd = self.follower.step(target, self.target_qd)
-                q, qd = self._coil_speed_limited(q_before, q, qd)
+                k = self._coil_step_scale(q_before, q)
+                q, qd = q_before + k * (q - q_before), k * qd
                 self.follower.q, self.follower.qd = q.copy(), qd.copy()
         self._put_servo(q, qd, t_now_ns)
         self.backend.servo(q, qd)
 
-    def _coil_speed_limited(self, q_before: np.ndarray, q: np.ndarray, qd: np.ndarray):
-        """``(q, qd)`` scaled back toward ``q_before`` so the coil moves at most
-        ``max_coil_speed_m_s`` (the calibrator's own limit while it drives) in one period.
+    def _coil_step_scale(self, q_before: np.ndarray, q: np.ndarray) -> float:
+        """The factor in (0, 1] for the step ``q_before -> q`` (6,) rad that keeps the coil
+        within ``max_coil_speed_m_s`` (the calibrator's own limit while it drives) in one period.
 
         Joint limits alone let the coil, half a metre out, sweep at metres per second when the
         arm catches up with a command that jumped (an ik-solver back after a restart, say).
@@ -197,10 +199,7 @@ class RobotDriverService(Service):
             else s.max_coil_speed_m_s
         )
         limit_m = speed * s.control_period_ms * 1e-3
-        if step_m <= limit_m:
-            return q, qd
-        scale = limit_m / step_m
-        return q_before + scale * (q - q_before), qd * scale
+        return 1.0 if step_m <= limit_m else limit_m / step_m
 
     def _take_command(self, t_now_ns: int) -> Verdict | None:
         """Accept the newest joint command, or say why not (the follower then brakes)."""
