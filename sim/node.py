@@ -237,10 +237,12 @@ class SimService(Service):
             # The calibrator needs IR while the board is on; 10 Hz is plenty and halves the cost.
             ir_period = 0.1 if world.tool == "board" else self._ir_period()
             with_ir = ir_period is not None and loop.time() - last_ir >= ir_period
-            # Ray casting on a worker thread: the arm's control loop keeps its period meanwhile.
-            frame = await asyncio.to_thread(world.renderer.render, world.T_base_cam, False, with_ir)
-            if world is not self.world:  # the tool was swapped while rendering
-                continue
+            # On the loop, not a worker thread: open3d's ray casting holds the GIL, so a thread
+            # only interleaved it with the control loop, and each hand-back of the GIL could
+            # wait out Python's 5 ms switch interval (a frame left 0.9 ms later, p50). The
+            # control loop's tick now waits for a render (3-4 ms) at worst; its physics step
+            # spans the wall time since the last one either way.
+            frame = world.renderer.render(world.T_base_cam, False, with_ir)
             t1 = time.perf_counter()
             header = self.pub_depth.header(stamp_ns, "cam", stamp_ns)
             self.pub_depth.put(
