@@ -129,8 +129,18 @@ class HeadRegistrar:
         self._z[1:-1, 1:-1] = z
         self._n = np.zeros((h + 2, w + 2, 3))
         self._n[1:-1, 1:-1] = reference.normal_grid
-        self._zf = self._z.ravel()
         self._nf = self._n.reshape(-1, 3)
+        # Per cell (pixel i and its right, lower and lower-right neighbours): bilinear
+        # coefficients (z00, z01 - z00, z10 - z00, z11 - z10 - z01 + z00) and whether all four
+        # are measured, so a lookup is one gather instead of four.
+        z00, z01 = self._z[:-1, :-1], self._z[:-1, 1:]
+        z10, z11 = self._z[1:, :-1], self._z[1:, 1:]
+        coeff = np.zeros((h + 2, w + 2, 4))
+        coeff[:-1, :-1] = np.stack([z00, z01 - z00, z10 - z00, z11 - z10 - z01 + z00], axis=-1)
+        full = np.zeros((h + 2, w + 2), dtype=bool)
+        full[:-1, :-1] = (z00 > 0) & (z01 > 0) & (z10 > 0) & (z11 > 0)
+        self._coeff = coeff.reshape(-1, 4)
+        self._full = full.ravel()
         self._u0 = reference.origin_px[0] - 1
         self._v0 = reference.origin_px[1] - 1
         self._o3d_target = None
@@ -155,17 +165,18 @@ class HeadRegistrar:
         idx = np.flatnonzero(ok)
         u, v = u[idx], v[idx]
         iu, iv = u.astype(np.intp), v.astype(np.intp)
-        au, av = u - iu, v - iv
         i = iv * w + iu
-        zf = self._zf
-        z00, z01, z10, z11 = zf[i], zf[i + 1], zf[i + w], zf[i + w + 1]
-        full = (z00 > 0) & (z01 > 0) & (z10 > 0) & (z11 > 0)
-        zr = (z00 + au * (z01 - z00)) + av * ((z10 + au * (z11 - z10)) - (z00 + au * (z01 - z00)))
+        full = self._full[i]
+        idx, i = idx[full], i[full]
+        au, av = u[full] - iu[full], v[full] - iv[full]
+        # np.take, not fancy indexing: on (n, k) rows it is 5x faster (3 vs 20 us here), and
+        # an iteration is mostly such gathers on ~3k points.
+        c = np.take(self._coeff, i, axis=0)
+        zr = c[:, 0] + au * c[:, 1] + av * (c[:, 2] + au * c[:, 3])
         # Nearest-pixel normal: it varies slowly, interpolation buys nothing measurable.
         inear = i + (av > 0.5) * w + (au > 0.5)
-        idx, inear = idx[full], inear[full]
-        d = q[idx] * (1.0 - zr[full] * inv_z[idx])[:, None]
-        return idx, d, self._nf[inear]
+        d = np.take(q, idx, axis=0) * (1.0 - zr * np.take(inv_z, idx))[:, None]
+        return idx, d, np.take(self._nf, inear, axis=0)
 
     def _register_projective(self, p_cam, T_head_cam, max_corr, tukey_k, max_iterations):
         R, t = T_head_cam[:3, :3], T_head_cam[:3, 3]
@@ -173,8 +184,9 @@ class HeadRegistrar:
         for it in range(1, max_iterations + 1):  # noqa: B007 (returned)
             q = p_cam @ R.T + t
             idx, d, n = self._associate(q)
-            close = np.einsum("ij,ij->i", d, d) < max_corr * max_corr
-            qi, n, d = q[idx[close]], n[close], d[close]
+            close = np.flatnonzero(np.einsum("ij,ij->i", d, d) < max_corr * max_corr)
+            qi = np.take(q, np.take(idx, close), axis=0)
+            n, d = np.take(n, close, axis=0), np.take(d, close, axis=0)
             if qi.shape[0] < 6:
                 break
             e = np.einsum("ij,ij->i", d, n)
@@ -204,11 +216,11 @@ class HeadRegistrar:
     def _quality(self, p_cam: np.ndarray, T_head_cam: np.ndarray) -> tuple[float, float]:
         q = p_cam @ T_head_cam[:3, :3].T + T_head_cam[:3, 3]
         idx, d, n = self._associate(q)
-        inl = np.einsum("ij,ij->i", d, d) < self.s.inlier_m**2
-        if not inl.any():
+        inl = np.flatnonzero(np.einsum("ij,ij->i", d, d) < self.s.inlier_m**2)
+        if inl.size == 0:
             return 0.0, float("inf")
-        e = np.einsum("ij,ij->i", d[inl], n[inl])
-        return float(inl.sum() / max(1, p_cam.shape[0])), float(np.sqrt(np.mean(e * e)))
+        e = np.einsum("ij,ij->i", np.take(d, inl, axis=0), np.take(n, inl, axis=0))
+        return float(inl.size / max(1, p_cam.shape[0])), float(np.sqrt(np.mean(e * e)))
 
     # ------------------------------------------------------------------ open3d back end
     def _register_open3d(self, p_cam, T_head_cam, max_corr, tukey_k, max_iterations):

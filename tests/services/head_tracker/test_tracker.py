@@ -176,6 +176,37 @@ def test_exclusions_blank_exactly_the_pixels_of_known_objects():
     assert not (clipped[:, clip[2] :] == 0).any()
 
 
+def test_while_tracking_excluded_points_are_dropped_from_the_crop_as_if_masked():
+    """Tracking drops the points inside exclusions from the head's crop instead of blanking the
+    image first: the same points, so the same pose (a coil box on the scalp, a link beside it,
+    a link far away that is skipped)."""
+    from tmsbot.services.head_tracker.tracker import CapsuleExclusion, Exclusion, mask_exclusions
+
+    tracker = HeadTracker(K)
+    frames = list(sequence(make_profile("still"), HOLD + 3))
+    for _, stamp, depth, _ in frames[:-1]:
+        tracker.update(depth, stamp)
+    assert tracker.state == TRACKING
+    _, stamp, depth, _ = frames[-1]
+    centre = tracker._predict(stamp)[:3, 3]  # the crop's centre
+    T_box = np.eye(4)
+    T_box[:3, 3] = centre + [0.0, 0.0, -0.09]  # in front of the face, towards the camera
+    coil = Exclusion(T_box, np.array([-0.04, -0.04, -0.03]), np.array([0.04, 0.04, 0.03]))
+    beside = CapsuleExclusion(centre + [0.08, -0.1, -0.05], centre + [0.08, 0.1, -0.05], 0.04)
+    far = CapsuleExclusion(centre + [0.6, 0.0, 0.0], centre + [0.9, 0.0, 0.0], 0.04)
+    r = tracker.reference.radius_m + tracker.s.crop_margin_m
+    assert coil.near(centre, r) and beside.near(centre, r) and not far.near(centre, r)
+    exclude = (coil, beside, far)
+    k = (K.fx, K.fy, K.cx, K.cy)
+    by_points = tracker._cloud_near(depth, centre, r, exclude)
+    by_mask = tracker._cloud_near(mask_exclusions(depth, k, exclude), centre, r)
+    whole = tracker._cloud_near(depth, centre, r)
+    assert 0 < by_points.shape[0] < whole.shape[0] - 200
+    np.testing.assert_array_equal(by_points, by_mask)
+    res = tracker.update(depth, stamp, exclude)
+    assert res.state == TRACKING and res.n_points == by_points.shape[0]
+
+
 def test_prediction_does_not_extrapolate_across_a_camera_stall():
     """The last frame-to-frame step (noise, here 0.3 mm) is continued over a frame period, not
     scaled by a 3 s stall (that put registration's start 27 mm off)."""
