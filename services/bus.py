@@ -193,7 +193,9 @@ class Subscription(Generic[M]):
     consumer looks up): each sample is validated and counted on zenoh's thread and kept as the
     newest, without waking the event loop. Waking it 125 times a second cost the ik-solver
     and the compensator a third of their CPU time, and the head tracker time mid-frame.
-    :meth:`get` then polls.
+    :meth:`get` then polls. With ``latest=False`` too, every valid sample is queued (with its
+    receive time) for a loop that drains them on its own clock (:meth:`drain`): a simulated
+    controller that must see each set-point at the time it arrived, even when it ran late.
     """
 
     def __init__(
@@ -206,8 +208,6 @@ class Subscription(Generic[M]):
         eager: bool = True,
         wake: bool = True,
     ) -> None:
-        if not wake and not latest:
-            raise ValueError(f"{key_expr}: wake=False is for latest-only streams")
         self.key_expr = key_expr
         self.model = model
         self.latest_mode = latest
@@ -237,8 +237,14 @@ class Subscription(Generic[M]):
             recv_ns = time.time_ns()
             self._bus.counters.received[self.key_expr] += 1
             message = self._decode(sample.payload.to_bytes())
-            if message is not None:
+            if message is None:
+                return
+            if self.latest_mode:
                 self._slot = (message, recv_ns)
+                return
+            if len(self._pending) == self._pending.maxlen:
+                self._bus.counters.dropped[self.key_expr] += 1
+            self._pending.append((message, recv_ns))  # deque.append: atomic
 
         self._zsub = bus.session.declare_subscriber(key_expr, on_sample if wake else keep_newest)
 
@@ -287,8 +293,22 @@ class Subscription(Generic[M]):
                     return message
                 await self._event.wait()
 
+    def drain(self) -> list[tuple[M, int]]:
+        """Every valid message queued since the last call, oldest first, each with its receive
+        time (ns, ``time.time_ns``); for ``wake=False, latest=False`` subscriptions."""
+        if self.wake or self.latest_mode:
+            raise ValueError(f"{self.key_expr}: drain() is for wake=False, latest=False")
+        out = []
+        while self._pending:
+            message, recv_ns = self._pending.popleft()  # deque.popleft: atomic
+            self._last, self._last_recv_ns = message, recv_ns
+            out.append((message, recv_ns))
+        return out
+
     def poll(self) -> M | None:
         """The next valid message if one has arrived, else None (never waits)."""
+        if not self.wake and not self.latest_mode:
+            return self._decode_pending()
         if not self.wake:
             if self._take_slot() is None or self._last_recv_ns == self._taken_recv_ns:
                 return None
@@ -304,6 +324,8 @@ class Subscription(Generic[M]):
 
     def peek(self) -> M | None:
         """Newest valid message seen so far (decoding what has arrived), or None."""
+        if not self.wake and not self.latest_mode:
+            return self._pending[-1][0] if self._pending else self._last
         if not self.wake:
             return self._take_slot()
         if self.latest_mode:

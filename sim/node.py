@@ -154,7 +154,9 @@ class SimService(Service):
         self.pub_ir = self.bus.publisher("sim/ir")
         self.pub_truth = self.bus.publisher("sim/truth/state")
         self.pub_safety = self.bus.publisher("sim/safety")
-        self.servo = self.bus.subscribe("robot_driver/servo", ServoCommand, wake=False)
+        self.servo = self.bus.subscribe(
+            "robot_driver/servo", ServoCommand, latest=False, maxsize=256, wake=False
+        )
         self.requests = self.bus.subscribe("operator/request", OperatorRequest)
         log.info("event=sim_ready model=%s tool=%s fps=%.1f", s.model, s.tool, s.fps)
         await asyncio.gather(self._control_loop(), self._camera_loop(), self._request_loop())
@@ -179,14 +181,25 @@ class SimService(Service):
             await asyncio.sleep(max(0.0, t_next - loop.time()))
             if loop.time() - t_next > 10 * dt:  # far behind (a tool swap): skip, don't burst
                 t_next = loop.time()
-            self._apply_servo()
-            self.world.step(self._world_time())
+            self._advance()
             self._publish_state()
 
-    def _apply_servo(self) -> None:
-        servo = self.servo.poll()
-        if servo is None:
-            return
+    def _advance(self) -> None:
+        """Bring the world to now, each servo set-point taking effect at the robot time it
+        arrived. This loop runs late now and then (a frame rendered, the CPU taken by the
+        stack); the arm it stands for would not. Applying only the newest set-point after a
+        late tick, the arm had run its catch-up periods on one set-point, dropped its velocity
+        after two and braked: joints braked unevenly and the coil jumped (4.9 mm at a turn's
+        end after a 35 ms stall)."""
+        now_s, wall_ns = self._world_time(), time.time_ns()
+        for servo, recv_ns in self.servo.drain():
+            arrived_s = now_s - (wall_ns - recv_ns) * 1e-9
+            if arrived_s > self.world.t_s:
+                self.world.step(min(arrived_s, now_s))
+            self._apply_servo(servo)
+        self.world.step(now_s)
+
+    def _apply_servo(self, servo: ServoCommand) -> None:
         robot = self.world.robot
         if servo.reset_protective_stop and robot.protective_stop is not None:
             robot.reset_protective_stop()
@@ -229,7 +242,7 @@ class SimService(Service):
             await asyncio.sleep(max(0.0, t_next - loop.time()))
             if loop.time() - t_next > period:  # behind: drop frames rather than burst
                 t_next = loop.time()
-            self.world.step(self._world_time())
+            self._advance()
             stamp_ns = now_ns()
             t0 = time.perf_counter()
             world = self.world

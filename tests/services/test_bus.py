@@ -249,8 +249,42 @@ def test_unwoken_stream_keeps_the_newest_valid_and_counts_every_bad_one(
             assert sub.last_recv_ns > 0
             pub.put(target(pub, z=7.0))
             assert (await sub.get(timeout=2)).T_head_coil.position_m[2] == 7.0
-        with pytest.raises(ValueError, match="latest-only"):
-            async with Bus(listen_settings, "c") as c:
-                c.subscribe("motion_compensator/safety", wake=False)
+            with pytest.raises(ValueError, match="drain"):
+                sub.drain()
+
+    asyncio.run(main())
+
+
+def test_unwoken_queue_keeps_every_valid_message_with_its_arrival_time(
+    listen_settings, connect_settings
+):
+    """A loop that runs late (a simulated controller) drains every set-point that arrived
+    meanwhile, in order and with its receive time; bad ones are counted, overflow is dropped
+    oldest first and counted."""
+
+    async def main():
+        async with Bus(listen_settings, "a") as a, Bus(connect_settings, "b") as b:
+            sub = b.subscribe("motion_compensator/target", latest=False, maxsize=8, wake=False)
+            pub = a.publisher("motion_compensator/target")
+            await connected(sub, pub, lambda: target(pub))
+            assert sub.drain() == []
+            t0 = time.time_ns()
+            for i in range(5):
+                pub.put(target(pub, z=float(i)))
+                await asyncio.sleep(0.01)
+            pub.put_raw(b"{not json")
+            await asyncio.sleep(0.3)
+            got = sub.drain()
+            assert [m.T_head_coil.position_m[2] for m, _ in got] == [0.0, 1.0, 2.0, 3.0, 4.0]
+            stamps = [t for _, t in got]
+            assert stamps == sorted(stamps) and stamps[0] >= t0 and stamps[-1] - stamps[0] > 3e7
+            assert b.counters.invalid[sub.key_expr] == 1
+            assert sub.peek().T_head_coil.position_m[2] == 4.0 and sub.drain() == []
+            for i in range(12):
+                pub.put(target(pub, z=float(i)))
+            await asyncio.sleep(0.3)
+            assert sub.peek().T_head_coil.position_m[2] == 11.0
+            assert [m.T_head_coil.position_m[2] for m, _ in sub.drain()] == list(range(4, 12))
+            assert b.counters.dropped[sub.key_expr] == 4
 
     asyncio.run(main())
