@@ -250,12 +250,21 @@ class SimService(Service):
             # The calibrator needs IR while the board is on; 10 Hz is plenty and halves the cost.
             ir_period = 0.1 if world.tool == "board" else self._ir_period()
             with_ir = ir_period is not None and loop.time() - last_ir >= ir_period
-            # On the loop, not a worker thread: open3d's ray casting holds the GIL, so a thread
-            # only interleaved it with the control loop, and each hand-back of the GIL could
-            # wait out Python's 5 ms switch interval (a frame left 0.9 ms later, p50). The
-            # control loop's tick now waits for a render (3-4 ms) at worst; its physics step
-            # spans the wall time since the last one either way.
-            frame = world.renderer.render(world.T_base_cam, False, with_ir)
+            # A depth-only frame on the loop, not a worker thread: open3d's ray casting holds
+            # the GIL, so a thread only interleaved it with the control loop, and each
+            # hand-back of the GIL could wait out Python's 5 ms switch interval (a frame left
+            # 0.9 ms later, p50). The control loop's tick waits for it (3-4 ms) at worst, and
+            # the set-points that arrived meanwhile still count at their times (_advance).
+            # A frame with IR goes to a thread: with the board in view its supersampled albedo
+            # blocked the control loop past the driver's 100 ms joint-state age (19 stops in
+            # one calibration).
+            if with_ir:
+                render = world.renderer.render
+                frame = await asyncio.to_thread(render, world.T_base_cam, False, True)
+                if world is not self.world:  # the tool was swapped while rendering
+                    continue
+            else:
+                frame = world.renderer.render(world.T_base_cam, False, False)
             t1 = time.perf_counter()
             header = self.pub_depth.header(stamp_ns, "cam", stamp_ns)
             self.pub_depth.put(
