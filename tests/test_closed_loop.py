@@ -64,6 +64,59 @@ def test_calibration_over_the_bus_recovers_the_hidden_camera_pose(demo_run):
     assert error_mm <= 2.0 and error_deg <= 0.2, (error_mm, error_deg)
 
 
+@pytest.fixture(scope="module")
+def turns_run(demo_run, tmp_path_factory):
+    """Turns peaking at 30 deg/s (``sudden_turns``), with the first run's calibration."""
+    _, first = demo_run
+    out = tmp_path_factory.mktemp("turns") / "run"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tmsbot.services.cli",
+            "demo",
+            "--duration",
+            "25",
+            "--profile",
+            "sudden_turns",
+            "--seed",
+            "1",
+            "--calibration",
+            str(first / "calibration.json"),
+            "--out",
+            str(out),
+        ],  # fmt: skip
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    return proc, out
+
+
+def head_peak_deg_s(recording) -> float:
+    """Peak angular speed of the true head (deg/s) in a recording, over 100 ms steps."""
+    from scipy.spatial.transform import Rotation
+
+    from tmsbot.schemas import SimTruth
+    from tmsbot.services.recorder.reader import RecordingReader
+
+    stamps, quats = [], []
+    for m in RecordingReader(recording).messages():
+        if m.key.endswith("sim/truth/state"):
+            truth = SimTruth.from_json(m.payload)
+            stamps.append(truth.header.stamp_ns)
+            quats.append(truth.T_base_head.orientation_xyzw)
+    order = np.argsort(stamps)
+    t, R = np.asarray(stamps)[order] * 1e-9, Rotation.from_quat(np.asarray(quats)[order])
+    speeds = [
+        np.degrees((R[j] * R[i].inv()).magnitude()) / (t[j] - t[i])
+        for i in range(len(t))
+        if (j := int(np.searchsorted(t, t[i] + 0.1))) < len(t) and t[j] > t[i]
+    ]
+    return float(max(speeds))
+
+
 def coil_error(demo_run) -> dict:
     _, out = demo_run
     coil = json.loads((out / "report.json").read_text())["coil_error"]
@@ -71,12 +124,27 @@ def coil_error(demo_run) -> dict:
     return coil
 
 
+def test_coil_meets_the_target_through_30_deg_s_turns(turns_run):
+    """The issue's target at its speed: turns of 15-18 deg peaking at 30 deg/s (the true head's
+    peak speed is checked too). Measured (40 s runs, seeds 1 and 2): RMS 0.61-0.62 mm /
+    0.43 deg, max 2.07-2.38 mm."""
+    proc, out = turns_run
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    report = json.loads((out / "report.json").read_text())
+    assert report["demo"]["profile"] == "sudden_turns"
+    assert not {"contact", "protective_stop"} & set(report["safety"]["by_kind"])
+    assert head_peak_deg_s(out / "run.mcap") >= 25.0
+    coil = coil_error(turns_run)
+    assert coil["position"]["rms_mm"] <= 1.0, coil
+    assert coil["orientation"]["rms_deg"] <= 0.5, coil
+    assert coil["position"]["max_mm"] <= 3.0, coil
+
+
 def test_coil_meets_the_target_while_the_head_moves(demo_run):
     """The issue's target, with the calibrator's result and the tracker's poses (never the
     truth). ``random_smooth`` moves the head at up to ~12 mm/s and ~7 deg/s here (measured
-    from the truth); 30 deg/s turns are the README's business (``sudden_turns``, 2 runs:
-    0.65-0.71 mm / 0.44-0.45 deg, max 2.3-5.7 mm). Measured over runs: RMS 0.35-0.56 mm /
-    0.21-0.29 deg, max 1.0-2.2 mm."""
+    from the truth); 30 deg/s turns are the next test's. Measured over runs: RMS
+    0.32-0.36 mm / 0.20-0.22 deg, max 0.9-1.4 mm."""
     coil = coil_error(demo_run)
     assert coil["position"]["rms_mm"] <= 1.0, coil
     assert coil["orientation"]["rms_deg"] <= 0.5, coil
