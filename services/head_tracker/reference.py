@@ -98,14 +98,33 @@ class ReferenceModel:
     radius_m: float
 
 
-def _estimate_normals(points: np.ndarray, radius_m: float) -> np.ndarray:
-    """Unit normals of ``points`` (n, 3) oriented towards the camera origin."""
-    import open3d as o3d
+def _estimate_normals(points: np.ndarray, radius_m: float, max_nn: int = 30) -> np.ndarray:
+    """Unit normals (n, 3) of ``points`` (n, 3, metres), oriented towards the camera origin.
 
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=30))
-    pc.orient_normals_towards_camera_location(np.zeros(3))
-    return np.asarray(pc.normals).copy()
+    Principal axes of each point's neighbourhood (its ``max_nn`` nearest within ``radius_m``,
+    itself included): the normal is the least-variance axis, as open3d's hybrid search gives
+    (tested against it). scipy's KD-tree instead of open3d keeps open3d, 170 MB resident,
+    out of the head tracker. A point with fewer than three neighbours gets the viewing ray.
+    """
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(points, dtype=np.float64)
+    k = min(max_nn, p.shape[0])
+    dist, idx = cKDTree(p).query(p, k=k, distance_upper_bound=radius_m)
+    dist, idx = dist.reshape(len(p), k), idx.reshape(len(p), k)
+    found = np.isfinite(dist)  # missing neighbours have index len(p)
+    q = np.take(np.vstack([p, np.zeros(3)]), idx, axis=0)  # (n, k, 3)
+    w = found[..., None].astype(np.float64)
+    count = np.maximum(found.sum(axis=1), 1)[:, None]
+    mean = (q * w).sum(axis=1) / count
+    d = (q - mean[:, None, :]) * w
+    cov = np.einsum("nki,nkj->nij", d, d)
+    normals = np.linalg.eigh(cov)[1][:, :, 0]  # eigenvalues ascending: least variance first
+    few = found.sum(axis=1) < 3
+    normals[few] = p[few] / np.maximum(np.linalg.norm(p[few], axis=1, keepdims=True), 1e-12)
+    flip = np.einsum("ij,ij->i", normals, p) > 0  # towards the camera: n . (0 - p) >= 0
+    normals[flip] *= -1.0
+    return normals
 
 
 class ReferenceBuilder:
