@@ -18,26 +18,22 @@ from support import REPO
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 
-@pytest.fixture(scope="module")
-def demo_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo") / "run"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "tmsbot.services.cli",
-            "demo",
-            "--duration",
-            "25",
-            "--out",
-            str(out),
-        ],
+def run_demo(out, *args: str) -> subprocess.CompletedProcess:
+    """``tmsbot demo --duration 25 --out OUT ARGS`` as a user runs it, in its own process."""
+    return subprocess.run(
+        [sys.executable, "-m", "tmsbot.services.cli", "demo", "--duration", "25"]
+        + ["--out", str(out), *args],
         cwd=REPO,
         capture_output=True,
         text=True,
         timeout=600,
     )
-    return proc, out
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "run"
+    return run_demo(out), out
 
 
 def test_demo_completes_every_stage(demo_run):
@@ -69,29 +65,9 @@ def turns_run(demo_run, tmp_path_factory):
     """Turns peaking at 30 deg/s (``sudden_turns``), with the first run's calibration."""
     _, first = demo_run
     out = tmp_path_factory.mktemp("turns") / "run"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "tmsbot.services.cli",
-            "demo",
-            "--duration",
-            "25",
-            "--profile",
-            "sudden_turns",
-            "--seed",
-            "1",
-            "--calibration",
-            str(first / "calibration.json"),
-            "--out",
-            str(out),
-        ],  # fmt: skip
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    return proc, out
+    calibration = str(first / "calibration.json")
+    args = ("--profile", "sudden_turns", "--seed", "1", "--calibration", calibration)
+    return run_demo(out, *args), out
 
 
 def head_peak_deg_s(recording) -> float:

@@ -111,28 +111,12 @@ def test_commands_are_queued_in_order(listen_settings, connect_settings):
     asyncio.run(main())
 
 
-def test_depth_frame_travels_intact(listen_settings, connect_settings):
-    depth = np.random.default_rng(0).integers(0, 4500, (424, 512), dtype=np.uint16)
-
-    async def main():
-        async with Bus(listen_settings, "a") as a, Bus(connect_settings, "b") as b:
-            sub = b.subscribe("camera/depth")
-            pub = a.publisher("camera/depth")
-
-            def frame():
-                return DepthFrame.from_array(pub.header(time.time_ns(), "cam"), depth)
-
-            got = await connected(sub, pub, frame)
-            np.testing.assert_array_equal(got.to_array(), depth)
-
-    asyncio.run(main())
-
-
-def test_depth_frames_reach_a_local_peer_through_shared_memory(listen_settings, connect_settings):
-    """zenoh's transport optimisation (on in its default config, which the bus keeps) copies
-    payloads over 3 kB into shared memory for peers on this machine: a ~580 kB depth frame is
-    not written through a TCP socket (0.70 vs 1.12 ms a hop, measured here). The pool is made
-    lazily, so the first frames may go as bytes. A pose goes as bytes."""
+def test_depth_frames_travel_intact_through_shared_memory(listen_settings, connect_settings):
+    """Depth frames arrive pixel for pixel. zenoh's transport optimisation (on in its default
+    config, which the bus keeps) copies payloads over 3 kB into shared memory for peers on this
+    machine: a ~580 kB depth frame is not written through a TCP socket (0.70 vs 1.12 ms a hop,
+    measured here). The pool is made lazily, so the first frames may go as bytes. A pose goes
+    as bytes."""
     depth = np.random.default_rng(1).integers(0, 4500, (424, 512), dtype=np.uint16)
     in_shm: dict[str, list[bool]] = {"depth": [], "target": []}
 
