@@ -255,12 +255,13 @@ class SimService(Service):
             # hand-back of the GIL could wait out Python's 5 ms switch interval (a frame left
             # 0.9 ms later, p50). The control loop's tick waits for it (3-4 ms) at worst, and
             # the set-points that arrived meanwhile still count at their times (_advance).
-            # A frame with IR goes to a thread: with the board in view its supersampled albedo
-            # blocked the control loop past the driver's 100 ms joint-state age (19 stops in
-            # one calibration).
-            if with_ir:
+            # With the board on (calibration) or IR wanted, a frame goes to a thread: the board
+            # fills much of the image, so the arm's links are cast over a large rectangle and
+            # the IR albedo is supersampled; on the loop that blocked the control loop past the
+            # driver's 100 ms joint-state age (19 stops in one calibration).
+            if with_ir or world.tool == "board":
                 render = world.renderer.render
-                frame = await asyncio.to_thread(render, world.T_base_cam, False, True)
+                frame = await asyncio.to_thread(render, world.T_base_cam, False, with_ir)
                 if world is not self.world:  # the tool was swapped while rendering
                     continue
             else:
