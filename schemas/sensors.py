@@ -36,32 +36,68 @@ class CameraIntrinsics(Message):
         return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
 
 
+def _fill(encoding: str) -> float:
+    """The "no measurement" pixel value of an encoding: NaN for float, else 0."""
+    return float("nan") if encoding == "32FC1" else 0
+
+
+def _bounding_box(image: np.ndarray, encoding: str) -> tuple[int, int, int, int] | None:
+    """(x, y, width, height) of the pixels of ``image`` (H, W) that are not the fill value;
+    None when that is the whole image or nothing is measured."""
+    measured = ~np.isnan(image) if encoding == "32FC1" else image != 0
+    rows = np.flatnonzero(measured.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(measured[rows[0] : rows[-1] + 1].any(axis=0))
+    box = (int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1))
+    return None if box == (0, 0, image.shape[1], image.shape[0]) else box
+
+
 class _Raster(Message):
     header: Header
     width: int = Field(gt=0, le=4096)
     height: int = Field(gt=0, le=4096)
     encoding: Literal["16UC1", "32FC1", "8UC1"]
     data: bytes
+    #: Crop (x, y, width, height) in pixels: ``data`` holds only this rectangle, row-major, and
+    #: every pixel outside it is "no measurement" (0, NaN for ``32FC1``). A head in front of an
+    #: empty background is a fifth of the image: the frame is a fifth of the bytes to encode,
+    #: send and decode (three times per frame on the way to a head pose). None: the whole image.
+    roi: tuple[int, int, int, int] | None = None
 
     @model_validator(mode="after")
     def _length_matches(self):
-        expected = self.width * self.height * ENCODING_DTYPES[self.encoding].itemsize
+        x, y, w, h = self.roi if self.roi is not None else (0, 0, self.width, self.height)
+        if self.roi is not None and (
+            min(x, y) < 0 or min(w, h) <= 0 or x + w > self.width or y + h > self.height
+        ):
+            raise ValueError(f"roi {self.roi} must lie in the {self.width}x{self.height} image")
+        expected = w * h * ENCODING_DTYPES[self.encoding].itemsize
         if len(self.data) != expected:
             raise ValueError(
-                f"data must hold {self.width}x{self.height} {self.encoding} = {expected} bytes, "
-                f"got {len(self.data)}"
+                f"data must hold {w}x{h} {self.encoding} = {expected} bytes, got {len(self.data)}"
             )
         return self
 
     def to_array(self) -> np.ndarray:
-        """(height, width) read-only view of the pixels, dtype from the encoding."""
-        return np.frombuffer(self.data, dtype=ENCODING_DTYPES[self.encoding]).reshape(
-            self.height, self.width
-        )
+        """(height, width) read-only pixels, dtype from the encoding (a view of ``data`` when
+        there is no ``roi``; else the image rebuilt around it)."""
+        dtype = ENCODING_DTYPES[self.encoding]
+        if self.roi is None:
+            return np.frombuffer(self.data, dtype=dtype).reshape(self.height, self.width)
+        x, y, w, h = self.roi
+        image = np.full((self.height, self.width), _fill(self.encoding), dtype=dtype)
+        image[y : y + h, x : x + w] = np.frombuffer(self.data, dtype=dtype).reshape(h, w)
+        image.flags.writeable = False
+        return image
 
     @classmethod
-    def from_array(cls, header: Header, image: np.ndarray, **fields):
-        """Build from a (H, W) uint16, float32 or uint8 array (copied as little-endian bytes)."""
+    def from_array(cls, header: Header, image: np.ndarray, crop: bool = True, **fields):
+        """Build from a (H, W) uint16, float32 or uint8 array (copied as little-endian bytes).
+
+        ``crop``: send only the bounding box of the measured pixels (lossless: everything
+        outside it is "no measurement"); the whole image when that is all of it.
+        """
         image = np.asarray(image)
         if image.ndim != 2:
             raise ValueError(f"image must be (H, W), got {image.shape}")
@@ -73,13 +109,18 @@ class _Raster(Message):
         if not matches:
             raise ValueError(f"image dtype must be uint16, float32 or uint8, got {image.dtype}")
         encoding, dtype = matches[0]
-        data = np.ascontiguousarray(image, dtype=dtype).tobytes()
+        height, width = image.shape
+        roi = _bounding_box(image, encoding) if crop else None
+        if roi is not None:
+            x, y, w, h = roi
+            image = image[y : y + h, x : x + w]
         return cls(
             header=header,
-            width=image.shape[1],
-            height=image.shape[0],
+            width=width,
+            height=height,
             encoding=encoding,
-            data=data,
+            data=np.ascontiguousarray(image, dtype=dtype).tobytes(),
+            roi=roi,
             **fields,
         )
 

@@ -35,6 +35,38 @@ def test_data_is_little_endian_bytes():
     assert DepthFrame.from_array(H, depth).data == b"\x01\x00\x02\x01"
 
 
+@pytest.mark.parametrize("dtype", [np.uint16, np.float32, np.uint8])
+def test_frames_carry_only_the_measured_rectangle_and_rebuild_the_image(dtype):
+    """A head in front of nothing: only its bounding box travels (lossless); 32FC1 marks "no
+    measurement" with NaN, the others with 0. A frame measured everywhere or nowhere has no
+    roi."""
+    empty = np.nan if dtype == np.float32 else 0
+    image = np.full((424, 512), empty, dtype=dtype)
+    image[100:180, 200:260] = np.arange(80 * 60).reshape(80, 60).astype(dtype) % 200 + 1
+    image[150, 203] = empty  # a dropout inside the box stays a dropout
+    frame = DepthFrame.from_array(H, image, intrinsics=K)
+    assert frame.roi == (200, 100, 60, 80)
+    assert len(frame.data) == 60 * 80 * np.dtype(dtype).itemsize
+    back = DepthFrame.from_json(frame.to_json())
+    np.testing.assert_array_equal(back.to_array(), image)  # NaN == NaN for assert_array_equal
+    assert not back.to_array().flags.writeable
+    assert DepthFrame.from_array(H, image, crop=False).roi is None
+    full = np.ones((4, 6), dtype=dtype)
+    assert DepthFrame.from_array(H, full).roi is None
+    assert DepthFrame.from_array(H, np.full((4, 6), empty, dtype=dtype)).roi is None
+    # InfraredFrame the same way.
+    assert InfraredFrame.from_array(H, image).roi == (200, 100, 60, 80)
+
+
+def test_a_roi_outside_the_image_or_of_the_wrong_size_is_rejected():
+    with pytest.raises(ValidationError, match="must lie in the 4x4 image"):
+        DepthFrame(header=H, width=4, height=4, encoding="16UC1", data=b"\0" * 8, roi=(3, 0, 2, 2))
+    with pytest.raises(ValidationError, match="must hold 2x2 16UC1 = 8 bytes, got 32"):
+        DepthFrame(header=H, width=4, height=4, encoding="16UC1", data=b"\0" * 32, roi=(0, 0, 2, 2))
+    with pytest.raises(ValidationError, match="must lie in"):
+        DepthFrame(header=H, width=4, height=4, encoding="16UC1", data=b"", roi=(0, 0, 0, 2))
+
+
 def test_wrong_length_is_rejected_with_sizes():
     with pytest.raises(ValidationError, match="must hold 2x2 16UC1 = 8 bytes, got 6"):
         DepthFrame(header=H, width=2, height=2, encoding="16UC1", data=b"\0" * 6)
