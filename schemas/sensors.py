@@ -60,9 +60,9 @@ class _Raster(Message):
     encoding: Literal["16UC1", "32FC1", "8UC1"]
     data: bytes
     #: Crop (x, y, width, height) in pixels: ``data`` holds only this rectangle, row-major, and
-    #: every pixel outside it is "no measurement" (0, NaN for ``32FC1``). A head in front of an
-    #: empty background is a fifth of the image: the frame is a fifth of the bytes to encode,
-    #: send and decode (three times per frame on the way to a head pose). None: the whole image.
+    #: every pixel outside it is "no measurement" (0, NaN for ``32FC1``). A simulated head in
+    #: front of an empty background, 1.15 m away, is 16 kB instead of 580 kB to encode, send
+    #: and decode (three times per frame on the way to a head pose). None: the whole image.
     roi: tuple[int, int, int, int] | None = None
 
     @model_validator(mode="after")
