@@ -210,6 +210,12 @@ def test_a_head_too_fast_backs_the_coil_off_and_holds(listen_settings, port, pro
             event = await events.get(timeout=2)
             assert (event.kind, event.action) == ("speed", "retract")
             retract = await goals.get(timeout=2)
+            while retract.mode == "track":
+                # The still head's goal, still on its way when the queue was drained (it
+                # raced the drain in one CI run); never a goal toward the moved head.
+                still = retract.T_base_coil.to_matrix()[:3, 3]
+                np.testing.assert_allclose(still, last.T_base_coil.to_matrix()[:3, 3], atol=1e-4)
+                retract = await goals.get(timeout=2)
             assert retract.mode == "retract"
             T_last, T_back = last.T_base_coil.to_matrix(), retract.T_base_coil.to_matrix()
             np.testing.assert_allclose(
