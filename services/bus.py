@@ -232,8 +232,8 @@ class Subscription(Generic[M]):
             payload = sample.payload.to_bytes()
             loop.call_soon_threadsafe(self._push, payload, time.time_ns())
 
-        def keep_newest(sample: zenoh.Sample) -> None:
-            # zenoh thread: validate and keep (single assignments; the loop only reads them).
+        def on_sample_unwoken(sample: zenoh.Sample) -> None:
+            # zenoh thread: validate, then keep the newest or queue (the loop only reads).
             recv_ns = time.time_ns()
             self._bus.counters.received[self.key_expr] += 1
             message = self._decode(sample.payload.to_bytes())
@@ -246,7 +246,8 @@ class Subscription(Generic[M]):
                 self._bus.counters.dropped[self.key_expr] += 1
             self._pending.append((message, recv_ns))  # deque.append: atomic
 
-        self._zsub = bus.session.declare_subscriber(key_expr, on_sample if wake else keep_newest)
+        callback = on_sample if wake else on_sample_unwoken
+        self._zsub = bus.session.declare_subscriber(key_expr, callback)
 
     def _decode(self, payload: bytes) -> M | None:
         """The validated message, or None (counted and logged as invalid)."""
