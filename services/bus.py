@@ -514,6 +514,22 @@ class _Woken(Subscription[M]):
                 self._event.clear()
                 await self._event.wait()
 
+    def _pending(self) -> bool:  # pragma: no cover - under the lock: something not taken yet
+        raise NotImplementedError
+
+    async def wait(self, timeout: float) -> bool:
+        """Wait at most ``timeout`` s for an arrival, without taking it: True when one waits
+        (a loop that runs on a period and also on arrivals, as the robot driver's)."""
+        with self._lock:
+            if self._pending():
+                return True
+        self._event.clear()
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(timeout):
+                await self._event.wait()
+        with self._lock:
+            return self._pending()
+
 
 class NewestStream(_Woken[M]):
     """A stream: every sample is admitted on arrival, on zenoh's thread (so every bad one is
@@ -532,6 +548,9 @@ class NewestStream(_Woken[M]):
         with self._lock:
             self._newest = (message, recv_ns)
         self._notify()
+
+    def _pending(self) -> bool:
+        return self._newest is not None
 
     def _take(self) -> M | None:
         with self._lock:
@@ -559,6 +578,9 @@ class LazyStream(_Woken[M]):
         with self._lock:
             self._newest_raw = (payload, source, recv_ns)
         self._notify()
+
+    def _pending(self) -> bool:
+        return self._newest_raw is not None
 
     def _take(self) -> M | None:
         with self._lock:
@@ -592,6 +614,9 @@ class CommandQueue(_Woken[M]):
         with self._lock:
             self._enqueue(self._queue, (message, recv_ns))
         self._notify()
+
+    def _pending(self) -> bool:
+        return bool(self._queue)
 
     def _take(self) -> M | None:
         with self._lock:

@@ -8,7 +8,10 @@ queued. Gaps in the source's own ``header.seq`` are counted per stream.
 from __future__ import annotations
 
 import asyncio
+import collections
 import logging
+
+import numpy as np
 
 from tmsbot.schemas import CameraIntrinsics, DepthFrame, InfraredFrame
 from tmsbot.services.camera.config import CameraSettings
@@ -17,6 +20,9 @@ from tmsbot.services.camera.sources import DeviceSource, ReplaySource, RosbagSou
 from tmsbot.services.service import Service
 
 log = logging.getLogger("tmsbot.camera")
+
+#: Depth frames the heartbeat's relay figures are taken over (10 s at 30 Hz).
+RELAY_WINDOW = 300
 
 
 class SeqGaps:
@@ -55,6 +61,8 @@ class CameraService(Service):
         self.filter = DepthFilter(s.temporal_median_frames, s.edge_jump_mm)
         self.gaps = {"depth": SeqGaps(), "ir": SeqGaps()}
         self.counts = {"depth": 0, "ir": 0, "size_mismatch": 0, "unsupported": 0}
+        #: Receive -> publish of the last depth frames (ms), received sources only.
+        self.relay_ms: collections.deque[float] = collections.deque(maxlen=RELAY_WINDOW)
         self.source = self._make_source()
         self.depth_pub = bus.publisher("camera/depth", DepthFrame)
         self.ir_pub = bus.publisher("camera/ir", InfraredFrame)
@@ -86,8 +94,19 @@ class CameraService(Service):
             if self.intrinsics is not None:
                 self.intrinsics_pub.put(self.intrinsics)
 
-    def on_frame(self, frame: DepthFrame | InfraredFrame, stamp_ns: int, source_stamp_ns: int):
-        """Re-head one source frame and publish it (the frame object is reused, not copied)."""
+    def on_frame(
+        self,
+        frame: DepthFrame | InfraredFrame,
+        stamp_ns: int,
+        source_stamp_ns: int,
+        recv_ns: int = 0,
+    ) -> None:
+        """Re-head one source frame and publish it (the frame object is reused, not copied).
+
+        ``recv_ns`` (wall clock, ns): when the frame's bytes reached this process, for a source
+        that receives them (the simulator's keys); the relay's own time, receive to publish
+        (decode, wake-up, re-head), is kept for the heartbeat (``relay_p50_ms``).
+        """
         kind = "depth" if isinstance(frame, DepthFrame) else "ir"
         self.gaps[kind].see(frame.header.seq)
         if kind == "ir":
@@ -120,6 +139,8 @@ class CameraService(Service):
             frame.header, frame.intrinsics = header, intrinsics
         self.depth_pub.put(frame)
         self.counts["depth"] += 1
+        if recv_ns > 0:
+            self.relay_ms.append((frame.header.sent_ns - recv_ns) / 1e6)
 
     def _reject(self, kind: str, why: str) -> None:
         self.counts[kind] += 1
@@ -137,4 +158,7 @@ class CameraService(Service):
             "source_restarts": str(self.gaps["depth"].restarts),
             "filter": "on" if self.filter.active else "off",
         }
+        if self.relay_ms:
+            p50, p99 = np.percentile(np.asarray(self.relay_ms), [50, 99])
+            d |= {"relay_p50_ms": f"{p50:.3f}", "relay_p99_ms": f"{p99:.3f}"}
         return d | self.source.detail()

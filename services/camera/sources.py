@@ -24,8 +24,9 @@ from tmsbot.schemas import CameraIntrinsics, DepthFrame, Header, InfraredFrame, 
 
 log = logging.getLogger("tmsbot.camera")
 
-#: ``emit(frame, stamp_ns, source_stamp_ns)``.
-Emit = Callable[[DepthFrame | InfraredFrame, int, int], None]
+#: ``emit(frame, stamp_ns, source_stamp_ns)``; a source that receives its frames (the
+#: simulator's keys) also passes ``recv_ns=`` (wall clock, ns), for the relay's own time.
+Emit = Callable[..., None]
 
 
 class NoDeviceError(RuntimeError):
@@ -53,7 +54,7 @@ class SimSource:
     @staticmethod
     async def _relay(sub, emit: Emit) -> None:
         async for frame in sub:
-            emit(frame, frame.header.stamp_ns, frame.header.stamp_ns)
+            emit(frame, frame.header.stamp_ns, frame.header.stamp_ns, recv_ns=sub.last_recv_ns)
 
     def detail(self) -> dict[str, str]:
         return {}

@@ -9,6 +9,7 @@ Pure: takes an iterable of ``(key, log_time_ns, payload)`` and returns a JSON-se
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -30,6 +31,9 @@ CHAIN = (
     "ik_solver/joint_command",
     "robot_driver/servo",
 )
+#: The simulated camera's frames, relayed by the camera service to ``camera/depth`` (the
+#: relay hop is ``sent_ns(camera/depth) - sent_ns(sim/depth)`` for the same frame stamp).
+RELAY_SOURCE = "sim/depth"
 END_TO_END_STAGE = "ik_solver/joint_command"
 SERVO_STAGE = "robot_driver/servo"
 #: End-to-end latency targets (depth frame stamp -> joint command, tracked frames), DESIGN.md:
@@ -39,6 +43,7 @@ TARGET_P99_MS = 25.0
 TRUTH_NAME = "sim/truth/state"
 TRACKER_NAME = "head_tracker/pose"
 GOAL_NAME = "motion_compensator/goal"
+CAMERA_HEALTH_NAME = "camera/health"
 CALIBRATION_GOAL_NAME = "calibrator/goal"
 #: Topics of the Foxglove channels the recorder adds (services/recorder/foxglove.py).
 VIZ_PREFIX = "/viz/"
@@ -90,6 +95,9 @@ class ReportData:
     last_log_ns: int | None = None
     #: rig -> contact-mode figures (services/recorder/force_report.py)
     force: dict = field(default_factory=dict)
+    #: rig -> [(relay_p50_ms, relay_p99_ms)] from the camera's heartbeats: its own receive ->
+    #: publish time over the last frames (received sources only)
+    camera_relay: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
 
 
 def _split(key_expr: str) -> tuple[str | None, str | None]:
@@ -138,6 +146,8 @@ def collect(messages: Iterable[tuple[str, int, bytes]]) -> ReportData:
             continue
         kd.seqs.append(header.seq)
         name, rig = spec.name, kd.rig
+        if name == RELAY_SOURCE and header.sent_ns > 0:
+            data.sent.setdefault((rig, name), {}).setdefault(header.stamp_ns, header.sent_ns)
         if header.source_stamp_ns > 0 and name in CHAIN:
             first = data.sent.setdefault((rig, name), {})
             stamp = header.source_stamp_ns
@@ -167,6 +177,11 @@ def collect(messages: Iterable[tuple[str, int, bytes]]) -> ReportData:
                 data.track_sources.setdefault(rig, set()).add(header.source_stamp_ns)
         elif name == CALIBRATION_GOAL_NAME:
             data.calibration_goals.setdefault(rig, []).append(header.stamp_ns)
+        elif name == CAMERA_HEALTH_NAME and "relay_p50_ms" in message.detail:
+            with contextlib.suppress(KeyError, ValueError):
+                data.camera_relay.setdefault(rig, []).append(
+                    (float(message.detail["relay_p50_ms"]), float(message.detail["relay_p99_ms"]))
+                )
         force_report.collect_message(data.force, name, rig, message)
         if name.endswith("/safety"):
             data.safety_by_kind[message.kind] += 1
@@ -234,7 +249,8 @@ def stage_latencies(
 ) -> dict[str, dict[str, np.ndarray]]:
     """Latencies in ms: ``stage`` (hop from the previous stage) and ``since_frame`` per stage.
 
-    A hop is ``sent_ns(stage) - sent_ns(previous)`` for the same (rig, source_stamp_ns);
+    A hop is ``sent_ns(stage) - sent_ns(previous)`` for the same (rig, source_stamp_ns), the
+    first the camera's relay of the simulator's frame (:data:`RELAY_SOURCE`, when recorded);
     since-frame is ``sent_ns(stage) - source_stamp_ns``. Messages with ``sent_ns == 0`` are
     left out (they were not stamped by the bus runtime). ``tracking_only``: only the frames
     that drove a ``track`` goal (in a rig with goals): the loop that follows the head, not the
@@ -244,6 +260,16 @@ def stage_latencies(
     hops: dict[str, np.ndarray] = {}
     since: dict[str, np.ndarray] = {}
     rigs = {rig for rig, _ in data.sent}
+    relay: list[int] = []
+    for rig in rigs:
+        source = data.sent.get((rig, RELAY_SOURCE), {})
+        relayed = data.sent.get((rig, CHAIN[0]), {})
+        if tracking_only and rig in data.goals:
+            keep = data.track_sources.get(rig, set())
+            relayed = {src: sent for src, sent in relayed.items() if src in keep}
+        relay += [sent - source[src] for src, sent in relayed.items() if source.get(src, 0) > 0]
+    if relay:
+        hops[f"{RELAY_SOURCE} -> {CHAIN[0]}"] = np.asarray(relay, dtype=float) / 1e6
     for i, stage in enumerate(CHAIN):
         hop_values: list[int] = []
         since_values: list[int] = []
@@ -264,6 +290,21 @@ def stage_latencies(
         if i > 0:
             hops[f"{CHAIN[i - 1]} -> {stage}"] = np.asarray(hop_values, dtype=float) / 1e6
     return {"stage": hops, "since_frame": since}
+
+
+def camera_relay_figures(data: ReportData) -> dict[str, Any]:
+    """The camera's own relay time (receive -> publish, ms) from its heartbeats: the median of
+    the heartbeats' p50s and the worst p99 (each heartbeat covers the last 300 frames)."""
+    rig = primary_rig(data)
+    windows = data.camera_relay.get(rig, []) if rig is not None else []
+    if not windows:
+        return {"n_heartbeats": 0, "p50_ms": None, "p99_ms_worst": None}
+    p50s, p99s = zip(*windows, strict=True)
+    return {
+        "n_heartbeats": len(windows),
+        "p50_ms": _r(float(np.median(p50s))),
+        "p99_ms_worst": _r(max(p99s)),
+    }
 
 
 @dataclass
@@ -488,6 +529,7 @@ def summarise(data: ReportData) -> dict[str, Any]:
         "end_to_end": e2e,
         "end_to_end_all_goals": latency_stats(lat_all["since_frame"][END_TO_END_STAGE]),
         "to_servo": latency_stats(lat["since_frame"][SERVO_STAGE]),
+        "camera_relay_own": camera_relay_figures(data),
     }
 
     rig = primary_rig(data)

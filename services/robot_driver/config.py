@@ -22,6 +22,10 @@ class RobotDriverSettings(BaseSettings):
     model: Literal["ur3", "ur5", "ur10"] = "ur5"
     #: Period of the servo loop (ms): 8 for CB3 (125 Hz), 2 for e-Series (500 Hz).
     control_period_ms: float = Field(default=8.0, ge=1.0, le=100.0)
+    #: Step at once when a joint command arrives between periods (the periods re-phased to
+    #: it), rather than at the next period: the set-point carries a command half a period
+    #: (4 ms at 125 Hz) sooner on average. A UR controller still samples at its own rate.
+    step_on_command: bool = True
     #: Limits of the interpolated set-points, per joint (the simulated arm allows 3.14 rad/s
     #: and 20 rad/s^2). Where a set-point would break them every joint slows together
     #: (interpolate.Follower.step_together). 8 rad/s^2 slowed the wrist on 30 deg/s head

@@ -99,18 +99,31 @@ class Follower:
         """Start from ``q`` (6,) at rest (the measured position)."""
         self.q, self.qd = _vec6(q, "q").copy(), np.zeros(6)
 
-    def step(self, q_target, qd_target=None) -> tuple[np.ndarray, np.ndarray]:
-        """Advance one period toward ``q_target`` (6,); returns the new (q, qd)."""
+    def _dt(self, dt_s: float | None) -> float:
+        if dt_s is None:
+            return self.dt_s
+        if not dt_s > 0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        return float(dt_s)
+
+    def step(
+        self, q_target, qd_target=None, dt_s: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Advance one period (``dt_s`` s, default the follower's period) toward ``q_target``
+        (6,); returns the new (q, qd)."""
         if self.q is None:
             raise ValueError("Follower.reset(q) must be called before step()")
         qd_target = np.zeros(6) if qd_target is None else qd_target
         self.q, self.qd = follow_step(
-            self.q, self.qd, q_target, qd_target, self.dt_s, self.v_max, self.a_max
+            self.q, self.qd, q_target, qd_target, self._dt(dt_s), self.v_max, self.a_max
         )
         return self.q, self.qd
 
-    def step_together(self, q_path) -> tuple[np.ndarray, np.ndarray, bool]:
-        """Advance one period onto the path point ``q_path`` (6,) rad if every joint can, else
+    def step_together(
+        self, q_path, dt_s: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Advance one period (``dt_s`` s, default the follower's period) onto the path point
+        ``q_path`` (6,) rad if every joint can, else
         as far toward it as the limits allow with *every* joint's velocity changed by the same
         fraction, so the joints stay in step and the coil on its line.
 
@@ -122,19 +135,20 @@ class Follower:
         if self.q is None:
             raise ValueError("Follower.reset(q) must be called before step_together()")
         q_path = _vec6(q_path, "q_path")
-        dv = (q_path - self.q) / self.dt_s - self.qd
-        scale = _common_scale(dv, self.a_max * self.dt_s)
+        dt = self._dt(dt_s)
+        dv = (q_path - self.q) / dt - self.qd
+        scale = _common_scale(dv, self.a_max * dt)
         qd = self.qd + scale * dv
         speed_scale = _common_scale(qd, self.v_max)
         qd = qd * speed_scale
         limited = scale < 1.0 or speed_scale < 1.0
-        self.q = q_path.copy() if not limited else self.q + qd * self.dt_s
+        self.q = q_path.copy() if not limited else self.q + qd * dt
         self.qd = qd
         return self.q.copy(), self.qd.copy(), limited
 
-    def hold(self) -> tuple[np.ndarray, np.ndarray]:
+    def hold(self, dt_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Brake to rest at the acceleration limit (target: the current set-point)."""
-        return self.step(self.q, np.zeros(6))
+        return self.step(self.q, np.zeros(6), dt_s)
 
 
 class CommandSmoother:
@@ -161,17 +175,22 @@ class CommandSmoother:
         Total lag on a ramp (s), the sum of the two stages' time constants; 0 passes commands
         through unchanged.
     dt_s : float
-        Control period (s), > 0.
+        Control period (s), > 0: the default step; :meth:`step` takes a shorter one (the
+        driver steps at once when a command arrives between periods).
     """
 
     def __init__(self, tau_s: float, dt_s: float) -> None:
         if not tau_s >= 0 or not dt_s > 0:
             raise ValueError(f"tau_s must be >= 0 and dt_s > 0, got {tau_s}, {dt_s}")
         # Per stage x += alpha (u - x) lags a ramp by dt (1 - alpha) / alpha: tau / 2 each.
-        self.alpha = 1.0 if tau_s == 0 else float(dt_s / (dt_s + 0.5 * tau_s))
+        self.tau_s = float(tau_s)
+        self.alpha = self._alpha(dt_s)
         self.dt_s = float(dt_s)
         self.q: np.ndarray | None = None
         self._inner: np.ndarray | None = None
+
+    def _alpha(self, dt_s: float) -> float:
+        return 1.0 if self.tau_s == 0 else float(dt_s / (dt_s + 0.5 * self.tau_s))
 
     def reset(self, q: np.ndarray | None = None) -> None:
         """Start again at rest at ``q`` (6,) rad (the current set-point), or from the next
@@ -179,18 +198,24 @@ class CommandSmoother:
         self.q = None if q is None else _vec6(q, "q").copy()
         self._inner = None if q is None else self.q.copy()
 
-    def step(self, q_command: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One more period toward ``q_command`` (6,) rad: the smoothed command (6,) rad and its
-        velocity (6,) rad/s, for the follower to feed forward (else it would lag a moving
-        command by braking toward every set-point)."""
+    def step(
+        self, q_command: np.ndarray, dt_s: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One more period (``dt_s`` s, default ``self.dt_s``) toward ``q_command`` (6,) rad:
+        the smoothed command (6,) rad and its velocity (6,) rad/s, for the follower to feed
+        forward (else it would lag a moving command by braking toward every set-point)."""
         q_command = _vec6(q_command, "q_command")
+        dt = self.dt_s if dt_s is None else float(dt_s)
+        if not dt > 0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        alpha = self.alpha if dt_s is None else self._alpha(dt)
         if self.q is None or self._inner is None:
             self.q, self._inner = q_command.copy(), q_command.copy()
             return self.q.copy(), np.zeros(6)
         if self.alpha == 1.0:  # off: commands pass through, no velocity to speak of
             self.q, self._inner = q_command.copy(), q_command.copy()
             return self.q.copy(), np.zeros(6)
-        self._inner = self._inner + self.alpha * (q_command - self._inner)
-        step = self.alpha * (self._inner - self.q)
+        self._inner = self._inner + alpha * (q_command - self._inner)
+        step = alpha * (self._inner - self.q)
         self.q = self.q + step
-        return self.q.copy(), step / self.dt_s
+        return self.q.copy(), step / dt

@@ -48,6 +48,9 @@ from tmsbot.services.service import Service
 
 log = logging.getLogger("tmsbot.robot_driver")
 
+#: Shortest step (s) between two set-points (a command arriving just after a period).
+MIN_STEP_S = 1e-4
+
 _STATUS_KIND = {"unreachable": "unreachable", "singular": "unreachable", "limits": "unreachable"}
 
 
@@ -107,19 +110,33 @@ class RobotDriverService(Service):
         self.requests = b.subscribe("operator/request", OperatorRequest)
         try:
             next_s = time.monotonic()
+            last_s: float | None = None
             while True:
-                self.cycle(now_ns())
+                t_s = time.monotonic()
+                # The step is the time since the last set-point, at most one period: a command
+                # that arrived between periods is stepped on at once (a shorter step), a late
+                # period does not move the set-point further than one period would.
+                dt_s = (
+                    self.dt_s if last_s is None else min(max(t_s - last_s, MIN_STEP_S), self.dt_s)
+                )
+                self.cycle(now_ns(), dt_s)
+                last_s = t_s
                 next_s += self.dt_s
                 delay = next_s - time.monotonic()
                 if delay < -self.dt_s:  # fell behind (a slow period): do not burst to catch up
                     next_s, delay = time.monotonic(), 0.0
-                await asyncio.sleep(max(delay, 0.0))
+                if not s.step_on_command:
+                    await asyncio.sleep(max(delay, 0.0))
+                elif await self.commands.wait(max(delay, 0.0)):
+                    next_s = time.monotonic()  # re-phase the periods to the command
         finally:
             self.backend.close()
 
     # ----------------------------------------------------------------- one period
-    def cycle(self, t_now_ns: int) -> None:
+    def cycle(self, t_now_ns: int, dt_s: float | None = None) -> None:
+        """One set-point: ``dt_s`` (s) since the last one, default one control period."""
         s = self.settings
+        dt_s = self.dt_s if dt_s is None else dt_s
         while (message := self.estops.poll()) is not None:
             self.on_estop(message, t_now_ns)
         while (request := self.requests.poll()) is not None:
@@ -158,7 +175,7 @@ class RobotDriverService(Service):
             self._announce(verdict, t_now_ns)
         if self.target is None:
             self.smoother.reset()
-            q, qd = self.follower.hold()
+            q, qd = self.follower.hold(dt_s)
         else:
             ahead_s = min((t_now_ns - self.target_recv_ns) * 1e-9, s.extrapolate_max_ms * 1e-3)
             target = self.target + self.target_qd * max(ahead_s, 0.0)
@@ -172,22 +189,23 @@ class RobotDriverService(Service):
                 # limiting instead let joints fall out of step: the coil left its line by up to
                 # 8 mm under load, and on fast turns fell ever further behind.
                 path_before = self.smoother.q.copy()
-                q_path, _ = self.smoother.step(target)
-                k = self._coil_step_scale(path_before, q_path)
+                q_path, _ = self.smoother.step(target, dt_s)
+                k = self._coil_step_scale(path_before, q_path, dt_s)
                 q_path = path_before + k * (q_path - path_before)
-                q, qd, _ = self.follower.step_together(q_path)
+                q, qd, _ = self.follower.step_together(q_path, dt_s)
                 self.smoother.q = q.copy()
             else:  # no smoothing: each command is a step, limited where the follower takes it
-                q, qd = self.follower.step(target, self.target_qd)
-                k = self._coil_step_scale(q_before, q)
+                q, qd = self.follower.step(target, self.target_qd, dt_s)
+                k = self._coil_step_scale(q_before, q, dt_s)
                 q, qd = q_before + k * (q - q_before), k * qd
                 self.follower.q, self.follower.qd = q.copy(), qd.copy()
         self._put_servo(q, qd, t_now_ns)
         self.backend.servo(q, qd)
 
-    def _coil_step_scale(self, q_before: np.ndarray, q: np.ndarray) -> float:
+    def _coil_step_scale(self, q_before: np.ndarray, q: np.ndarray, dt_s: float) -> float:
         """The factor in (0, 1] for the step ``q_before -> q`` (6,) rad that keeps the coil
-        within ``max_coil_speed_m_s`` (the calibrator's own limit while it drives) in one period.
+        within ``max_coil_speed_m_s`` (the calibrator's own limit while it drives) in a step
+        of ``dt_s`` s.
 
         Joint limits alone let the coil, half a metre out, sweep at metres per second when the
         arm catches up with a command that jumped (an ik-solver back after a restart, say).
@@ -202,7 +220,7 @@ class RobotDriverService(Service):
             if self.last_cmd_source == "calibrator"
             else s.max_coil_speed_m_s
         )
-        limit_m = speed * s.control_period_ms * 1e-3
+        limit_m = speed * dt_s
         return 1.0 if step_m <= limit_m else limit_m / step_m
 
     def _take_command(self, t_now_ns: int) -> Verdict | None:

@@ -28,6 +28,7 @@ import tomllib
 from pathlib import Path
 
 from tmsbot.services.demo.run import TARGETS, DemoOptions, run_demo
+from tmsbot.services.recorder.report import check_targets
 from tmsbot.services.supervisor.config import default_stack_file
 
 #: ``--sched rt``: the simulator stands for hardware and runs first, then the chain from depth
@@ -115,6 +116,10 @@ def run_figures(report: dict, code: int) -> dict:
         "coil_max_mm": (coil.get("position") or {}).get("max_mm"),
         "coil_rms_deg": (coil.get("orientation") or {}).get("rms_deg"),
         "safety": (report.get("safety") or {}).get("by_kind"),
+        "camera_relay_own_p50_ms": (latency.get("camera_relay_own") or {}).get("p50_ms"),
+        "targets_missed": [c.describe() for c in check_targets(report) if not c.met]
+        if report
+        else ["no report"],
     }
 
 
@@ -197,7 +202,11 @@ def main() -> None:
                     "stages_p50_ms": {
                         s: spread([r["stages_p50_ms"].get(s) for r in runs]) for s in stages
                     },
+                    "camera_relay_own_p50_ms": spread([r["camera_relay_own_p50_ms"] for r in runs]),
                     "runs_meeting_latency_targets": f"{sum(met)} of {len(runs)}",
+                    "runs_meeting_every_target": (
+                        f"{sum(not r['targets_missed'] for r in runs)} of {len(runs)}"
+                    ),
                 },
             }
         )

@@ -559,3 +559,28 @@ def test_zenoh_drops_messages_beyond_the_largest_legal_payload(listen_settings, 
             assert b.counters.snapshot()["refused"][key]["oversized"] == 1
 
     asyncio.run(main())
+
+
+def test_wait_returns_on_arrival_without_taking_and_false_on_timeout(
+    listen_settings, connect_settings
+):
+    async def main():
+        async with Bus(listen_settings, "a") as a, Bus(connect_settings, "b") as b:
+            for latest in (True, False):  # a stream and a command queue
+                sub = b.subscribe("motion_compensator/target", latest=latest)
+                pub = a.publisher("motion_compensator/target")
+                await connected(sub, pub, lambda p=pub: target(p))
+                while sub.poll() is not None:
+                    pass
+                assert await sub.wait(0.2) is False
+                waiter = asyncio.create_task(sub.wait(5.0))
+                await asyncio.sleep(0.05)
+                assert not waiter.done()
+                pub.put(target(pub, z=0.4))
+                assert await asyncio.wait_for(waiter, 2.0) is True
+                assert await sub.wait(0.0) is True  # still waiting to be taken
+                assert sub.poll().T_head_coil.position_m == (0, 0, 0.4)
+                assert await sub.wait(0.0) is False
+                sub.close()
+
+    asyncio.run(main())

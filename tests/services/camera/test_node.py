@@ -106,6 +106,9 @@ def test_sim_frames_relayed_with_stamps_intrinsics_gaps_and_bad_input_counted(
                 beat = await beat_where(health, lambda b, i=i: b.invalid.get(key, 0) >= i)
             assert beat.invalid[key] == 3 and beat.detail["depth_gaps"] == "2"
             assert beat.state == "running" and proc.poll() is None
+            # The relay's own time (receive -> publish) of the relayed frames, in the heartbeat.
+            relay_p50, relay_p99 = (float(beat.detail[k]) for k in ("relay_p50_ms", "relay_p99_ms"))
+            assert 0.0 < relay_p50 <= relay_p99 < 1000.0
             # Still serving after the bad input.
             depth_pub.put_raw(depth_frame(8, now_ns()).to_json())
             assert (await out.get(timeout=5)).header.seq == 5

@@ -12,6 +12,7 @@ from tmsbot.schemas import (
     DepthFrame,
     Header,
     HeadPose,
+    Health,
     JointCommand,
     Pose,
     SafetyEvent,
@@ -29,6 +30,7 @@ from tmsbot.services.recorder.report import (
 )
 
 MS = 1_000_000
+SEC = 1000 * MS
 T0 = 1_700_000_000_000_000_000
 
 
@@ -384,3 +386,37 @@ def test_targets_count_stops_and_missing_figures():
     assert set(missed) == {"latency p50", "contact"}
     assert "no figure" in missed["latency p50"].describe()
     assert missed["contact"].value == 2.0
+
+
+def test_camera_relay_hop_and_its_own_share_from_heartbeats():
+    """The relay hop is sim/depth -> camera/depth for the same frame stamp; the camera's own
+    share (receive -> publish) comes from its heartbeats: median p50, worst p99."""
+    rng = np.random.default_rng(4)
+    messages, _, _ = chain_messages(rng, n=50)
+    relay = rng.uniform(0.2, 1.5, 50) * MS
+    for i in range(50):
+        stamp = T0 + i * 33 * MS
+        sent_sim = int(stamp + 2 * MS - relay[i])  # camera/depth was sent at stamp + 2 ms
+        frame = DepthFrame.from_array(
+            header(i, stamp, stamp, sent_sim), np.zeros((4, 6), dtype=np.uint16)
+        )
+        messages.append((key("sim/depth"), sent_sim, frame.to_json()))
+    for i, (p50, p99) in enumerate([(0.3, 0.9), (0.5, 2.0), (0.4, 1.1)]):
+        beat = Health(
+            header=header(i, T0 + i * SEC, sent=T0 + i * SEC, frame="none"),
+            service="camera",
+            pid=1,
+            state="running",
+            uptime_s=float(i),
+            detail={"relay_p50_ms": str(p50), "relay_p99_ms": str(p99)},
+        )
+        messages.append((key("camera/health"), T0 + i * SEC, beat.to_json()))
+    latency = build_report(messages)["latency"]
+    hop = latency["stages"]["sim/depth -> camera/depth"]
+    assert hop["n"] == 50
+    np.testing.assert_allclose(hop["p50_ms"], np.percentile(relay / MS, 50), atol=1e-3)
+    assert latency["camera_relay_own"] == {"n_heartbeats": 3, "p50_ms": 0.4, "p99_ms_worst": 2.0}
+    # Without sim/depth or heartbeats (a real camera): no relay row, no figures.
+    plain = build_report(chain_messages(rng, n=5)[0])["latency"]
+    assert "sim/depth -> camera/depth" not in plain["stages"]
+    assert plain["camera_relay_own"]["p50_ms"] is None

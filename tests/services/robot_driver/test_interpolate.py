@@ -139,3 +139,37 @@ def test_step_together_lands_on_the_path_or_slows_every_joint_alike():
     np.testing.assert_allclose(q / np.linalg.norm(q), jump / np.linalg.norm(jump), atol=1e-12)
     with pytest.raises(ValueError, match="reset"):
         Follower(np.full(6, 1.5), a, dt).step_together(jump)
+
+
+def test_shorter_steps_keep_the_limits_and_the_smoothers_lag():
+    """The driver steps at once when a command arrives between periods: steps of any length
+    up to the period keep the follower's speed and acceleration limits, and the smoother's
+    lag on a ramp stays its time constant (a backward-Euler stage lags a ramp by exactly T)."""
+    rng = np.random.default_rng(1)
+    f = Follower(V, A, DT)
+    f.reset(np.zeros(6))
+    target = rng.uniform(-1.0, 1.0, 6)
+    qd_before = np.zeros(6)
+    for _ in range(1500):
+        dt = rng.uniform(1e-4, DT)
+        _, qd = f.step(target, None, dt)
+        assert np.abs(qd).max() <= 1.5 + 1e-12
+        assert np.abs(qd - qd_before).max() / dt <= 8.0 + 1e-9
+        qd_before = qd.copy()
+    np.testing.assert_allclose(f.q, target, atol=1e-12)
+
+    tau = 0.05
+    smoother = CommandSmoother(tau, DT)
+    v = np.array([0.2, -0.1, 0.3, 0.0, 0.05, -0.25])
+    t = 0.0
+    smoother.reset(np.zeros(6))
+    for _ in range(600):
+        dt = rng.choice([DT, rng.uniform(1e-4, DT)])
+        t += dt
+        q, qd = smoother.step(v * t, dt)
+    np.testing.assert_allclose(q, v * (t - tau), atol=1e-6)
+    np.testing.assert_allclose(qd, v, atol=1e-4)
+    with pytest.raises(ValueError, match="dt_s must be > 0"):
+        smoother.step(v, 0.0)
+    with pytest.raises(ValueError, match="dt_s must be > 0"):
+        f.step(target, None, -1.0)

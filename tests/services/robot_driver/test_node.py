@@ -142,3 +142,51 @@ def test_robot_driver_process_follows_holds_and_stops(listen_settings, port, pro
             assert beat.detail["stopped"] == "True" and beat.detail["safety_events"] != "0"
 
     asyncio.run(main())
+
+
+def test_a_command_is_stepped_on_at_once_not_at_the_next_period(listen_settings, port, processes):
+    """With a 100 ms control period, each command's first set-point leaves within 25 ms of the
+    command (stepped on when it arrives): waiting for the next period would take 50 ms on
+    average, and all five within 25 ms would happen by chance once in a thousand runs."""
+
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            servo = bus.subscribe("robot_driver/servo", ServoCommand, latest=False)
+            health = bus.subscribe("robot_driver/health", Health)
+            state_pub = bus.publisher("sim/joint_state")
+            cmd_pub = bus.publisher("ik_solver/joint_command")
+            processes.tmsbot(
+                "run", "robot-driver", "-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0",
+                "--set", "control_period_ms=100", "--set", "max_state_age_ms=1000",
+            )  # fmt: skip
+            await health.get(timeout=20)
+            await asyncio.gather(state_pub.wait_matched(10), cmd_pub.wait_matched(10))
+
+            async def fake_arm():
+                while True:
+                    header = state_pub.header(time.time_ns(), "joints")
+                    state_pub.put(JointState(header=header, position_rad=tuple(Q0)))
+                    await asyncio.sleep(0.008)
+
+            arm = asyncio.create_task(fake_arm())
+            await servo.get(timeout=5)  # holding at the measured position
+            delays_ms = []
+            rng = np.random.default_rng(3)
+            for k in range(5):
+                await asyncio.sleep(rng.uniform(0.05, 0.25))  # at any phase of the period
+                source = time.time_ns()
+                cmd_pub.put(
+                    JointCommand(
+                        header=cmd_pub.header(source, "joints", source_stamp_ns=source),
+                        status="ok",
+                        position_rad=tuple(Q0 + 0.001 * (k + 1)),
+                    )
+                )
+                message = await servo.get(timeout=2)
+                while message.header.source_stamp_ns != source:
+                    message = await servo.get(timeout=2)
+                delays_ms.append((message.header.sent_ns - source) / 1e6)
+            arm.cancel()
+            assert max(delays_ms) < 25.0, delays_ms
+
+    asyncio.run(main())
