@@ -312,7 +312,15 @@ class SimWorld:
         if self.scalp is None or self.tool != "coil":
             return None
         T_base_flange = self.robot.T_base_tool0()
-        return self.scalp.wrench(self.T_base_head, T_base_flange, self.T_flange_coil, self.t_s)
+        # The arm steps in whole control periods, the head is posed at t_s: the contact is
+        # taken with both at the arm's last period (as a UR's controller reads its sensor on
+        # its tick). At t_s the head ran up to a period ahead of the arm, a depth error that
+        # changed from call to call, and a damping-rate spike when a call fell between periods
+        # (sudden_turns, an ideal feed-forward arm, calls jittered as on a loaded machine: up
+        # to 0.30 N from one call to the next, 0.05 N with both at the arm's period).
+        t_arm_s = min(self.t_s, self.robot.steps * self.robot.dt)
+        T_base_head = self.T_base_head0 @ self.profile.pose(t_arm_s)
+        return self.scalp.wrench(T_base_head, T_base_flange, self.T_flange_coil, t_arm_s)
 
     def truth(self) -> dict:
         """Ground truth now: transforms (4, 4) and the coil-to-target error.

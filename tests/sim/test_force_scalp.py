@@ -90,3 +90,28 @@ def test_sensor_rate_bias_noise_and_faults():
     assert sensor.bias[2] == pytest.approx(before + 4.0)
     with pytest.raises(ValueError, match="sensor fault"):
         sensor.fault("explode")
+
+
+def test_the_contact_is_taken_with_head_and_arm_at_the_same_instant():
+    """The arm steps in whole control periods, the head is posed at any time: a call between
+    two periods sees both at the arm's last period (no depth error of the head's lead, no
+    damping spike), and a second call at that instant keeps the damping rate."""
+    from tmsbot.sim.motion import make_profile
+    from tmsbot.sim.world import SimWorld
+
+    w = SimWorld(render_robot=False, profile=make_profile("random_smooth", seed=1))
+    try:
+        w.enable_scalp(ScalpModel())
+        place_coil(w, 0.003)
+        dt = w.robot.dt
+        depths = []
+        for k in range(1, 40):
+            w.step(k * dt)
+            on_period = w.contact_wrench()
+            w.step(k * dt + 0.6 * dt)  # the head moves on, the arm does not step
+            between = w.contact_wrench()
+            assert between.normal_force_n == pytest.approx(on_period.normal_force_n, abs=1e-12)
+            depths.append(on_period.depth_m)
+        assert np.ptp(depths) > 1e-5  # the head did move under the held coil
+    finally:
+        w.close()
