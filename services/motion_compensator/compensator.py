@@ -16,8 +16,13 @@ Modes (``Compensator.mode``):
   ``track`` when ``target_mode`` is ``contact`` (after the approach, on a ``track`` request),
   once the F/T bias is zeroed on free-air readings. A force above ``force_limit_n`` backs the
   coil off along its axis and holds; a stale, frozen or jumping wrench stops the force loop
-  and returns the coil to hover (a frozen or jumping one: ``track`` at the taught gap; a
-  stale one: contact again once fresh readings have re-zeroed it). Each is a ``force`` event.
+  and returns the coil to hover. Each is a ``force`` event. Once the cause is gone the session
+  goes on by itself, announced as a ``force`` ``resume`` event: after a wrench fault the loop
+  re-zeroes at hover on fresh free-air readings (none while the sensor repeats itself; a bias
+  step is zeroed away) and touches again; after the force limit, ``force_reapproach_s`` later
+  and with the coil off the scalp, an approach plans back to the target and contact follows.
+  At most ``force_max_rearms`` such re-arms in ``force_rearm_window_s``; past that the coil
+  stays at hover (``track``) or held until the operator's next request.
 
 Each mode is one entry of ``_POSE_MODES`` (driven by head poses) or ``_TICK_MODES`` (driven by
 the clock ticks): another control mode is one more entry and one more handler.
@@ -34,6 +39,7 @@ release waits in ``hold`` for an operator request.
 
 from __future__ import annotations
 
+import collections
 import logging
 from dataclasses import dataclass, field
 
@@ -177,6 +183,7 @@ class Compensator:
                 max_offset_m=s.force_max_offset_m,
                 max_age_ms=s.max_wrench_age_ms,
                 max_jump_n=s.force_max_jump_n,
+                jump_window=s.force_jump_window,
                 frozen_samples=s.force_frozen_samples,
                 zero_window_s=s.force_zero_window_s,
                 zero_max_std_n=s.force_zero_max_std_n,
@@ -186,6 +193,12 @@ class Compensator:
         #: The force loop's own latch: its events are separate from the pose gates'.
         self.force_latch = SafetyLatch()
         self._over_limit = False
+        #: Handling times of the automatic re-arms in the last ``force_rearm_window_s``.
+        self._rearms: collections.deque[int] = collections.deque()
+        #: Why the force loop is being re-armed (announced once it engages again), or None.
+        self._rearming: str | None = None
+        #: After a force-limit retract: when to approach the scalp again (ns), or None.
+        self._reapproach_ns: int | None = None
         # Per-call state: the output being filled and the coil pose given with the input.
         self._out = Output()
         self._coil: CoilPose | None = None
@@ -207,6 +220,7 @@ class Compensator:
         if engaged and not self.estop:
             self.estop, self.mode, self.path = True, "hold", None
             self.force.release()
+            self._rearming = self._reapproach_ns = None
             self._event("estop", "stop", reason or "operator e-stop", t_now_ns)
         elif not engaged and self.estop:
             self.estop = False
@@ -228,6 +242,8 @@ class Compensator:
         ``T_base_coil`` (4, 4), optional, the coil pose to teach (else ``coil``'s).
         """
         self._begin(coil)
+        if action in ("hold", "track", "approach", "home"):
+            self._reapproach_ns = None  # the operator's word replaces an automatic re-approach
         if action == "teach_target":
             self._teach(stamp_ns, T_base_coil, t_now_ns)
         elif self.estop:
@@ -291,10 +307,21 @@ class Compensator:
             if self.force.state == "engaged":
                 verdict = self.force.check_age(t_now_ns)
                 if verdict is not None:
-                    self._force_fault(verdict, t_now_ns, rearm=True)
+                    self._force_fault(verdict, t_now_ns)
             elif self.force.state == "idle":
                 verdict = self.force.engage(t_now_ns)
-                self._force_announce(verdict, "hold", t_now_ns)
+                if verdict is None and self._rearming is not None:
+                    self.force_latch.active = None
+                    self._event(
+                        "force", "resume",
+                        f"contact again after: {self._rearming}; F/T re-zeroed in free air",
+                        t_now_ns,
+                    )  # fmt: skip
+                    self._rearming = None
+                else:
+                    self._force_announce(verdict, "hold", t_now_ns)
+        elif self.mode == "hold" and self._reapproach_ns is not None and not self.estop:
+            self._reapproach(t_now_ns)
         return self._end()
 
     def on_wrench(
@@ -313,6 +340,9 @@ class Compensator:
                 self._force_announce(verdict, "retract", t_now_ns)
                 self._retract(t_now_ns)
                 self.force.reset()
+                self._rearming = None
+                if self._may_rearm(t_now_ns, verdict.detail):
+                    self._reapproach_ns = t_now_ns + int(self.settings.force_reapproach_s * 1e9)
             self._over_limit = True
             return self._end()
         self._over_limit = False
@@ -323,15 +353,52 @@ class Compensator:
     def _tracking_mode(self) -> str:
         return "contact" if self.settings.target_mode == "contact" else "track"
 
-    def _force_fault(self, verdict: Verdict, t_now_ns: int, rearm: bool = False) -> None:
-        """Stop the force loop; the coil returns to hover and keeps tracking there. With
-        ``rearm`` (a stale wrench) contact mode stays: once back at hover the loop zeroes on
-        fresh free-air readings and engages again."""
+    def _force_fault(self, verdict: Verdict, t_now_ns: int) -> None:
+        """Stop the force loop; the coil returns to hover and keeps tracking there. Contact
+        mode stays (within the re-arm budget): back at hover the loop zeroes on fresh
+        free-air readings and engages again; past the budget the mode is ``track``."""
         self._force_announce(verdict, "retract", t_now_ns)
         self.force.release()
-        if self.mode == "contact" and not rearm:
-            self.mode = "track"
+        if self.mode == "contact":
+            if self._may_rearm(t_now_ns, verdict.detail):
+                self._rearming = verdict.detail
+            else:
+                self.mode, self._rearming = "track", None
         log.warning("event=force_loop_stopped detail=%r", verdict.detail)
+
+    def _may_rearm(self, t_now_ns: int, why: str) -> bool:
+        """Whether one more automatic re-arm fits the budget (and count it); else announce
+        that contact waits for the operator."""
+        s = self.settings
+        window_ns = int(s.force_rearm_window_s * 1e9)
+        while self._rearms and t_now_ns - self._rearms[0] > window_ns:
+            self._rearms.popleft()
+        if len(self._rearms) >= s.force_max_rearms:
+            self._event(
+                "force", "hold",
+                f"{len(self._rearms)} automatic re-arms within {s.force_rearm_window_s:g} s "
+                f"(last: {why}): contact waits for the operator's request",
+                t_now_ns,
+            )  # fmt: skip
+            return False
+        self._rearms.append(t_now_ns)
+        return True
+
+    def _reapproach(self, t_now_ns: int) -> None:
+        """After a force-limit retract: once ``force_reapproach_s`` has passed and a fresh
+        reading says the coil is off the scalp, approach the target again (contact follows)."""
+        if t_now_ns < self._reapproach_ns:
+            return
+        last = self.force.last
+        if self.force.check_age(t_now_ns) is not None or last is None:
+            return
+        if self.force.bias is not None and last[1] > 0.5 * self.settings.contact_force_n:
+            return  # still pushed: the head is against the coil
+        self._reapproach_ns = None
+        self.mode, self.path = "approach", None
+        self.force_latch.active = None
+        self._event("force", "resume", "force back under the limit: approaching the scalp again",
+                    t_now_ns)  # fmt: skip
 
     def _force_announce(self, verdict: Verdict | None, action: str, t_now_ns: int) -> None:
         """A force verdict through the force loop's latch (an event per transition); a

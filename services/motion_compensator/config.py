@@ -129,13 +129,21 @@ class MotionCompensatorSettings(BaseSettings):
     #: Beyond the taught target the coil goes at most this deep (m): gap + indentation.
     force_max_offset_m: float = Field(default=0.015, gt=0, le=0.03)
     #: No wrench younger than this (ms), or a frozen or jumping one: the force loop stops and
-    #: the coil returns to hover. After a stale wrench (a link, not the sensor) the loop
-    #: re-zeroes at hover and engages again once readings are fresh; after a frozen or
-    #: jumping one it waits for the operator's next ``track``. As the head poses' age limit:
-    #: on the loaded 2-core demo machine 50 ms went stale at the first contact.
+    #: the coil returns to hover; there it re-zeroes on fresh free-air readings (none while
+    #: the sensor repeats itself) and engages again. As the head poses' age limit: on the
+    #: loaded 2-core demo machine 50 ms went stale at the first contact.
     max_wrench_age_ms: float = Field(default=100.0, gt=0)
+    #: A bias step: the median of the newest ``force_jump_window`` readings moves more than
+    #: this from the median of the ones before (force.py says why medians, with the figures).
     force_max_jump_n: float = Field(default=1.5, gt=0)
+    force_jump_window: int = Field(default=4, ge=1, le=16)
     force_frozen_samples: int = Field(default=20, ge=3)
+    #: After the force limit backed the coil off: wait this long (s), then approach again.
+    force_reapproach_s: float = Field(default=1.0, ge=0)
+    #: Automatic re-arms (after a wrench fault or the limit) allowed within the window; past
+    #: that contact waits for the operator (a sensor that keeps failing is not retried).
+    force_max_rearms: int = Field(default=3, ge=0)
+    force_rearm_window_s: float = Field(default=60.0, gt=0)
     #: Free-air window the bias is zeroed on before contact (s), and how quiet it must be (N).
     force_zero_window_s: float = Field(default=0.3, gt=0, le=5)
     force_zero_max_std_n: float = Field(default=0.3, gt=0)

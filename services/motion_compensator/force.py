@@ -16,11 +16,23 @@ States (``ForceLoop.state``):
 - ``releasing``: ``dz_m`` returns to 0 (hover) at ``release_speed_m_s``; then ``idle``.
 
 Verdicts of a reading (kind ``force``): above ``limit_n`` once zeroed, whatever the state (the
-coil must back off), a jump
-larger than ``max_jump_n`` from the previous reading (a bias step or a knock: no scalp changes
-its push that fast), ``frozen_samples`` readings in a row bit-identical (a real sensor's noise
-never repeats; a dead driver thread does). :meth:`check_age` says ``stale`` for no reading
-younger than ``max_age_ms``.
+coil must back off); a step larger than ``max_jump_n`` between the median of the newest
+``jump_window`` readings and the median of the ``jump_window`` before them (a bias step or a
+knock: the level moves and stays); ``frozen_samples`` readings in a row bit-identical (a real
+sensor's noise never repeats; a dead driver thread does). :meth:`check_age` says ``stale``
+for no reading younger than ``max_age_ms``.
+
+Why medians and not one sample to the next: the scalp's damping turns the coil's velocity
+ripple into force at once (20 N s/m: 50 mm/s is 1 N), so the true force of a coil following a
+turning head changes by up to 1.8 N between two readings (``tmsbot demo --contact-force 3
+--profile sudden_turns``, 10-40 ms between readings on the loaded demo machine; random_smooth:
+1.3 N), and a 1.5 N one-sample rule retracted the coil in the first turn. The median step over
+4 readings stayed below 0.9 N in both runs, while a bias step moves it by the whole step within
+two readings of a 4 N step (three of a 2 N one): the rule keeps its 1.5 N and loses 8-16 ms.
+
+Readings that repeat the previous one bit for bit never go into the free-air window (a
+frozen sensor repeats the reading it froze at, maybe in contact: zeroed on it, the loop took a
+3 N push for free air and its first fresh reading for a -3 N jump).
 """
 
 from __future__ import annotations
@@ -48,6 +60,7 @@ class ForceLimits:
     max_offset_m: float = 0.015
     max_age_ms: float = 50.0
     max_jump_n: float = 1.5
+    jump_window: int = 4
     frozen_samples: int = 20
     zero_window_s: float = 0.3
     zero_min_samples: int = 10
@@ -76,6 +89,8 @@ class ForceLoop:
         self._raw: np.ndarray | None = None
         self._same = 0
         self._free_air: collections.deque[tuple[int, np.ndarray]] = collections.deque()
+        #: Axial force of the newest 2 * jump_window readings, bias not removed (N).
+        self._recent: collections.deque[float] = collections.deque(maxlen=2 * limits.jump_window)
 
     # ----------------------------------------------------------------- readings
     def axial_force_n(self, wrench_flange: np.ndarray) -> float:
@@ -96,23 +111,31 @@ class ForceLoop:
         L = self.limits
         w = np.asarray(wrench_flange, dtype=np.float64)
         previous = self.last
-        self._same = self._same + 1 if self._raw is not None and np.array_equal(w, self._raw) else 0
+        repeated = self._raw is not None and np.array_equal(w, self._raw)
+        self._same = self._same + 1 if repeated else 0
         self._raw = w.copy()
         force = self.axial_force_n(w)
         self.last = (stamp_ns, force)
-        if self.state == "idle":
+        if previous is not None and stamp_ns - previous[0] > L.max_age_ms * 1e6:
+            self._recent.clear()  # no step across a gap: the stale verdict covers it
+        self._recent.append(-float(wrench_in_frame(w, self.T_flange_coil)[2]))
+        if self.state == "idle" and not repeated:
             self._free_air.append((stamp_ns, w))
-            while self._free_air and stamp_ns - self._free_air[0][0] > L.zero_window_s * 1e9:
-                self._free_air.popleft()
+        while self._free_air and stamp_ns - self._free_air[0][0] > L.zero_window_s * 1e9:
+            self._free_air.popleft()
         if self._same + 1 >= L.frozen_samples:
+            self._free_air.clear()
             return "fault", Verdict(
                 "force", f"F/T sensor frozen: {self._same + 1} identical readings"
             )
-        if previous is not None and abs(force - previous[1]) > L.max_jump_n:
+        step = self._step_n()
+        if step is not None and abs(step[1] - step[0]) > L.max_jump_n:
+            self._recent.clear()  # one verdict per step
             return "fault", Verdict(
                 "force",
-                f"implausible force jump {previous[1]:.2f} -> {force:.2f} N in one sample "
-                f"(> {L.max_jump_n:.1f} N): bias step or sensor fault",
+                f"implausible force jump {step[0]:.2f} -> {step[1]:.2f} N (median of "
+                f"{L.jump_window} readings before and after, > {L.max_jump_n:.1f} N): bias "
+                "step or sensor fault",
             )
         if self.bias is not None and force > L.limit_n:
             return "limit", Verdict(
@@ -126,6 +149,17 @@ class ForceLoop:
                             L.max_in_speed_m_s)  # fmt: skip
             self.dz_m = float(np.clip(self.dz_m + speed * dt_s, L.min_offset_m, L.max_offset_m))
         return None
+
+    def _step_n(self) -> tuple[float, float] | None:
+        """(median before, median after) of the two newest ``jump_window`` runs of axial
+        force (N, bias removed if zeroed), or None while fewer readings are kept."""
+        n = self.limits.jump_window
+        if len(self._recent) < 2 * n:
+            return None
+        r = np.fromiter(self._recent, dtype=np.float64)
+        bias = self.bias
+        offset = 0.0 if bias is None else -float(wrench_in_frame(bias, self.T_flange_coil)[2])
+        return float(np.median(r[:n])) - offset, float(np.median(r[n:])) - offset
 
     def check_age(self, t_now_ns: int) -> Verdict | None:
         """``stale`` (kind ``force``) if no reading is younger than ``max_age_ms``."""

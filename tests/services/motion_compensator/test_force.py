@@ -107,20 +107,65 @@ class Rig:
 
 
 def test_zeroing_removes_the_bias_and_refuses_without_free_air():
+    rng = np.random.default_rng(2)
     loop = ForceLoop(ForceLimits(), np.eye(4))
     t = T0_NS
     assert loop.engage(t) is not None  # no reading at all: stale
     for _ in range(5):
         t += SENSOR_NS
-        loop.on_reading(t, BIAS)
+        loop.on_reading(t, BIAS + rng.normal(0.0, 1.0, 6) * NOISE)
     assert "free-air readings" in loop.engage(t).detail
     for _ in range(40):
         t += SENSOR_NS
-        loop.on_reading(t, BIAS)
+        loop.on_reading(t, BIAS + rng.normal(0.0, 1.0, 6) * NOISE)
     assert loop.engage(t) is None and loop.state == "engaged"
-    np.testing.assert_allclose(loop.bias, BIAS, atol=1e-12)
-    pressed = BIAS + [0, 0, -2.0, 0, 0, 0]
+    np.testing.assert_allclose(loop.bias, BIAS, atol=0.03)  # 38 readings of 0.05 N noise
+    pressed = loop.bias + [0, 0, -2.0, 0, 0, 0]
     assert loop.axial_force_n(pressed) == pytest.approx(2.0, abs=1e-9)
+
+
+def test_a_repeated_reading_is_no_free_air():
+    """A frozen sensor repeats the reading it froze at (maybe 3 N in contact): zeroed on it,
+    the loop would take that push for free air."""
+    loop = ForceLoop(ForceLimits(), np.eye(4))
+    t = T0_NS
+    pressed = BIAS + [0.0, 0.0, -3.0, 0.0, 0.0, 0.0]
+    for _ in range(15):
+        t += SENSOR_NS
+        loop.on_reading(t, pressed)
+    assert "1 free-air readings" in loop.engage(t).detail
+    rng = np.random.default_rng(4)
+    for _ in range(40):  # unfrozen: fresh readings of free air, the window's 0.3 s
+        t += SENSOR_NS
+        loop.on_reading(t, BIAS + rng.normal(0.0, 1.0, 6) * NOISE)
+    assert loop.engage(t) is None
+    assert abs(loop.last[1]) < 0.2  # zeroed on free air, not on the frozen 3 N
+
+
+def test_a_damped_ripple_is_no_jump_and_a_bias_step_is():
+    """The scalp's damping turns the coil's velocity ripple into force at once: readings
+    that swing 1.8 N from one to the next (sudden_turns' worst) are no sensor fault; a
+    2 N step of the level is, within three readings."""
+    rng = np.random.default_rng(5)
+    loop = ForceLoop(ForceLimits(), np.eye(4))
+    t = T0_NS
+    for _ in range(40):
+        t += SENSOR_NS
+        loop.on_reading(t, BIAS + rng.normal(0.0, 1.0, 6) * NOISE)
+    assert loop.engage(t) is None
+    for i in range(260):
+        t += SENSOR_NS
+        # The touch (3 N in 0.5 s), then a 30 Hz ripple of +-0.9 N.
+        ripple = 0.9 * np.sin(2 * np.pi * 30.0 * i * SENSOR_NS * 1e-9) if i >= 60 else 0.0
+        w = loop.bias + [0.0, 0.0, -(3.0 * min(i / 60, 1.0) + ripple), 0.0, 0.0, 0.0]
+        assert loop.on_reading(t, w + rng.normal(0.0, 1.0, 6) * NOISE) is None, i
+    results = []
+    for _ in range(3):  # the level steps from 3 to 5 N
+        t += SENSOR_NS
+        w = loop.bias + [0.0, 0.0, -5.0, 0.0, 0.0, 0.0] + rng.normal(0.0, 1.0, 6) * NOISE
+        results.append(loop.on_reading(t, w))
+    faults = [r for r in results if r is not None]
+    assert faults and faults[0][0] == "fault" and "jump" in faults[0][1].detail, results
 
 
 def test_contact_settles_on_a_static_head_within_one_second():
@@ -154,6 +199,15 @@ def test_force_above_the_limit_backs_off_along_the_axis_and_holds():
     last_contact = [a for _, mode, a in rig.goals if mode == "track"][-1]
     assert retracts[0] == pytest.approx(last_contact - 0.03, abs=1e-6)
     assert max(f for _, f in rig.force_n) < 6.0 + 3.0  # the limit plus the loop's delay
+    # The head went back (the push is over): force_reapproach_s later the coil approaches
+    # the target again, announced, and touches at the set force.
+    rig.surface = lambda t_s: GAP_M
+    n_events = len(rig.events)
+    rig.run(6.0)
+    later = [(e.kind, e.action, e.detail) for e in rig.events[n_events:]]
+    assert any(k == "force" and a == "resume" and "approach" in d for k, a, d in later), later
+    assert rig.c.mode == "contact" and rig.c.force.state == "engaged"
+    assert abs(rig.forces(9.5).mean() - 3.0) < 0.1
 
 
 def test_frozen_sensor_stops_the_loop_and_returns_to_hover():
@@ -162,10 +216,21 @@ def test_frozen_sensor_stops_the_loop_and_returns_to_hover():
     rig.frozen = np.array(BIAS + [0.0, 0.0, -3.0, 0.0, 0.0, 0.0])
     rig.run(1.5)
     assert ("force", "retract") in rig.kinds()
-    assert "frozen" in [e.detail for e in rig.events if e.kind == "force"][-1]
-    assert rig.c.mode == "track" and rig.c.force.state == "idle" and rig.c.force.dz_m == 0.0
+    details = [e.detail for e in rig.events if e.kind == "force"]
+    assert any("frozen" in d for d in details), details
+    assert rig.c.force.state == "idle" and rig.c.force.dz_m == 0.0
     assert rig.goals[-1][2] == pytest.approx(0.0, abs=1e-9)  # back at the hover target
     assert rig.forces(4.3).max() == 0.0  # off the scalp
+    # Still frozen: no zeroing on repeated readings, the coil stays at hover.
+    rig.run(1.0)
+    assert rig.c.force.state == "idle" and rig.forces(4.6).max() == 0.0
+    # The sensor comes back: re-zeroed in free air, contact again, announced.
+    rig.frozen = None
+    rig.run(2.5)
+    resumes = [e.detail for e in rig.events if (e.kind, e.action) == ("force", "resume")]
+    assert resumes and "frozen" in resumes[-1], resumes
+    assert rig.c.mode == "contact" and rig.c.force.state == "engaged"
+    assert abs(rig.forces(7.5).mean() - 3.0) < 0.1
 
 
 def test_bias_step_and_stale_wrench_return_to_hover():
@@ -174,7 +239,12 @@ def test_bias_step_and_stale_wrench_return_to_hover():
     rig.bias = rig.bias + [0.0, 0.0, -4.0, 0.0, 0.0, 0.0]  # reads as 4 N more push
     rig.run(1.5)
     details = [e.detail for e in rig.events if e.kind == "force"]
-    assert "jump" in details[-1] and rig.c.mode == "track" and rig.c.force.dz_m == 0.0
+    assert any("jump" in d for d in details), details
+    assert max(f for t, f in rig.force_n if t >= 3.0) < 3.5  # it pulled back, never pressed
+    # Back at hover the new bias is zeroed away: contact again at the true 3 N.
+    rig.run(2.0)
+    assert rig.c.mode == "contact" and rig.c.force.state == "engaged"
+    assert abs(rig.forces(6.0).mean() - 3.0) < 0.1
     rig = Rig(seed=1)
     rig.run(3.0)
     rig.sensor_on = False
@@ -198,3 +268,16 @@ def test_hover_mode_behaves_as_before_whatever_the_sensor_says():
     assert hover.goals == plain.goals and len(hover.goals) > 50
     assert all(a == pytest.approx(0.0, abs=1e-12) for _, _, a in hover.goals)
     assert hover.c.mode == "track" and hover.events == [] and hover.forces(0.0).max() == 0.0
+
+
+def test_a_sensor_that_keeps_failing_is_not_retried_past_the_budget():
+    rig = Rig(force_max_rearms=2)
+    t_s = 3.0
+    rig.run(t_s)
+    for _ in range(3):
+        rig.bias = rig.bias + [0.0, 0.0, -4.0, 0.0, 0.0, 0.0]
+        rig.run(3.0)
+    holds = [e.detail for e in rig.events if (e.kind, e.action) == ("force", "hold")]
+    assert any("re-arms" in d for d in holds), holds
+    assert rig.c.mode == "track" and rig.c.force.state == "idle"
+    assert rig.forces(11.5).max() == 0.0  # at hover, waiting for the operator
