@@ -14,21 +14,13 @@ from typing import Annotated
 
 import typer
 
+from tmsbot.services.cli_options import ConfigOpt, ConnectOpt, ListenOpt, ModeOpt, RigOpt
+
 app = typer.Typer(
     help="tmsbot: keep a TMS coil on target while the head moves.",
     no_args_is_help=True,
     add_completion=False,
 )
-
-RigOpt = Annotated[str | None, typer.Option("--rig", help="Rig name: the second key chunk.")]
-ModeOpt = Annotated[str | None, typer.Option("--mode", help="zenoh mode: peer, client, router.")]
-ConnectOpt = Annotated[
-    list[str] | None, typer.Option("--connect", "-e", help="Endpoint to connect to (repeat).")
-]
-ListenOpt = Annotated[
-    list[str] | None, typer.Option("--listen", "-l", help="Endpoint to listen on (repeat).")
-]
-ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="zenoh JSON5 config.")]
 
 
 def bus_settings(

@@ -81,3 +81,54 @@ def connect_bus(port: int):
     from tmsbot.services.bus import BusSettings
 
     return BusSettings(connect=[f"tcp/127.0.0.1:{port}"], listen=[], multicast_scouting=False)
+
+
+class SimCalibrationRig:
+    """The calibration procedure's Rig on an in-process ``SimWorld`` (no stack): IK by
+    ``kinematics.nearest``, joint targets fed in steps small enough for the simulated
+    controller's jump check (as a driver would interpolate them), stepped until settled.
+    ``hide_board`` hides the calibration board from the camera; ``moves`` counts the moves."""
+
+    def __init__(self, world, hide_board: bool = False) -> None:
+        self.world = world
+        self.moves = 0
+        if hide_board:
+            world.renderer.set_visible("board", False)
+
+    async def move_flange(self, T_base_flange):
+        """Move the flange to ``T_base_flange`` (4, 4) m; False when unreachable or stopped."""
+        import numpy as np
+
+        from tmsbot.services.ik_solver import kinematics
+
+        robot = self.world.robot
+        q_goal = kinematics.nearest(T_base_flange, robot.q(), "ur5")
+        if q_goal is None or abs(np.sin(q_goal[4])) < 0.02:
+            return False
+        self.moves += 1
+        for _ in range(2000):
+            q = robot.q()
+            if np.abs(q_goal - q).max() < 1e-9 and np.abs(robot.qd()).max() < 1e-9:
+                return True
+            robot.command(q + np.clip(q_goal - q, -0.4, 0.4), stamp_ns=0)
+            self.world.step(self.world.t_s + 0.04)
+            if robot.protective_stop is not None:
+                return False
+        return False
+
+    async def current_flange(self):
+        """T_base_flange (4, 4) m of the arm as it stands."""
+        from tmsbot.services.ik_solver import kinematics
+
+        return kinematics.forward(self.world.robot.q(), "ur5")
+
+    async def grab(self, n_frames: int):
+        """(IR (n, H, W), depth mm (n, H, W)) of ``n_frames`` rendered frames."""
+        import numpy as np
+
+        frames = [self.world.render(with_truth=False) for _ in range(n_frames)]
+        return np.stack([f.ir for f in frames]), np.stack([f.depth_mm for f in frames])
+
+    def intrinsics(self):
+        """The camera matrix K (3, 3) px."""
+        return self.world.renderer.intrinsics.matrix()

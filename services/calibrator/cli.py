@@ -13,17 +13,7 @@ from typing import Annotated
 
 import typer
 
-# The bus flags of the main CLI (services/cli.py), spelled out here: importing that module at
-# the top would be circular, since it mounts this app while it is being imported.
-RigOpt = Annotated[str | None, typer.Option("--rig", help="Rig name: the second key chunk.")]
-ModeOpt = Annotated[str | None, typer.Option("--mode", help="zenoh mode: peer, client, router.")]
-ConnectOpt = Annotated[
-    list[str] | None, typer.Option("--connect", "-e", help="Endpoint to connect to (repeat).")
-]
-ListenOpt = Annotated[
-    list[str] | None, typer.Option("--listen", "-l", help="Endpoint to listen on (repeat).")
-]
-ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="zenoh JSON5 config.")]
+from tmsbot.services.cli_options import ConfigOpt, ConnectOpt, ListenOpt, ModeOpt, RigOpt
 
 calibrate_app = typer.Typer(
     help="Calibrate the camera (intrinsics) and the robot-camera transform (hand-eye).",

@@ -41,16 +41,8 @@ def report_file(file: Path, plots: Path | None = None, html: Path | None = None)
 
 def register(app: typer.Typer) -> None:
     """Add ``record``, ``play`` and ``report`` to the main ``tmsbot`` app."""
-    from tmsbot.services.cli import (
-        ConfigOpt,
-        ConnectOpt,
-        ListenOpt,
-        ModeOpt,
-        RigOpt,
-        bus_settings,
-        parse_sets,
-        serve_as_process,
-    )
+    from tmsbot.services.cli import bus_settings, parse_sets, serve_as_process
+    from tmsbot.services.cli_options import ConfigOpt, ConnectOpt, ListenOpt, ModeOpt, RigOpt
 
     @app.command()
     def record(

@@ -10,7 +10,8 @@ import typer
 
 def register(app: typer.Typer) -> None:
     """Add ``view`` to the main ``tmsbot`` app."""
-    from tmsbot.services.cli import ConfigOpt, ConnectOpt, ListenOpt, ModeOpt, RigOpt, bus_settings
+    from tmsbot.services.cli import bus_settings
+    from tmsbot.services.cli_options import ConfigOpt, ConnectOpt, ListenOpt, ModeOpt, RigOpt
 
     @app.command()
     def view(

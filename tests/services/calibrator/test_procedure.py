@@ -5,51 +5,14 @@ import asyncio
 import numpy as np
 import pytest
 
+from tmsbot.schemas.geometry import rotation_angle_rad
 from tmsbot.services.calibrator import board as bd
 from tmsbot.services.calibrator import procedure
 from tmsbot.services.calibrator.config import CalibratorSettings
 from tmsbot.services.ik_solver import kinematics
 from tmsbot.sim import world as sim_world
 
-
-class SimRig:
-    """The procedure's Rig on a SimWorld: IK by kinematics.nearest, stepping until settled.
-
-    Joint targets are fed in steps small enough for the simulated controller's jump check, as a
-    driver would interpolate them.
-    """
-
-    def __init__(self, world: sim_world.SimWorld, hide_board: bool = False) -> None:
-        self.world = world
-        self.moves = 0
-        if hide_board:
-            world.renderer.set_visible("board", False)
-
-    async def move_flange(self, T_base_flange: np.ndarray) -> bool:
-        robot = self.world.robot
-        q_goal = kinematics.nearest(T_base_flange, robot.q(), "ur5")
-        if q_goal is None or abs(np.sin(q_goal[4])) < 0.02:
-            return False
-        self.moves += 1
-        for _ in range(2000):
-            q = robot.q()
-            if np.abs(q_goal - q).max() < 1e-9 and np.abs(robot.qd()).max() < 1e-9:
-                return True
-            robot.command(q + np.clip(q_goal - q, -0.4, 0.4), stamp_ns=0)
-            self.world.step(self.world.t_s + 0.04)
-            if robot.protective_stop is not None:
-                return False
-        return False
-
-    async def current_flange(self) -> np.ndarray:
-        return kinematics.forward(self.world.robot.q(), "ur5")
-
-    async def grab(self, n_frames: int):
-        frames = [self.world.render(with_truth=False) for _ in range(n_frames)]
-        return np.stack([f.ir for f in frames]), np.stack([f.depth_mm for f in frames])
-
-    def intrinsics(self) -> np.ndarray:
-        return self.world.renderer.intrinsics.matrix()
+from support import SimCalibrationRig as SimRig
 
 
 @pytest.fixture
@@ -67,10 +30,6 @@ def normalised_link_poses(monkeypatch):
     monkeypatch.setattr(sim_robot, "_pose_matrix", normalised)
 
 
-def _angle_deg(R):
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
-
-
 @pytest.mark.slow
 def test_spread_scheme_recovers_true_base_to_camera(normalised_link_poses):
     settings = CalibratorSettings(n_poses=32, frames_per_pose=2, max_replacements=30)
@@ -82,7 +41,7 @@ def test_spread_scheme_recovers_true_base_to_camera(normalised_link_poses):
     Y = outcome.result.Y
     T_true = sim_world.T_BASE_CAM
     err_mm = 1000 * np.linalg.norm(Y[:3, 3] - T_true[:3, 3])
-    err_deg = _angle_deg(T_true[:3, :3].T @ Y[:3, :3])
+    err_deg = np.degrees(rotation_angle_rad(T_true[:3, :3].T @ Y[:3, :3]))
     print(f"base->cam error {err_mm:.3f} mm {err_deg:.4f} deg; sigma {outcome.result.sigma_Y}")
     assert err_mm < 2.0
     assert err_deg < 0.2
