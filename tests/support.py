@@ -132,3 +132,53 @@ class SimCalibrationRig:
     def intrinsics(self):
         """The camera matrix K (3, 3) px."""
         return self.world.renderer.intrinsics.matrix()
+
+
+def endpoints(port: int) -> list[str]:
+    """``tmsbot run`` flags: connect to the test's bus on ``port``, listen on any port."""
+    return ["-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0"]
+
+
+async def ready(health) -> None:
+    """Wait for a service's second heartbeat: by then its subscriptions have reached us."""
+    await health.get(timeout=20)
+    await health.get(timeout=5)
+
+
+async def beat_where(sub, predicate, timeout: float = 10.0):
+    """The first heartbeat for which ``predicate(beat)`` holds (TimeoutError otherwise)."""
+    import asyncio
+
+    async with asyncio.timeout(timeout):
+        while True:
+            beat = await sub.get()
+            if predicate(beat):
+                return beat
+
+
+def synthetic_pairs(n: int = 20, seed: int = 0, noise_mm: float = 0.3, noise_deg: float = 0.05):
+    """Hand-eye pose pairs ``M_i X = Y N_i`` with spread rotations and a little marker noise.
+
+    Returns ``(M (n, 4, 4), N (n, 4, 4), X (4, 4), Y (4, 4))``, metres.
+    """
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from tmsbot.schemas.geometry import invert, make_transform
+
+    rng = np.random.default_rng(seed)
+    X = make_transform(Rotation.from_rotvec([0.1, -0.2, 1.5]).as_matrix(), [0.0, -0.06, 0.02])
+    Y = make_transform(Rotation.from_rotvec([2.0, 0.3, -0.4]).as_matrix(), [0.3, 1.0, 0.7])
+    M = np.empty((n, 4, 4))
+    N = np.empty((n, 4, 4))
+    for i in range(n):
+        M[i] = make_transform(
+            Rotation.from_rotvec(rng.uniform(-0.7, 0.7, 3)).as_matrix(),
+            rng.uniform([0.3, 0.3, 0.3], [0.5, 0.5, 0.5]),
+        )
+        E = make_transform(
+            Rotation.from_rotvec(rng.normal(0, np.radians(noise_deg), 3)).as_matrix(),
+            rng.normal(0, noise_mm / 1000, 3),
+        )
+        N[i] = invert(Y) @ M[i] @ X @ E
+    return M, N, X, Y

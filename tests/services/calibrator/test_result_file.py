@@ -4,30 +4,10 @@ import json
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
-from tmsbot.schemas.geometry import invert, make_transform
 from tmsbot.services.calibrator import handeye, result_file
 
-
-def synthetic_pairs(n=20, seed=0, noise_mm=0.3, noise_deg=0.05):
-    """Pose pairs M_i X = Y N_i with spread rotations and a little marker noise."""
-    rng = np.random.default_rng(seed)
-    X = make_transform(Rotation.from_rotvec([0.1, -0.2, 1.5]).as_matrix(), [0.0, -0.06, 0.02])
-    Y = make_transform(Rotation.from_rotvec([2.0, 0.3, -0.4]).as_matrix(), [0.3, 1.0, 0.7])
-    M = np.empty((n, 4, 4))
-    N = np.empty((n, 4, 4))
-    for i in range(n):
-        M[i] = make_transform(
-            Rotation.from_rotvec(rng.uniform(-0.7, 0.7, 3)).as_matrix(),
-            rng.uniform([0.3, 0.3, 0.3], [0.5, 0.5, 0.5]),
-        )
-        E = make_transform(
-            Rotation.from_rotvec(rng.normal(0, np.radians(noise_deg), 3)).as_matrix(),
-            rng.normal(0, noise_mm / 1000, 3),
-        )
-        N[i] = invert(Y) @ M[i] @ X @ E
-    return M, N, X, Y
+from support import synthetic_pairs
 
 
 def make_result(tmp_path):

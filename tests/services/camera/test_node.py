@@ -12,27 +12,10 @@ from tmsbot.services.bus import Bus
 from tmsbot.services.camera.config import CameraSettings
 from tmsbot.services.camera.node import SeqGaps
 
+from support import beat_where, endpoints, ready
+
 INTRINSICS = CameraIntrinsics(width=64, height=48, fx=50.0, fy=50.0, cx=31.5, cy=23.5)
 IMAGE = np.random.default_rng(3).integers(400, 2000, (48, 64)).astype(np.uint16)
-
-
-def endpoints(port):
-    return ["-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0"]
-
-
-async def ready(health):
-    """Wait for a service's second heartbeat: by then its subscriptions have reached us."""
-    await health.get(timeout=20)
-    await health.get(timeout=5)
-
-
-async def beat_where(sub, predicate, timeout=10.0):
-    """The first heartbeat for which ``predicate(beat)`` holds (TimeoutError otherwise)."""
-    async with asyncio.timeout(timeout):
-        while True:
-            beat = await sub.get()
-            if predicate(beat):
-                return beat
 
 
 def depth_frame(seq, stamp, image=IMAGE, intrinsics=INTRINSICS):

@@ -28,6 +28,8 @@ from tmsbot.services.recorder.evaluate import head_offset, tracking_error
 from tmsbot.sim.head_model import head_mesh
 from tmsbot.sim.kinect import DepthRenderer, Intrinsics, KinectNoise
 
+from support import beat_where, endpoints, ready
+
 K = Intrinsics()
 INTRINSICS = CameraIntrinsics(
     width=K.width, height=K.height, fx=K.fx, fy=K.fy, cx=K.cx, cy=K.cy, camera_id="test-sim"
@@ -59,24 +61,6 @@ def frames():
             r.set_pose("head", T)
             out[name].append((r.render(np.eye(4), with_truth=False).depth_mm, T))
     return out
-
-
-def endpoints(port):
-    return ["-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0"]
-
-
-async def ready(health):
-    """A service's second heartbeat: by then its subscriptions have reached us."""
-    await health.get(timeout=20)
-    await health.get(timeout=5)
-
-
-async def beat_where(sub, predicate, timeout=10.0):
-    async with asyncio.timeout(timeout):
-        while True:
-            beat = await sub.get()
-            if predicate(beat):
-                return beat
 
 
 def frame_msg(seq, stamp_ns, depth_mm, intrinsics=INTRINSICS):
