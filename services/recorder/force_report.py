@@ -30,11 +30,14 @@ TARGETS = {"force_rms_n": 0.5, "force_max_n": 8.0, "lost_contact_ms": 100.0}
 @dataclass
 class ForceData:
     """Per rig: ``truth`` [(stamp_ns, axial force N)], ``tangent`` [(stamp_ns, tangential mm,
-    angle deg, axial mm)] of the coil in the target frame, ``set_n`` from the heartbeat."""
+    angle deg, axial mm)] of the coil in the target frame, ``set_n`` from the heartbeat,
+    ``events`` the compensator's force events (retracts, re-arms)."""
 
     truth: list[tuple[int, float]] = field(default_factory=list)
     tangent: list[tuple[int, float, float, float]] = field(default_factory=list)
     set_n: float | None = None
+    #: The compensator's ``force`` events: (stamp_ns, action, detail).
+    events: list[tuple[int, str, str]] = field(default_factory=list)
 
 
 def collect_message(force: dict[str, ForceData], name: str, rig: str, message) -> None:
@@ -53,6 +56,9 @@ def collect_message(force: dict[str, ForceData], name: str, rig: str, message) -
                 1e3 * float(T[2, 3]),
             )
         )
+    elif name == "motion_compensator/safety" and message.kind == "force":
+        d = force.setdefault(rig, ForceData())
+        d.events.append((message.header.stamp_ns, message.action, message.detail))
     elif name == "motion_compensator/health" and "contact_force_n" in message.detail:
         force.setdefault(rig, ForceData()).set_n = float(message.detail["contact_force_n"])
 
@@ -82,6 +88,9 @@ def force_section(
         "window_ns": list(window) if window else None,
         "settle_s": SETTLE_S,
         "targets": TARGETS,
+        "retracts": sum(1 for _, action, _ in d.events if action == "retract"),
+        "re_engaged": sum(1 for _, action, _ in d.events if action == "resume"),
+        "events": [f"{action}: {detail}" for _, action, detail in sorted(d.events)][:20],
     }
     if window is None:
         return out | {"n": 0, "note": "the true force never reached the set force"}
@@ -150,6 +159,11 @@ def force_rows(report: dict[str, Any]) -> list[tuple[str, str, str]]:
             "RMS <= 0.5 N, max <= 8 N",
         ),
         ("lost contact, longest", f"{f['lost_contact_max_ms']:.0f} ms", "<= 100 ms"),
+        (
+            "force retracts / re-engaged",
+            f"{f.get('retracts', 0)} / {f.get('re_engaged', 0)}",
+            "a retract is followed by contact again",
+        ),
         (
             "tangential coil error RMS",
             f"{tan.get('rms_mm', 0):.2f} mm / {tan.get('rms_deg', 0):.2f} deg "
