@@ -76,6 +76,12 @@ class Registration:
         Iterations run.
     n_points : int
         Live points given.
+    cov_head : (6, 6) float64 or None
+        Covariance of the pose's error as a left perturbation ``(omega (rad), t (m))`` of
+        ``T_head_cam`` in H_track axes (the Gauss-Newton step's parameters):
+        ``sigma^2 H^-1`` of the last iteration's weighted normal equations, sigma^2 the
+        weighted residual variance. White-noise only: it does not know the sensor's correlated
+        errors, so a user scales it. None for the open3d back end.
     """
 
     T_cam_head: np.ndarray
@@ -83,6 +89,7 @@ class Registration:
     inlier_rmse_m: float
     iterations: int
     n_points: int
+    cov_head: np.ndarray | None = None
 
 
 def se3_exp(xi: np.ndarray) -> np.ndarray:
@@ -201,6 +208,7 @@ class HeadRegistrar:
     def _register_projective(self, p_cam, T_head_cam, max_corr, tukey_k, max_iterations):
         R, t = T_head_cam[:3, :3], T_head_cam[:3, 3]
         it = 0
+        cov = None
         for it in range(1, max_iterations + 1):  # noqa: B007 (returned)
             q = p_cam @ R.T + t
             idx, d, n, pw = self._associate(q)
@@ -222,9 +230,14 @@ class HeadRegistrar:
             H = Jw.T @ J
             g = Jw.T @ e
             try:
-                xi = -np.linalg.solve(H + 1e-12 * np.eye(6), g)
+                H_inv = np.linalg.inv(H + 1e-12 * np.eye(6))
             except np.linalg.LinAlgError:
                 break
+            xi = -H_inv @ g
+            sw = float(wgt.sum())
+            if sw > 0.0:
+                # The (weighted) Gauss-Newton covariance; Jw.T @ J counts each point once.
+                cov = H_inv * (float(wgt @ (e * e)) / sw)
             dT = se3_exp(xi)
             R = dT[:3, :3] @ R
             t = dT[:3, :3] @ t + dT[:3, 3]
@@ -233,6 +246,7 @@ class HeadRegistrar:
                 break
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t
+        self._last_cov = cov
         return T, it
 
     def _quality(self, p_cam: np.ndarray, T_head_cam: np.ndarray) -> tuple[float, float]:
@@ -312,9 +326,11 @@ class HeadRegistrar:
         mi = self.s.max_iterations if max_iterations is None else max_iterations
         if p.shape[0] < 6:
             return Registration(invert(T0), 0.0, float("inf"), 0, p.shape[0])
+        cov = None
         if self.s.backend == "open3d":
             T_head_cam, it = self._register_open3d(p, T0, mc, tk, mi)
         else:
             T_head_cam, it = self._register_projective(p, T0, mc, tk, mi)
+            cov = self._last_cov
         fitness, rmse = self._quality(p, T_head_cam)
-        return Registration(invert(T_head_cam), fitness, rmse, it, p.shape[0])
+        return Registration(invert(T_head_cam), fitness, rmse, it, p.shape[0], cov)

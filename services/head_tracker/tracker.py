@@ -39,6 +39,7 @@ from .reference import (
     ReferenceSettings,
 )
 from .register import HeadRegistrar, RegisterSettings, Registration, se3_exp
+from .smooth import PoseFilter, SmoothingSettings
 
 INITIALISING = "INITIALISING"
 TRACKING = "TRACKING"
@@ -56,6 +57,9 @@ class TrackerSettings:
     Attributes
     ----------
     localise, reference, register, fusion : settings of the stages.
+    smoothing : SmoothingSettings
+        The constant-velocity Kalman filter of the registered poses (smooth.py): the pose
+        reported, predicted from and fused with is the filtered one.
     stride : int
         Pixel stride of the live cloud (1 = every pixel; accuracy grows with point count).
     crop_margin_m : float
@@ -85,6 +89,7 @@ class TrackerSettings:
     reference: ReferenceSettings = field(default_factory=ReferenceSettings)
     register: RegisterSettings = field(default_factory=RegisterSettings)
     fusion: FusionSettings = field(default_factory=FusionSettings)
+    smoothing: SmoothingSettings = field(default_factory=SmoothingSettings)
     stride: int = 1
     crop_margin_m: float = 0.015
     min_points: int = 600
@@ -276,6 +281,7 @@ class HeadTracker:
         self._last: tuple[int, np.ndarray] | None = None  # (stamp_ns, T_cam_head)
         self._prev: tuple[int, np.ndarray] | None = None
         self._good_R: np.ndarray | None = None
+        self._filter = PoseFilter(self.s.smoothing)
 
     # ------------------------------------------------------------------ helpers
     def _result(self, state, T=None, reg: Registration | None = None, n=0, reason="ok"):
@@ -291,6 +297,7 @@ class HeadTracker:
 
     def _lose(self, reason: str, reg: Registration | None = None, n: int = 0) -> TrackResult:
         self._last = self._prev = None
+        self._filter.reset()
         return self._result(LOST, None, reg, n, reason)
 
     def _predict(self, stamp_ns: int) -> np.ndarray:
@@ -301,6 +308,9 @@ class HeadTracker:
         the gap put registration's start centimetres off, and it converged beside the head.
         """
         t1, T1 = self._last
+        if self.s.smoothing.enabled:
+            T = self._filter.predict(stamp_ns)
+            return T1 if T is None else T
         if self._prev is None:
             return T1
         t0, T0 = self._prev
@@ -355,6 +365,7 @@ class HeadTracker:
             reg.inlier_rmse_m,
             reg.iterations,
             reg.n_points,
+            reg.cov_head,
         )
 
     def fuse_pending(self) -> None:
@@ -390,7 +401,10 @@ class HeadTracker:
             self._T_head_model = reg.T_cam_head  # "camera" = H_track here: T_head_model
             self.T_model_head = invert(self._T_head_model)
 
-    def _accept(self, stamp_ns: int, T: np.ndarray, reg: Registration) -> TrackResult:
+    def _accept(self, stamp_ns: int, T: np.ndarray, reg: Registration, p=None) -> TrackResult:
+        T = self._filter.update(T, stamp_ns, reg.cov_head)
+        if p is not None:
+            self._pending_fusion = (p, T)
         self._prev = self._last
         self._last = (stamp_ns, T)
         self._good_R = T[:3, :3].copy()
@@ -428,6 +442,8 @@ class HeadTracker:
             # it than this one frame registered alone (noise / sqrt(n_frames)).
             T0 = self.reference.T_cam_head0.copy()
             self._last = (stamp_ns, T0)
+            self._filter.reset()
+            self._filter.update(T0, stamp_ns)
             res = TrackResult(
                 res.state, T0.copy(), res.fitness, res.inlier_rmse_m, res.n_points, res.reason
             )
@@ -459,8 +475,7 @@ class HeadTracker:
                 w = rotation_angle_rad(T[:3, :3] @ T1[:3, :3].T) / dt
                 if v > self.s.max_speed_m_s or w > self.s.max_angular_speed_rad_s:
                     return self._lose("impossible jump", reg)
-        self._pending_fusion = (p, T)
-        return self._accept(stamp_ns, T, reg)
+        return self._accept(stamp_ns, T, reg, p)
 
     def _reacquire(self, depth_mm: np.ndarray, stamp_ns: int) -> TrackResult:
         box: HeadBox | None = localise_head(depth_mm, *self.k, self.s.localise)

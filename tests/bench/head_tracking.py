@@ -25,6 +25,10 @@ split only (the first ``TUNED_HEADS`` heads, seed ``TUNED_SEED``).
 Usage: ``python tests/bench/head_tracking.py [--quick] [--methods ours,naive_o3d,...]``;
 ``--quick`` runs a subsample (a tuned and a held-out head, every noise, the 12 deg turn and
 talking). Prints one JSON object.
+``--ablate HEAD`` (a tuned head) runs instead the nominal profile's ablation: each noise effect
+off in turn (``no_*``), each alone on an exact sensor (``only_*``), ``all_off``; every motion
+named by ``--motions`` (default the turn, the nod and smooth random motion), the matrix's seeds;
+each error split into bias (0.5 s moving average) and jitter (the rest), see ``bias_jitter``.
 Timing: per-frame wall and thread CPU time of the method's call (ours: the whole ``update``;
 on a shared machine the CPU time is the honest one), and the process's CPU time over wall
 time while a method ran (``cores_used``: <= 1 means it ran on one core at most).
@@ -227,6 +231,119 @@ def score(poses, frames, k0) -> dict:
     }
 
 
+def bias_jitter(poses, frames, k0, window: int = 15) -> dict | None:
+    """Split the error into bias (slowly varying) and jitter (frame to frame).
+
+    The per-frame error of ``inv(T_true @ X) @ T_est`` (X: the first tracked frame's offset),
+    as a translation (mm, camera axes) and a rotation vector (deg), is smoothed by a centred
+    moving average over ``window`` frames (0.5 s at 30 Hz): the smoothed part is the bias,
+    what is left the jitter. Returns RMS norms of each (``rms^2 = bias^2 + jitter^2`` up to
+    their small cross term), or None when a frame was lost.
+    """
+    from scipy.ndimage import uniform_filter1d
+    from scipy.spatial.transform import Rotation
+
+    est, truth = poses[k0:], [f[2] for f in frames[k0:]]
+    if any(p is None for p in est) or len(est) < window:
+        return None
+    E, T = np.array(est), np.array(truth)
+    P = T @ head_offset(E[0], T[0])
+    e_mm = (E[:, :3, 3] - P[:, :3, 3]) * 1e3
+    R = np.swapaxes(P[:, :3, :3], -1, -2) @ E[:, :3, :3]
+    e_deg = np.degrees(Rotation.from_matrix(R).as_rotvec())
+    out = {}
+    for name, e in (("mm", e_mm), ("deg", e_deg)):
+        b = uniform_filter1d(e, window, axis=0, mode="nearest")
+        j = e - b
+        rms = lambda x: round(float(np.sqrt(np.mean(np.sum(x * x, axis=1)))), 4)  # noqa: E731
+        out[f"rms_{name}"] = rms(e)
+        out[f"bias_{name}"] = rms(b)
+        out[f"jitter_{name}"] = rms(j)
+    return out
+
+
+#: Ablation variants of the nominal profile: each effect off in turn (leave one out), each
+#: effect alone on an exact sensor (only one), and the two ends.
+def ablation_variants(nominal) -> dict[str, object]:
+    """{name: SensorProfile} derived from ``nominal``; see ``--ablate``."""
+    off = {
+        "axial": {"axial_scale": 0.0},
+        "lateral": {"lateral_px": 0.0},
+        "flying_pixels": {"flying_pixel_prob": 0.0, "edge_drop_prob": 0.0},
+        "wiggling": {"wiggle_amplitude_m": 0.0},
+        "correlated_field": {"correlated_fraction": 0.0},
+        # The field still there but new every frame (white in time, smooth in space).
+        "temporal_correlation": {"field_time_constant_s": 1e-9},
+        "holes": {"hair_hole_prob": 0.0, "dropout_prob": 0.0},
+    }
+    ideal_part = {
+        "axial_scale": 0.0, "lateral_px": 0.0, "flying_pixel_prob": 0.0, "edge_drop_prob": 0.0,
+        "wiggle_amplitude_m": 0.0, "hair_hole_prob": 0.0, "dropout_prob": 0.0,
+        "max_incidence_deg": 90.0,
+    }  # fmt: skip
+    out = {"nominal": nominal}
+    for k, v in off.items():
+        out[f"no_{k}"] = nominal.with_(name=f"no_{k}", **v)
+    for k in ("axial", "lateral", "flying_pixels", "wiggling", "holes"):
+        alone = {key: val for key, val in ideal_part.items() if key not in off[k]}
+        if k == "axial":  # the field is part of the axial noise
+            alone.pop("axial_scale", None)
+        out[f"only_{k}"] = nominal.with_(name=f"only_{k}", **alone)
+    out["all_off"] = nominal.with_(name="all_off", **ideal_part)
+    return out
+
+
+def run_ablation(head_name, motion_names, methods, window=15) -> dict:
+    """Ablation of the nominal profile on one head: every variant x motion, ours (and peers)."""
+    from tmsbot.sim.head_library import head_shape
+
+    head = head_shape(head_name)
+    nominal = noise_profiles()[1]["nominal"]
+    all_motions = motions()
+    # The matrix's seed for each motion (its index among every motion), so the nominal
+    # variant's frames are the matrix's own.
+    motion_map = {k: (i, v) for i, (k, v) in enumerate(all_motions.items()) if k in motion_names}
+    rows = []
+    for vname, prof_s in ablation_variants(nominal).items():
+        for mname, (mi, (profile, face, n)) in motion_map.items():
+            frames = render(head, prof_s, profile, face, n, TUNED_SEED * 100 + mi)
+            tracker, poses, _, _ = run_ours(frames)
+            k0 = next((i for i, p in enumerate(poses) if p is not None), None)
+            row = {"variant": vname, "motion": mname}
+            if k0 is None:
+                row["ours"] = None
+                rows.append(row)
+                continue
+            res = {"ours": poses}
+            if "ours_open3d" in methods:
+                res["ours_open3d"] = run_ours(frames, backend="open3d")[1]
+            if "naive_o3d" in methods:
+                res["naive_o3d"] = run_naive_o3d(frames, tracker, k0)[0]
+            for m, p in res.items():
+                row[m] = bias_jitter(p, frames, k0, window) or score(p, frames, k0)
+            rows.append(row)
+    mean = {}
+    for m in ["ours", *[x for x in methods if x in ("ours_open3d", "naive_o3d")]]:
+        mean[m] = {}
+        for vname in ablation_variants(nominal):
+            sel = [r[m] for r in rows if r["variant"] == vname and r.get(m) and "bias_mm" in r[m]]
+            if sel:
+                mean[m][vname] = {
+                    k: round(float(np.sqrt(np.mean([s[k] ** 2 for s in sel]))), 4) for k in sel[0]
+                }
+    return {
+        "bench": "head_tracking_ablation",
+        "head": head_name,
+        "split": "tuned",
+        "seed": TUNED_SEED,
+        "motions": list(motion_map),
+        "bias_window_frames": window,
+        "variants": {k: v.__dict__ for k, v in ablation_variants(nominal).items()},
+        "rms_over_motions": mean,
+        "rows": rows,
+    }
+
+
 def _worst(rows, method, noise, split):
     sel = [r.get(method, {}) for r in rows if r["noise"] == noise and r["split"] == split]
     untracked = sum(s.get("rms_mm") is None for s in sel)
@@ -254,8 +371,23 @@ def main(argv=None) -> None:
     ap.add_argument("--noise", default="", help="comma-separated noise profiles (default all)")
     ap.add_argument("--motions", default="", help="comma-separated motions (default all)")
     ap.add_argument("--split", default="", help="tuned or held_out only")
+    ap.add_argument(
+        "--ablate", default="", metavar="HEAD",
+        help="instead of the matrix: the nominal profile's ablation on this (tuned) head, "
+        "each effect off in turn and alone, error split into bias and jitter",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     methods = args.methods.split(",")
+    if args.ablate:
+        from tmsbot.sim.head_library import HEAD_NAMES
+
+        if args.ablate not in HEAD_NAMES[:TUNED_HEADS]:
+            ap.error(f"--ablate takes a tuned head: {HEAD_NAMES[:TUNED_HEADS]}")
+        names = args.motions.split(",") if args.motions else ["turn_12deg", "nod_8deg",
+                                                                "random_smooth"]  # fmt: skip
+        json.dump(run_ablation(args.ablate, names, methods), sys.stdout)
+        sys.stdout.write("\n")
+        return
     head_src, head_list = heads()
     noise_src, noises = noise_profiles()
     motion_map = motions()

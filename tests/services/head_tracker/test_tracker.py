@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from tmsbot.services.head_tracker.tracker import LOST, TRACKING, HeadTracker
+from tmsbot.services.head_tracker.smooth import SmoothingSettings
+from tmsbot.services.head_tracker.tracker import LOST, TRACKING, HeadTracker, TrackerSettings
 from tmsbot.services.recorder.evaluate import head_offset, tracking_error
 from tmsbot.sim.head_model import head_mesh
 from tmsbot.sim.kinect import DepthRenderer, Intrinsics, KinectNoise
@@ -184,8 +185,9 @@ def test_while_tracking_excluded_points_are_dropped_from_the_crop_as_if_masked()
 
 def test_prediction_does_not_extrapolate_across_a_camera_stall():
     """The last frame-to-frame step (noise, here 0.3 mm) is continued over a frame period, not
-    scaled by a 3 s stall (that put registration's start 27 mm off)."""
-    tracker = HeadTracker(K)
+    scaled by a 3 s stall (that put registration's start 27 mm off). Without the pose filter
+    (its own gap rule: tests/services/head_tracker/test_smooth.py)."""
+    tracker = HeadTracker(K, TrackerSettings(smoothing=SmoothingSettings(enabled=False)))
     T0, T1 = np.eye(4), np.eye(4)
     T1[0, 3] = 0.0003
     period = 33_000_000
