@@ -56,6 +56,11 @@ class ForceTorqueSensor:
         """A reading (6,) of the true ``wrench_flange`` (6,) at ``t_s`` (s) if a sample is due
         (one per period), else None. A frozen sensor repeats its last reading."""
         period = 1.0 / self.spec.rate_hz
+        if self._next_t_s is not None and t_s < self._next_t_s - period - 1e-9:
+            # The clock restarted (the simulator rebuilds its world, time from 0, on a tool
+            # swap): a new schedule. Waiting for the old one left the sensor silent as long as
+            # the simulator had run before the coil was mounted (6.5 s stale in a demo).
+            self._next_t_s = None
         if self._next_t_s is not None and t_s < self._next_t_s - 1e-9:
             return None
         late = self._next_t_s is None or t_s > self._next_t_s + period

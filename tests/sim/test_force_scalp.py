@@ -92,6 +92,15 @@ def test_sensor_rate_bias_noise_and_faults():
         sensor.fault("explode")
 
 
+def test_sensor_samples_on_after_its_clock_restarts():
+    """The simulator's world time starts again from 0 when a tool is mounted."""
+    sensor = ForceTorqueSensor(SensorSpec(rate_hz=125.0), seed=1)
+    for i in range(1250):  # 10 s at 1 kHz
+        sensor.sample(np.zeros(6), i * 1e-3)
+    readings = [sensor.sample(np.zeros(6), i * 1e-3) for i in range(100)]  # 0.1 s, from 0
+    assert sum(r is not None for r in readings) == pytest.approx(12.5, abs=1)
+
+
 def test_the_contact_is_taken_with_head_and_arm_at_the_same_instant():
     """The arm steps in whole control periods, the head is posed at any time: a call between
     two periods sees both at the arm's last period (no depth error of the head's lead, no
