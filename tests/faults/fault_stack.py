@@ -84,6 +84,9 @@ class Watch:
         self.lock = threading.Lock()
         self.truth: list[tuple[int, int, np.ndarray, float | None, float | None]] = []
         self.joints: list[tuple[int, float]] = []
+        #: The same joint states by their own stamp (the simulator's clock): (stamp, max |qd|,
+        #: q (6,) rad), for :func:`arm_speeds`.
+        self.joint_stamps: list[tuple[int, float, np.ndarray]] = []
         self.safety: list[tuple[int, SafetyEvent]] = []
         self.goals: list[tuple[int, CoilGoal]] = []
         self.poses: list[tuple[int, HeadPose]] = []
@@ -128,8 +131,10 @@ class Watch:
     def _on_joints(self, sample) -> None:
         m = self._decode(JointState, sample)
         if m is not None and m.header.frame_id == "joints":
+            qd = float(np.abs(m.velocity_rad_s).max())
             with self.lock:
-                self.joints.append((now_ns(), float(np.abs(m.velocity_rad_s).max())))
+                self.joints.append((now_ns(), qd))
+                self.joint_stamps.append((m.header.stamp_ns, qd, np.array(m.position_rad)))
 
     def _on_safety(self, sample) -> None:
         m = self._decode(SafetyEvent, sample)
@@ -175,6 +180,18 @@ class Watch:
             items = list(getattr(self, series))
         return [x for x in items if x[0] >= t0_ns and (t1_ns is None or x[0] <= t1_ns)]
 
+    def stamped(self, series: str, t0_ns: int, t1_ns: int | None = None) -> list:
+        """Items of ``series`` (``truth`` or ``joint_stamps``) *stamped* in [t0, t1], in stamp
+        order. Receive times are the suite's own clock: while a restarted service starts up,
+        the suite's process receives simulator frames over a second late, so a window in
+        receive time holds frames measured before it, and two streams cannot be compared in
+        it. The stamps are the simulator's clock, when each state was measured."""
+        with self.lock:
+            items = list(getattr(self, series))
+        key = 1 if series == "truth" else 0
+        items = [x for x in items if x[key] >= t0_ns and (t1_ns is None or x[key] <= t1_ns)]
+        return sorted(items, key=lambda x: x[key])
+
     def beat(self, service: str) -> tuple[int, Health] | None:
         with self.lock:
             return self.health.get(service)
@@ -214,8 +231,24 @@ def coil_travel_mm(truth: list) -> float:
     return float(1e3 * np.linalg.norm(p - p[0], axis=1).max())
 
 
+def arm_speeds(joint_stamps: list) -> list[tuple[int, float]]:
+    """(stamp, speed rad/s) per joint state of ``Watch.joint_stamps`` (in stamp order): the
+    larger of the reported max |qd| and the speed its positions show since the state before.
+
+    The reported velocity alone is not enough: a simulated arm that reaches each set-point
+    within a control period reports 0 there (as the simulator's arm did before it took the
+    set-points' velocity: every joint state said 0.0 rad/s while the coil moved), and
+    "still" then means "hopping from set-point to set-point"."""
+    out = []
+    for (t_a, _, q_a), (t_b, qd_b, q_b) in zip(joint_stamps, joint_stamps[1:], strict=False):
+        if t_b > t_a:
+            out.append((t_b, max(qd_b, float(np.abs(q_b - q_a).max()) / ((t_b - t_a) * 1e-9))))
+    return out
+
+
 def first_still_ns(joints: list) -> int | None:
-    """Receive time at which the arm has stood still for STILL_FOR_S (None if it never did)."""
+    """Time at which the arm has stood still for STILL_FOR_S (None if it never did), from
+    (time, speed rad/s) pairs: receive times (``Watch.joints``) or stamps (:func:`arm_speeds`)."""
     start = None
     for t, qd in joints:
         if qd < STILL_RAD_S:

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 import pytest
-from fault_stack import MAX_JUMP_MM, coil_travel_mm, first_still_ns, now_ns
+from fault_stack import MAX_JUMP_MM, arm_speeds, coil_travel_mm, first_still_ns, now_ns
 
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
 
@@ -21,21 +21,7 @@ CHAIN = ("camera", "head-tracker", "motion-compensator", "ik-solver", "robot-dri
 
 @pytest.mark.parametrize(
     "process",
-    [
-        "camera",
-        "head-tracker",
-        pytest.param(
-            "motion-compensator",
-            marks=pytest.mark.xfail(
-                strict=False,
-                reason="known: once in three runs the coil drifted 1.7 mm after the arm had "
-                "stood still while the compensator restarted; cause not found yet",
-            ),
-        ),
-        "ik-solver",
-        "robot-driver",
-        "recorder",
-    ],
+    ["camera", "head-tracker", "motion-compensator", "ik-solver", "robot-driver", "recorder"],
 )
 def test_sigkill_service_restarts_and_tracking_resumes(stack, record, process):
     row, t0 = stack.begin(f"SIGKILL {process}")
@@ -47,13 +33,16 @@ def test_sigkill_service_restarts_and_tracking_resumes(stack, record, process):
     new_pid = stack.wait_restarted(process, old_pid)
     t_back = now_ns()
     if process in CHAIN:
-        still = first_still_ns(stack.watch.since("joints", t0, t_back))
+        # Still by the joints' positions too, not by their reported velocity alone, and on
+        # the simulator's clock (stamps), not on this process's receive times (see arm_speeds
+        # and Watch.stamped: either let motion before the stop count as drift after it).
+        still = first_still_ns(arm_speeds(stack.watch.stamped("joint_stamps", t0, t_back)))
         row.note = f"loop broken {(t_back - t0) / 1e9:.1f} s"
         assert still is not None, f"the arm never stood still while {process} was down"
         # until the first goal after the arm stopped: the loop is whole again from there
-        goals = [t for t, _ in stack.watch.since("goals", still)]
-        t_resume = goals[0] if goals else now_ns()
-        drift = coil_travel_mm(stack.watch.since("truth", still, t_resume))
+        goals = [g.header.stamp_ns for _, g in stack.watch.since("goals", t0)]
+        t_resume = min([t for t in goals if t >= still], default=now_ns())
+        drift = coil_travel_mm(stack.watch.stamped("truth", still, t_resume))
         row.note += f", held {(t_resume - still) / 1e9:.1f} s"
         row.note += f", drift after hold {drift:.2f} mm"
         assert drift < 1.0, f"the coil moved {drift:.2f} mm after the arm stood still"
