@@ -44,6 +44,22 @@ class RegisterSettings:
         Pairs within this distance count for ``fitness`` and ``inlier_rmse_m``.
     backend : str
         ``"projective"`` or ``"open3d"``.
+    extend_px : int
+        The reference surface is extended this many pixels past its border along its tangent
+        planes (each empty pixel within that distance takes the depth at which its ray meets
+        the nearest surface pixel's tangent plane, and that pixel's normal and weight).
+        Projective association pairs a live point only with the surface on its own reference
+        ray, so without it the live points just past the border (surface turned into view, the
+        eroded rim, where the lever for rotation is longest) had no partner, while a k-d tree
+        pairs them with the border's tangent planes (within ``max_corr_m``). 0 turns it off.
+    extend_max_step_m : float
+        An extended pixel whose depth differs from its surface pixel's by more than this (a
+        grazing tangent plane) stays empty.
+    extend_max_below_m : float
+        Nor is the border extended more than this below the H_track origin (along the
+        reference camera's down axis; fusion's ``lower_face_below_m``): the jaw and chin move
+        against the skull, and their extended border paired the talking jaw's live points
+        (the jaw test, tests/services/head_tracker/test_fusion.py, moved the skull 0.26 mm).
     """
 
     max_corr_m: float = 0.012
@@ -52,12 +68,20 @@ class RegisterSettings:
     tol_m: float = 5e-5
     inlier_m: float = 0.005
     backend: str = "projective"
+    extend_px: int = 2
+    extend_max_step_m: float = 0.003
+    extend_max_below_m: float = 0.02
 
     def __post_init__(self) -> None:
         if self.backend not in ("projective", "open3d"):
             raise ValueError(f"backend must be 'projective' or 'open3d', got {self.backend!r}")
         if min(self.max_corr_m, self.tukey_k_m, self.inlier_m) <= 0 or self.max_iterations < 1:
             raise ValueError("ICP distances must be > 0 and max_iterations >= 1")
+        if self.extend_px < 0 or self.extend_max_step_m <= 0:
+            raise ValueError(
+                f"need extend_px >= 0 and extend_max_step_m > 0, got {self.extend_px}, "
+                f"{self.extend_max_step_m}"
+            )
 
 
 @dataclass(frozen=True)
@@ -148,6 +172,8 @@ class HeadRegistrar:
         h, w = z.shape
         if normal_grid.shape != (h, w, 3):
             raise ValueError(f"normal_grid must be {(h, w, 3)}, got {normal_grid.shape}")
+        if self.s.extend_px > 0:
+            z, normal_grid, weight_grid = self._extended(z, normal_grid, weight_grid)
         # Pad by one pixel of zeros so bilinear lookups never index outside.
         self._z = np.zeros((h + 2, w + 2))
         self._z[1:-1, 1:-1] = z
@@ -169,6 +195,40 @@ class HeadRegistrar:
         self._coeff = coeff.reshape(-1, 4)
         self._full = full.ravel()
         self._o3d_target = None
+
+    def _extended(self, z: np.ndarray, normals: np.ndarray, weights: np.ndarray | None):
+        """(depth, normals, weights) with the surface extended along its tangent planes by
+        ``extend_px`` pixels (see RegisterSettings.extend_px); inputs (h, w), (h, w, 3) and
+        (h, w) or None."""
+        from scipy.ndimage import distance_transform_edt
+
+        valid = z > 0
+        if not valid.any():
+            return z, normals, weights
+        dist, (iy, ix) = distance_transform_edt(~valid, return_indices=True)
+        ext = (~valid) & (dist <= self.s.extend_px)
+        if not ext.any():
+            return z, normals, weights
+        fx, fy, cx, cy = self._k
+        u0, v0 = self.ref.origin_px
+        vv, uu = np.nonzero(ext)
+        ny, nx = iy[vv, uu], ix[vv, uu]
+        ray = np.stack([(uu + u0 - cx) / fx, (vv + v0 - cy) / fy, np.ones(uu.size)], axis=1)
+        ray_nb = np.stack([(nx + u0 - cx) / fx, (ny + v0 - cy) / fy, np.ones(nx.size)], axis=1)
+        z_nb = z[ny, nx]
+        n = normals[ny, nx]
+        den = np.einsum("ij,ij->i", n, ray)
+        num = np.einsum("ij,ij->i", n, ray_nb * z_nb[:, None])
+        z_new = np.where(den < -1e-3, num / np.where(den < -1e-3, den, -1.0), 0.0)
+        ok = (z_new > 0) & (np.abs(z_new - z_nb) <= self.s.extend_max_step_m)
+        ok &= ray[:, 1] * z_new - self._c0[1] <= self.s.extend_max_below_m
+        z, normals = z.copy(), normals.copy()
+        z[vv[ok], uu[ok]] = z_new[ok]
+        normals[vv[ok], uu[ok]] = n[ok]
+        if weights is not None:
+            weights = np.array(weights, dtype=np.float64)
+            weights[vv[ok], uu[ok]] = weights[ny[ok], nx[ok]]
+        return z, normals, weights
 
     # ------------------------------------------------------------------ projective back end
     def _associate(self, q_head: np.ndarray):
