@@ -32,6 +32,7 @@ from tmsbot.schemas import (
     Target,
 )
 from tmsbot.services.bus import Bus, BusSettings, zenoh_config
+from tmsbot.services.robot_driver.config import RobotDriverSettings
 
 #: Processes of the stack whose heartbeat names them (supervisor name -> key prefix).
 SERVICES = {
@@ -202,11 +203,28 @@ class Watch:
 
 
 FRAME_NS = 1e9 / 30
+#: The fastest the coil may be driven (m/s): the robot-driver's limit on its set-points. The
+#: compensator's goals keep to 60 mm/s, but its retract goal (30 mm back along the coil axis
+#: in one goal) does not, nor does the catch-up after an ik-solver or driver restart: those
+#: run at this limit.
+MAX_COIL_SPEED_M_S = RobotDriverSettings.model_fields["max_coil_speed_m_s"].default
+#: How much the simulated arm's lag behind its set-points varies from one truth frame to the
+#: next (s): each frame found the arm at the set-point stamped 0.3 to 20.8 ms before it (963
+#: frames while the set-points moved faster than 40 mm/s, 14 compensator and head-tracker
+#: restarts on one fault stack at 9bfe43e, a busy 2-core machine): the arm steps in 8 ms
+#: control periods, a set-point takes effect one period after it arrives, and set-points
+#: reach the suite's watch 1-15 ms after their stamp. So one frame of truth can hold up to
+#: 1/30 s + 20.5 ms of the set-points' motion.
+ARM_LAG_SPREAD_S = 0.021
 #: Largest coil motion in one frame period a fault may cause, recovery (re-teach, approach)
-#: included. The compensator's goals move at most 60 mm/s (2 mm a frame) and the driver's coil
-#: at most 80 mm/s (2.7 mm); the worst measured was 4.3 mm (a head-tracker restart: new
-#: reference, re-teach, approach), not yet explained, hence the margin.
-MAX_JUMP_MM = 5.0
+#: included: the driver's limit over a frame period and the lag spread, 80 mm/s x 54 ms =
+#: 4.3 mm. Measured in those restarts: 3.74 mm at most; every frame above 2.7 mm followed the
+#: compensator's retract goal, sent in 3 of 6 head-tracker restarts (the held coil >2 mm
+#: closer to the new reference's head than the target allows), the 3 others 1.93 mm at
+#: most. The 4.3 mm that once raised this bound to 5 (a head-tracker restart, not kept) is
+#: what such a retract gives with the whole spread; before 9bfe43e the driver also stepped a
+#: whole period at each late cycle (up to 109 mm/s between two set-points, measured).
+MAX_JUMP_MM = 1e3 * MAX_COIL_SPEED_M_S * (FRAME_NS * 1e-9 + ARM_LAG_SPREAD_S)
 
 
 def coil_jump_mm(truth: list) -> float:
