@@ -6,6 +6,7 @@ import signal
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from fault_stack import MAX_JUMP_MM, arm_speeds, coil_travel_mm, first_still_ns, now_ns
 
@@ -62,3 +63,16 @@ def test_sigkill_service_restarts_and_tracking_resumes(stack, record, process):
         assert n > 0 and reader.truncated
         time.sleep(1.0)
         assert new_path.exists() and new_path.stat().st_size > 0
+
+
+def test_still_is_judged_by_the_joint_positions_too():
+    """An arm that hops from set-point to set-point reporting 0 rad/s is not still; it is once
+    its positions stop (the drift window of the kills opens there, not at the first 0)."""
+    period_ns = 8_000_000
+    q, states = np.zeros(6), []
+    for k in range(100):
+        if k < 50:
+            q = q + 1e-4  # 12.5 mrad/s, while every state reports 0.0 rad/s
+        states.append((k * period_ns, 0.0, q.copy()))
+    assert first_still_ns([(t, qd) for t, qd, _ in states]) == 0
+    assert first_still_ns(arm_speeds(states)) == 50 * period_ns
