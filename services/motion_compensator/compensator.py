@@ -169,6 +169,8 @@ class Compensator:
         self.latest: HeadSample | None = None
         self.speed_verdict: Verdict | None = None
         self.last_goal: tuple[int, np.ndarray] | None = None  # (handling time ns, T_base_coil)
+        #: The force loop's axial offset when ``last_goal`` was set (m).
+        self._goal_dz_m = 0.0
         self.path: approach.ApproachPath | None = None
         self.path_t_s = 0.0
         self.latch = SafetyLatch()
@@ -340,7 +342,7 @@ class Compensator:
                 self._force_announce(verdict, "retract", t_now_ns)
                 self._retract(t_now_ns)
                 self.force.reset()
-                self._rearming = None
+                self._goal_dz_m, self._rearming = 0.0, None
                 if self._may_rearm(t_now_ns, verdict.detail):
                     self._reapproach_ns = t_now_ns + int(self.settings.force_reapproach_s * 1e9)
             self._over_limit = True
@@ -513,7 +515,7 @@ class Compensator:
             self.mode = "hold"
             return False
         self.path_t_s = 0.0
-        self.last_goal = (t_now_ns, T_base_coil)
+        self.last_goal, self._goal_dz_m = (t_now_ns, T_base_coil), self.force.dz_m
         log.info("event=path_planned mode=%s duration_s=%.2f", self.mode, self.path.duration_s)
         return True
 
@@ -615,6 +617,14 @@ class Compensator:
             reference, elapsed_s = self._coil_pose(t_now_ns), 0.0
         if reference is None:
             return None  # nothing to compare with; the ik-solver's joint-step gate still holds
+        shift_m = self.force.dz_m - self._goal_dz_m
+        if shift_m != 0.0:
+            # The force loop's own axial move since that goal is no jump (the speed limit
+            # paces it). Counted as one, a release to hover during a gap in the head poses
+            # (a goal 10 mm from the coil, the last goal over 500 ms old) was refused for
+            # good: the coil stayed pressed while the head moved on (a demo at load 18).
+            reference = reference.copy()
+            reference[:3, 3] += shift_m * reference[:3, 2]
         return safety.gate_step(
             reference,
             T_base_coil,
@@ -641,7 +651,7 @@ class Compensator:
             )
         )
         self.goals += 1
-        self.last_goal = (t_now_ns, T_base_coil)
+        self.last_goal, self._goal_dz_m = (t_now_ns, T_base_coil), self.force.dz_m
         self._announce(None, t_now_ns)
         return True
 
@@ -653,7 +663,7 @@ class Compensator:
         T[:3, 3] -= self.settings.retract_distance_m * T[:3, 2]
         stamp = self.latest.stamp_ns if self.latest is not None else t_now_ns
         self._out.goals.append(Goal(T, "retract", max(stamp, t_now_ns - 1)))
-        self.mode, self.last_goal = "hold", (t_now_ns, T)
+        self.mode, self.last_goal, self._goal_dz_m = "hold", (t_now_ns, T), self.force.dz_m
 
     def _closing_in(self, t_now_ns: int) -> bool:
         """While holding: is the measured head closer to the coil than the target allows?

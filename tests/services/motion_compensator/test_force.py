@@ -55,6 +55,7 @@ class Rig:
         self.frozen: np.ndarray | None = None
         self.bias = BIAS.copy()
         self.sensor_on = True
+        self.poses_on = True
         self.force_n: list[tuple[float, float]] = []  # (t_s, true force N)
         self.goals, self.events = [], []
 
@@ -86,7 +87,7 @@ class Rig:
             self.depth_m = depth
             force = max(0.0, STIFFNESS_N_M * depth + DAMPING_N_S_M * rate) if depth > 0 else 0.0
             self.force_n.append(((t - T0_NS) * 1e-9, force))
-            if (t - T0_NS) % FRAME_NS < dt_ns:
+            if self.poses_on and (t - T0_NS) % FRAME_NS < dt_ns:
                 pose = HeadSample(t, T_CAM_HEAD, 1, source_stamp_ns=t)
                 self._take(self.c.on_head_pose(pose, t, self.coil()))
             if (t - T0_NS) % 20_000_000 < dt_ns:
@@ -281,3 +282,22 @@ def test_a_sensor_that_keeps_failing_is_not_retried_past_the_budget():
     assert any("re-arms" in d for d in holds), holds
     assert rig.c.mode == "track" and rig.c.force.state == "idle"
     assert rig.forces(11.5).max() == 0.0  # at hover, waiting for the operator
+
+
+def test_a_release_during_a_gap_in_the_head_poses_is_no_goal_jump():
+    """The wrench and the head poses stop together (a starved machine): the loop releases
+    to hover while no goal goes out. The next goal is the release's 8 mm from the pressed
+    coil, the last goal over 500 ms old: the step gate must not take it for a jump."""
+    rig = Rig()
+    rig.run(3.0)
+    assert rig.c.force.state == "engaged" and rig.c.force.dz_m > 0.007
+    rig.sensor_on = rig.poses_on = False
+    rig.run(0.8)
+    rig.sensor_on = rig.poses_on = True
+    rig.run(0.5)
+    steps = [e.detail for e in rig.events if e.kind == "step"]
+    assert not steps, steps
+    late = [a for t, _, a in rig.goals if t >= T0_NS + int(4.0e9)]
+    assert late and min(abs(a) for a in late) < 1e-3  # back at hover, where it re-zeroes
+    rig.run(2.0)
+    assert rig.c.force.state == "engaged" and abs(rig.forces(5.8).mean() - 3.0) < 0.1
