@@ -21,8 +21,9 @@ Modes (``Compensator.mode``):
   re-zeroes at hover on fresh free-air readings (none while the sensor repeats itself; a bias
   step is zeroed away) and touches again; after the force limit, ``force_reapproach_s`` later
   and with the coil off the scalp, an approach plans back to the target and contact follows.
-  At most ``force_max_rearms`` such re-arms in ``force_rearm_window_s``; past that the coil
-  stays at hover (``track``) or held until the operator's next request.
+  At most ``force_max_rearms`` such re-arms in ``force_rearm_window_s`` (a stale wrench, a
+  link's fault, is not counted); past that the coil stays at hover (``track``) or held until
+  the operator's next request.
 
 Each mode is one entry of ``_POSE_MODES`` (driven by head poses) or ``_TICK_MODES`` (driven by
 the clock ticks): another control mode is one more entry and one more handler.
@@ -309,7 +310,7 @@ class Compensator:
             if self.force.state == "engaged":
                 verdict = self.force.check_age(t_now_ns)
                 if verdict is not None:
-                    self._force_fault(verdict, t_now_ns)
+                    self._force_fault(verdict, t_now_ns, budgeted=False)
             elif self.force.state == "idle":
                 verdict = self.force.engage(t_now_ns)
                 if verdict is None and self._rearming is not None:
@@ -355,14 +356,15 @@ class Compensator:
     def _tracking_mode(self) -> str:
         return "contact" if self.settings.target_mode == "contact" else "track"
 
-    def _force_fault(self, verdict: Verdict, t_now_ns: int) -> None:
+    def _force_fault(self, verdict: Verdict, t_now_ns: int, budgeted: bool = True) -> None:
         """Stop the force loop; the coil returns to hover and keeps tracking there. Contact
-        mode stays (within the re-arm budget): back at hover the loop zeroes on fresh
-        free-air readings and engages again; past the budget the mode is ``track``."""
+        mode stays: back at hover the loop zeroes on fresh free-air readings and engages
+        again; past the re-arm budget (a sensor fault; a stale wrench, the link's, is not
+        counted: a starved machine went stale 4 times in 6 s) the mode is ``track``."""
         self._force_announce(verdict, "retract", t_now_ns)
         self.force.release()
         if self.mode == "contact":
-            if self._may_rearm(t_now_ns, verdict.detail):
+            if not budgeted or self._may_rearm(t_now_ns, verdict.detail):
                 self._rearming = verdict.detail
             else:
                 self.mode, self._rearming = "track", None

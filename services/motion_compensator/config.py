@@ -140,8 +140,9 @@ class MotionCompensatorSettings(BaseSettings):
     force_frozen_samples: int = Field(default=20, ge=3)
     #: After the force limit backed the coil off: wait this long (s), then approach again.
     force_reapproach_s: float = Field(default=1.0, ge=0)
-    #: Automatic re-arms (after a wrench fault or the limit) allowed within the window; past
-    #: that contact waits for the operator (a sensor that keeps failing is not retried).
+    #: Automatic re-arms (after a frozen or jumping wrench, or the limit) allowed within the
+    #: window; past that contact waits for the operator (a sensor that keeps failing is not
+    #: retried). A stale wrench (the link's fault) re-arms without counting.
     force_max_rearms: int = Field(default=3, ge=0)
     force_rearm_window_s: float = Field(default=60.0, gt=0)
     #: Free-air window the bias is zeroed on before contact (s), and how quiet it must be (N).
