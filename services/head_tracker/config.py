@@ -60,7 +60,7 @@ class HeadTrackerSettings(BaseSettings):
     # registration (register.RegisterSettings)
     icp_max_corr_m: float = Field(default=0.012, gt=0)
     icp_inlier_m: float = Field(default=0.005, gt=0)
-    icp_max_iterations: int = Field(default=20, ge=1, le=200)
+    icp_max_iterations: int = Field(default=8, ge=1, le=200)
     icp_backend: Literal["projective", "open3d"] = "projective"
 
     def tracker_settings(self):

@@ -36,7 +36,11 @@ class RegisterSettings:
     tukey_k_m : float
         Tukey biweight scale of the point-to-plane residual (~3 sigma of the live noise).
     max_iterations : int
-        Gauss-Newton iterations at most.
+        Gauss-Newton iterations at most. 8: on the harsh Kinect v2 profile a frame took 9
+        iterations (median) and up to 20 to meet ``tol_m``, for nothing measurable (frames and
+        scoring of tests/bench/head_tracking.py, tuned split, harsh, turn / sudden turns /
+        smooth random: 1.187 mm / 0.963 deg RMS with 20,
+        1.195 / 0.962 with 8; nominal identical) and 5.7 against 4.3 ms CPU a frame.
     tol_m : float
         Stop when an update moves the reference radius by less than this (50 um: a quarter
         of the tracking noise; 10 um took 1.5 ms more a frame for the same accuracy).
@@ -64,7 +68,7 @@ class RegisterSettings:
 
     max_corr_m: float = 0.012
     tukey_k_m: float = 0.005
-    max_iterations: int = 20
+    max_iterations: int = 8
     tol_m: float = 5e-5
     inlier_m: float = 0.005
     backend: str = "projective"
