@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
-from fault_stack import MAX_JUMP_MM, first_still_ns, now_ns, pause
+from fault_stack import MAX_JUMP_MM, arm_speeds, first_still_ns, now_ns, pause
 from inject import restamped
 
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
@@ -107,7 +107,8 @@ def test_camera_sigstop_holds_then_recovers(stack, record):
         p for t, p in stack.watch.since("poses", t0 + 300_000_000, t_cont)
         if p.state == "TRACKING" and t - p.header.stamp_ns < 100_000_000
     ]  # fmt: skip
-    still = first_still_ns(stack.watch.since("joints", t0, t_cont))
+    # Still by the simulator's stamps and the joints' positions too (fault_stack.arm_speeds).
+    still = first_still_ns(arm_speeds(stack.watch.stamped("joint_stamps", t0, t_cont)))
     row = record(stack.finish(row, t0, t_cont))
     row.note = f"{len(fresh)} fresh TRACKING poses while stopped"
     assert not fresh, row.note
