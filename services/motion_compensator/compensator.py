@@ -21,6 +21,8 @@ Modes (``Compensator.mode``):
   re-zeroes at hover on fresh free-air readings (none while the sensor repeats itself; a bias
   step is zeroed away) and touches again; after the force limit, ``force_reapproach_s`` later
   and with the coil off the scalp, an approach plans back to the target and contact follows.
+  A pose gate's refusal in contact (the head lost, stale, too fast to follow) is no hold but
+  a retract (held pressed, the head would press the coil), followed the same way.
   At most ``force_max_rearms`` such re-arms in ``force_rearm_window_s`` (a stale wrench, a
   link's fault, is not counted); past that the coil stays at hover (``track``) or held until
   the operator's next request.
@@ -348,7 +350,8 @@ class Compensator:
                     self._reapproach_ns = t_now_ns + int(self.settings.force_reapproach_s * 1e9)
             self._over_limit = True
             return self._end()
-        self._over_limit = False
+        if reason is None:
+            self._over_limit = False  # a fault reading says nothing of the force
         if reason == "fault" and self.force.state == "engaged" and not self.estop:
             self._force_fault(verdict, t_now_ns)
         return self._end()
@@ -396,13 +399,15 @@ class Compensator:
         last = self.force.last
         if self.force.check_age(t_now_ns) is not None or last is None:
             return
+        if self._inputs_verdict() or self._pose_verdict(t_now_ns):
+            return  # the head is not followed yet (lost, stale, too fast)
         if self.force.bias is not None and last[1] > 0.5 * self.settings.contact_force_n:
             return  # still pushed: the head is against the coil
         self._reapproach_ns = None
         self.mode, self.path = "approach", None
         self.force_latch.active = None
-        self._event("force", "resume", "force back under the limit: approaching the scalp again",
-                    t_now_ns)  # fmt: skip
+        self._event("force", "resume", "off the scalp and the head followed again: approaching "
+                    "the scalp", t_now_ns)  # fmt: skip
 
     def _force_announce(self, verdict: Verdict | None, action: str, t_now_ns: int) -> None:
         """A force verdict through the force loop's latch (an event per transition); a
@@ -641,7 +646,16 @@ class Compensator:
             if mode in self._POSE_MODES and (
                 (new and self._retracts(verdict)) or self._closing_in(t_now_ns)
             ):
+                in_contact = self.mode == "contact"
                 self._retract(t_now_ns)
+                if in_contact:
+                    # Off the scalp: the force loop starts again from hover after an approach
+                    # once the head may be followed again.
+                    self.force.reset()
+                    self._goal_dz_m, self._rearming = 0.0, None
+                    if self._may_rearm(t_now_ns, verdict.detail):
+                        delay_ns = int(self.settings.force_reapproach_s * 1e9)
+                        self._reapproach_ns = t_now_ns + delay_ns
             return False
         pose = self.latest
         self._out.goals.append(
@@ -693,7 +707,11 @@ class Compensator:
     def _retracts(self, verdict: Verdict) -> bool:
         """Whether this refusal backs the coil off (else the arm only holds where it is)."""
         s = self.settings
-        return s.retract_on_hold or verdict.kind in s.retract_on_kinds
+        # In contact the coil is pressed into the scalp: held there while the head goes on
+        # (too fast to follow, say), the head presses it. In the fault suite a head at
+        # 111 deg/s, held at 3 N, went to 17 N in 50 ms: faster than the force limit can
+        # act (a reading, a goal, the arm), so the arm's own stop came first.
+        return s.retract_on_hold or verdict.kind in s.retract_on_kinds or self.mode == "contact"
 
     def _coil_pose(self, t_now_ns: int) -> np.ndarray | None:
         coil = self._coil

@@ -56,6 +56,8 @@ class Rig:
         self.bias = BIAS.copy()
         self.sensor_on = True
         self.poses_on = True
+        #: The head's shift along the camera x (m) at t_s: tangential to the target's axis.
+        self.head_x = lambda t_s: 0.0
         self.force_n: list[tuple[float, float]] = []  # (t_s, true force N)
         self.goals, self.events = [], []
 
@@ -88,7 +90,9 @@ class Rig:
             force = max(0.0, STIFFNESS_N_M * depth + DAMPING_N_S_M * rate) if depth > 0 else 0.0
             self.force_n.append(((t - T0_NS) * 1e-9, force))
             if self.poses_on and (t - T0_NS) % FRAME_NS < dt_ns:
-                pose = HeadSample(t, T_CAM_HEAD, 1, source_stamp_ns=t)
+                T_cam_head = T_CAM_HEAD.copy()
+                T_cam_head[0, 3] += self.head_x((t - T0_NS) * 1e-9)
+                pose = HeadSample(t, T_cam_head, 1, source_stamp_ns=t)
                 self._take(self.c.on_head_pose(pose, t, self.coil()))
             if (t - T0_NS) % 20_000_000 < dt_ns:
                 self._take(self.c.on_tick(0.02, t, self.coil()))
@@ -301,3 +305,24 @@ def test_a_release_during_a_gap_in_the_head_poses_is_no_goal_jump():
     assert late and min(abs(a) for a in late) < 1e-3  # back at hover, where it re-zeroes
     rig.run(2.0)
     assert rig.c.force.state == "engaged" and abs(rig.forces(5.8).mean() - 3.0) < 0.1
+
+
+def test_a_head_too_fast_to_follow_in_contact_backs_the_coil_off_then_contact_again():
+    """Held pressed while the head goes on too fast to follow, the head would press the
+    coil: in contact a pose gate's refusal retracts; once the head may be followed again
+    the coil approaches and touches again, announced."""
+    rig = Rig()
+    rig.run(3.0)
+    # 20 mm out and back at 0.2 m/s (twice the compensator's 0.10 m/s limit).
+    rig.head_x = lambda t_s: 0.02 * max(0.0, 1.0 - abs(t_s - 3.1) / 0.1)
+    n_events = len(rig.events)
+    rig.run(0.5)
+    kinds = [(e.kind, e.action) for e in rig.events[n_events:]]
+    assert ("speed", "retract") in kinds, kinds
+    assert rig.c.mode == "hold" and rig.c.force.dz_m == 0.0
+    assert [m for _, m, _ in rig.goals].count("retract") == 1
+    rig.run(6.0)
+    resumes = [e.detail for e in rig.events if (e.kind, e.action) == ("force", "resume")]
+    assert any("approaching" in d for d in resumes), resumes
+    assert rig.c.mode == "contact" and rig.c.force.state == "engaged"
+    assert abs(rig.forces(9.0).mean() - 3.0) < 0.1
