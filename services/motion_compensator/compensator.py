@@ -301,9 +301,9 @@ class Compensator:
             # No pose at all (a camera or tracker that stopped) must be said, not only held.
             age_ns = t_now_ns - self.latest.stamp_ns
             if age_ns > self.settings.max_pose_age_ms * 1e6:
-                self._announce(
-                    Verdict("stale", f"no head pose for {age_ns / 1e6:.0f} ms"), t_now_ns
-                )
+                verdict = Verdict("stale", f"no head pose for {age_ns / 1e6:.0f} ms")
+                if self._announce(verdict, t_now_ns) and self.mode == "contact":
+                    self._retract_from(verdict, t_now_ns)  # pressed on a head not seen
         handler = self._TICK_MODES.get(self.mode)
         if handler is not None and not self.estop:
             getattr(self, handler)(dt_s, t_now_ns)
@@ -646,16 +646,7 @@ class Compensator:
             if mode in self._POSE_MODES and (
                 (new and self._retracts(verdict)) or self._closing_in(t_now_ns)
             ):
-                in_contact = self.mode == "contact"
-                self._retract(t_now_ns)
-                if in_contact:
-                    # Off the scalp: the force loop starts again from hover after an approach
-                    # once the head may be followed again.
-                    self.force.reset()
-                    self._goal_dz_m, self._rearming = 0.0, None
-                    if self._may_rearm(t_now_ns, verdict.detail):
-                        delay_ns = int(self.settings.force_reapproach_s * 1e9)
-                        self._reapproach_ns = t_now_ns + delay_ns
+                self._retract_from(verdict, t_now_ns)
             return False
         pose = self.latest
         self._out.goals.append(
@@ -670,6 +661,17 @@ class Compensator:
         self.last_goal, self._goal_dz_m = (t_now_ns, T_base_coil), self.force.dz_m
         self._announce(None, t_now_ns)
         return True
+
+    def _retract_from(self, verdict: Verdict, t_now_ns: int) -> None:
+        """:meth:`_retract`; in contact the force loop also starts again from hover, after
+        an approach once the head may be followed again (within the re-arm budget)."""
+        in_contact = self.mode == "contact"
+        self._retract(t_now_ns)
+        if in_contact:
+            self.force.reset()
+            self._goal_dz_m, self._rearming = 0.0, None
+            if self._may_rearm(t_now_ns, verdict.detail):
+                self._reapproach_ns = t_now_ns + int(self.settings.force_reapproach_s * 1e9)
 
     def _retract(self, t_now_ns: int) -> None:
         """One goal backed off along the coil axis from the last goal; then hold."""

@@ -288,23 +288,24 @@ def test_a_sensor_that_keeps_failing_is_not_retried_past_the_budget():
     assert rig.forces(11.5).max() == 0.0  # at hover, waiting for the operator
 
 
-def test_a_release_during_a_gap_in_the_head_poses_is_no_goal_jump():
-    """The wrench and the head poses stop together (a starved machine): the loop releases
-    to hover while no goal goes out. The next goal is the release's 8 mm from the pressed
-    coil, the last goal over 500 ms old: the step gate must not take it for a jump."""
+def test_a_gap_in_the_head_poses_backs_off_without_a_goal_jump_then_contact_again():
+    """The wrench and the head poses stop together (a starved machine): pressed on a head
+    not seen, the coil backs off; the loop's release of its offset meanwhile is no goal jump
+    for the step gate (counted as one, with the last goal over 500 ms old, every goal after
+    was refused), and once poses come again the coil approaches and touches again."""
     rig = Rig()
     rig.run(3.0)
     assert rig.c.force.state == "engaged" and rig.c.force.dz_m > 0.007
     rig.sensor_on = rig.poses_on = False
     rig.run(0.8)
+    kinds = rig.kinds()
+    assert ("stale", "retract") in kinds, kinds
     rig.sensor_on = rig.poses_on = True
-    rig.run(0.5)
+    rig.run(8.0)  # 1 s wait, the approach from 30 mm back, the seek
     steps = [e.detail for e in rig.events if e.kind == "step"]
     assert not steps, steps
-    late = [a for t, _, a in rig.goals if t >= T0_NS + int(4.0e9)]
-    assert late and min(abs(a) for a in late) < 1e-3  # back at hover, where it re-zeroes
-    rig.run(2.0)
-    assert rig.c.force.state == "engaged" and abs(rig.forces(5.8).mean() - 3.0) < 0.1
+    assert rig.c.mode == "contact" and rig.c.force.state == "engaged"
+    assert abs(rig.forces(11.0).mean() - 3.0) < 0.1
 
 
 def test_a_head_too_fast_to_follow_in_contact_backs_the_coil_off_then_contact_again():
