@@ -36,7 +36,8 @@ class ForceData:
     truth: list[tuple[int, float]] = field(default_factory=list)
     tangent: list[tuple[int, float, float, float]] = field(default_factory=list)
     set_n: float | None = None
-    #: The compensator's ``force`` events: (stamp_ns, action, detail).
+    #: The compensator's ``force`` events and its retracts of any kind (in contact a pose
+    #: gate's refusal retracts too): (stamp_ns, action, "kind: detail").
     events: list[tuple[int, str, str]] = field(default_factory=list)
 
 
@@ -56,9 +57,13 @@ def collect_message(force: dict[str, ForceData], name: str, rig: str, message) -
                 1e3 * float(T[2, 3]),
             )
         )
-    elif name == "motion_compensator/safety" and message.kind == "force":
+    elif name == "motion_compensator/safety" and (
+        message.kind == "force" or message.action == "retract"
+    ):
         d = force.setdefault(rig, ForceData())
-        d.events.append((message.header.stamp_ns, message.action, message.detail))
+        d.events.append(
+            (message.header.stamp_ns, message.action, f"{message.kind}: {message.detail}")
+        )
     elif name == "motion_compensator/health" and "contact_force_n" in message.detail:
         force.setdefault(rig, ForceData()).set_n = float(message.detail["contact_force_n"])
 
@@ -89,7 +94,9 @@ def force_section(
         "settle_s": SETTLE_S,
         "targets": TARGETS,
         "retracts": sum(1 for _, action, _ in d.events if action == "retract"),
-        "re_engaged": sum(1 for _, action, _ in d.events if action == "resume"),
+        "re_engaged": sum(
+            1 for _, action, what in d.events if action == "resume" and what.startswith("force")
+        ),
         "events": [f"{action}: {detail}" for _, action, detail in sorted(d.events)][:20],
     }
     if window is None:
