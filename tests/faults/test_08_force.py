@@ -13,19 +13,7 @@ from fault_stack import FaultStack, now_ns, stop_running_stacks
 
 from tmsbot.schemas import Wrench
 
-pytestmark = [
-    pytest.mark.faults,
-    pytest.mark.slow,
-    # Not understood yet (issue 22 is open): these passed in the clean-clone CI run after the
-    # whole fault suite, and failed when the module ran alone: the coil never settled at 3 N
-    # because the compensator saw the F/T stream as frozen (20 identical readings) before
-    # contact and then retracted on a force jump. Non-strict until the cause is found, so
-    # neither outcome breaks CI; `tmsbot demo --contact-force 3` (random_smooth) settles
-    # (0.13 N RMS error, max 3.98 N, no lost contact).
-    pytest.mark.xfail(
-        strict=False, reason="issue 22: contact on the fault stack sometimes never settles"
-    ),
-]
+pytestmark = [pytest.mark.faults, pytest.mark.slow]
 
 LIMIT_N = 10.0
 
@@ -92,13 +80,16 @@ def test_frozen_sensor_returns_the_coil_to_hover(contact_rig):
     stack.request("sensor_fault", "freeze")
     time.sleep(2.0)
     events = force_events(stack, t0)
-    stack.request("sensor_fault", "clear")
-    assert any("frozen" in e.detail and e.action == "retract" for e in events), events
     with stack.forces_lock:
         late = [f for s, f in stack.forces if s >= now_ns() - int(0.5e9)]
+    t1 = now_ns()
+    stack.request("sensor_fault", "clear")
+    assert any("frozen" in e.detail and e.action == "retract" for e in events), events
     assert late and max(late) == 0.0, "the coil is still on the scalp"
-    stack.request("track")  # the operator asks for contact again
+    # The sensor is back: the loop re-zeroes in free air and touches again by itself.
     wait_in_contact(stack)
+    resumes = [e for e in force_events(stack, t1) if e.action == "resume"]
+    assert resumes and "frozen" in resumes[-1].detail, force_events(stack, t1)
 
 
 def test_bias_step_returns_the_coil_to_hover(contact_rig):
@@ -112,13 +103,17 @@ def test_bias_step_returns_the_coil_to_hover(contact_rig):
     with stack.forces_lock:
         during = [f for s, f in stack.forces if s >= t0]
     assert max(during) < LIMIT_N, f"true force reached {max(during):.1f} N"
-    stack.request("track")
+    # The new bias is zeroed away at hover: contact again at the true set force.
     wait_in_contact(stack)
+    resumes = [e for e in force_events(stack, t0) if e.action == "resume"]
+    assert resumes and "jump" in resumes[-1].detail, force_events(stack, t0)
 
 
 def test_head_pushing_into_the_coil_backs_it_off_or_is_followed(contact_rig):
-    """The head turns faster than the compensator may follow (it holds), so it comes into the
-    held coil: the force limit must back the coil off before the simulated arm's 20 N stop."""
+    """The head turns faster than the compensator may follow: in contact the refusal backs
+    the coil off (held pressed, a head at 111 deg/s took it from 3 to 17 N in 50 ms, faster
+    than the force limit can act), and the force limit is the second line: the simulated
+    arm's 20 N (or bone-depth) stop must never come."""
     stack = contact_rig
     wait_in_contact(stack)
     t0 = now_ns()
