@@ -154,6 +154,9 @@ class Compensator:
         self.target_stamp_ns = t_now_ns
         #: reference_stamp_ns of the head frame the target was taught in (None: not taught).
         self.target_reference_ns: int | None = None
+        #: (reference_stamp_ns, clearance m) the held coil is judged against in a head frame
+        #: other than the target's (:meth:`_closing_in`).
+        self._closing_bar: tuple[int, float] | None = None
         self.T_base_cam: np.ndarray | None = None
         self.head = safety.HeadModel(np.array(s.head_semi_axes_m), np.array(s.head_centre_m))
         self.limits = approach.Limits(
@@ -701,6 +704,20 @@ class Compensator:
         T_head_coil_now = invert(self.T_base_cam @ pose.T_cam_head) @ T_base_coil
         reference = safety.proximity_reference_m(self.head, self.T_head_coil, s.min_clearance_m)
         reference -= max(self.force.dz_m, 0.0)  # in contact the coil is meant to be deeper
+        if (
+            self.target_reference_ns is not None
+            and pose.reference_stamp_ns != self.target_reference_ns
+        ):
+            # A new head frame (the tracker restarted): the taught target's depth was measured
+            # in the old one, and the new frame's origin sits a few mm elsewhere on the same
+            # head. Compared with it, a held coil looked "closer" by that shift alone: 3 of 6
+            # head-tracker restarts in the fault suite retracted for it (jumps up to 3.7 mm).
+            # The bar is the coil's own clearance at the new frame's first pose instead: a
+            # head that then comes into the held coil still backs it off.
+            clearance_m = float(self.head.distance_m(T_head_coil_now[:3, 3]))
+            if self._closing_bar is None or self._closing_bar[0] != pose.reference_stamp_ns:
+                self._closing_bar = (pose.reference_stamp_ns, min(reference, clearance_m))
+            reference = self._closing_bar[1]
         return (
             safety.gate_proximity(T_head_coil_now, self.head, reference, s.retract_margin_m)
             is not None

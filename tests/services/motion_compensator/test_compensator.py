@@ -184,6 +184,38 @@ def test_a_new_head_reference_voids_the_taught_target():
     assert "teach again" in out.events[0].detail
 
 
+def test_a_new_head_frame_does_not_retract_the_held_coil_for_its_shift_alone():
+    """After a tracker restart the new head frame's origin sits a few mm from the old one:
+    the held coil is judged against its own clearance at the new frame's first pose, not the
+    old target's depth (3 of 6 restarts in the fault suite retracted for the shift alone);
+    a head that then comes into the coil still backs it off."""
+    # The bar is the target's own clearance (5 mm here), as for a coil taught on the scalp.
+    c = Compensator(settings(min_clearance_m=0.01), T0_NS)
+    c.on_calibration(T_BASE_CAM, T0_NS)
+    t = T0_NS
+    for _ in range(5):
+        t += FRAME_NS
+        c.on_head_pose(sample(t), t, None)
+    c.on_request("teach_target", t, t, coil_at_target(t))
+    c.on_request("track", t, t, None)
+    t += FRAME_NS
+    assert c.on_head_pose(sample(t), t, coil_at_target(t)).goals
+
+    def new_frame(stamp_ns: int, up_m: float) -> HeadSample:
+        T = T_CAM_HEAD.copy()
+        T[2, 3] += up_m  # the head frame's z points at the coil on the crown: "closer"
+        return HeadSample(stamp_ns, T, 2, state="TRACKING", source_stamp_ns=stamp_ns)
+
+    held = coil_at_target(t).T_base_coil
+    for up_m in (0.003, 0.0035, 0.003):  # the frame shift (3 mm > the 2 mm margin), noise
+        t += FRAME_NS
+        out = c.on_head_pose(new_frame(t, up_m), t, CoilPose(t, held))
+        assert [g.mode for g in out.goals] == [], out.goals
+    t += FRAME_NS
+    out = c.on_head_pose(new_frame(t, 0.0055), t, CoilPose(t, held))  # 2.5 mm further in
+    assert [g.mode for g in out.goals] == ["retract"]
+
+
 def test_approach_follows_a_path_to_the_target_then_tracks():
     c = Compensator(settings(target_T_head_coil=TARGET, approach_rate_hz=50.0), T0_NS)
     c.on_calibration(T_BASE_CAM, T0_NS)
