@@ -167,8 +167,9 @@ def test_teach_is_refused_without_calibration_near_pose_or_coil_and_inside_the_h
     assert [e.kind for e in out.events] == ["proximity"] and c.T_head_coil is None
 
 
-def test_a_new_head_reference_voids_the_taught_target():
-    c = Compensator(settings(), T0_NS)
+def taught_and_tracking(**kw) -> tuple[Compensator, int]:
+    """A compensator taught at the coil on the still head (reference 1), tracking; its clock."""
+    c = Compensator(settings(**kw), T0_NS)
     c.on_calibration(T_BASE_CAM, T0_NS)
     t = T0_NS
     for _ in range(5):
@@ -178,6 +179,11 @@ def test_a_new_head_reference_voids_the_taught_target():
     c.on_request("track", t, t, None)
     t += FRAME_NS
     assert c.on_head_pose(sample(t), t, coil_at_target(t)).goals
+    return c, t
+
+
+def test_a_new_head_reference_voids_the_taught_target():
+    c, t = taught_and_tracking()
     t += FRAME_NS
     out = c.on_head_pose(sample(t, ref=2), t, coil_at_target(t))
     assert out.goals == [] and [e.kind for e in out.events] == ["lost"]
@@ -190,16 +196,7 @@ def test_a_new_head_frame_does_not_retract_the_held_coil_for_its_shift_alone():
     old target's depth (3 of 6 restarts in the fault suite retracted for the shift alone);
     a head that then comes into the coil still backs it off."""
     # The bar is the target's own clearance (5 mm here), as for a coil taught on the scalp.
-    c = Compensator(settings(min_clearance_m=0.01), T0_NS)
-    c.on_calibration(T_BASE_CAM, T0_NS)
-    t = T0_NS
-    for _ in range(5):
-        t += FRAME_NS
-        c.on_head_pose(sample(t), t, None)
-    c.on_request("teach_target", t, t, coil_at_target(t))
-    c.on_request("track", t, t, None)
-    t += FRAME_NS
-    assert c.on_head_pose(sample(t), t, coil_at_target(t)).goals
+    c, t = taught_and_tracking(min_clearance_m=0.01)
 
     def new_frame(stamp_ns: int, up_m: float) -> HeadSample:
         T = T_CAM_HEAD.copy()
