@@ -69,6 +69,10 @@ class ProcessSpec(BaseModel):
     ready_tcp: str | None = None
     #: Dependants wait at most this long for this process to be ready.
     ready_timeout_s: float = Field(default=20.0, gt=0)
+    #: Watchdog: a running process whose heartbeat has been heard and then stays silent this
+    #: long (s) is killed and restarted by its policy: a process that hangs, or whose bus
+    #: session never rejoined after a stall (zenoh issue #2806, open upstream). None: off.
+    watchdog_s: float | None = Field(default=20.0, gt=0)
     enabled: bool = True
     #: Scheduling niceness (-20 .. 19): the latency-critical chain runs below 0, the recorder
     #: and the calibrator above, so two cores serve the loop first. Below 0 needs root.

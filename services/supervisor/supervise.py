@@ -54,6 +54,8 @@ class Managed:
     last_error: str = ""
     delays_s: list[float] = field(default_factory=list)
     pids: list[int] = field(default_factory=list)
+    #: Kills by the heartbeat watchdog (:attr:`ProcessSpec.watchdog_s`).
+    watchdog_kills: int = 0
 
     @property
     def pid(self) -> int | None:
@@ -188,6 +190,25 @@ class Supervisor:
                 self._start(m, now)
             elif m.state == "up" and m.proc is not None and m.proc.poll() is not None:
                 self._ended(m, now)
+            elif m.state == "up" and m.proc is not None:
+                self._watchdog(m, now)
+
+    def _watchdog(self, m: Managed, now: float) -> None:
+        """Kill a running process whose heartbeat was heard and has been silent for
+        ``watchdog_s``; the next tick sees it ended and restarts it by its policy."""
+        if m.spec.watchdog_s is None or m.spec.heartbeat is None or self.monitor is None:
+            return
+        beat = self.monitor.latest(m.spec.heartbeat)
+        if beat is None or beat.health.pid != m.proc.pid:
+            return  # not heard from this process yet: starting up (ready_timeout_s applies)
+        silent_s = now - beat.recv_s
+        if silent_s > m.spec.watchdog_s:
+            m.watchdog_kills += 1
+            log.warning(
+                "event=watchdog process=%s pid=%d no_heartbeat_s=%.1f action=kill",
+                m.spec.name, m.proc.pid, silent_s,
+            )  # fmt: skip
+            _kill_group(m.proc.pid, signal.SIGKILL)
 
     def _ready(self, m: Managed) -> bool:
         if m.state != "up" or m.proc is None or m.proc.poll() is not None:
