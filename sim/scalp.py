@@ -109,7 +109,7 @@ class ScalpContact:
         points = np.asarray(coil_points, dtype=np.float64)
         # The face (z = 0) touches first; the rims behind it only past a ~40 deg tilt.
         self.coil_points = points[points[:, 2] > -1e-9]
-        self._last: tuple | None = None  # (t_s, depth_m, rate_m_s)
+        self._last: tuple[float, float, float] | None = None  # (t_s, depth_m, rate_m_s)
         self._deepest = 0  # index of the deepest point last time: its normal is sampled
 
     def wrench(
@@ -134,7 +134,7 @@ class ScalpContact:
         rate = 0.0
         if self._last is not None and t_s > self._last[0]:
             rate = (depth - max(self._last[1], 0.0)) / (t_s - self._last[0])
-        elif self._last is not None and t_s == self._last[0] and len(self._last) > 2:
+        elif self._last is not None and t_s == self._last[0]:
             # Asked again at the same instant (no arm period passed): the rate holds; a
             # damping force dropping out between two periods read as a jump of c * rate.
             rate = self._last[2]

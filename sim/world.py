@@ -247,7 +247,7 @@ class SimWorld:
             self._head_distance = head._surface_distance
         self._coil_points = coil_face_points()
         self.t_s = 0.0
-        self.T_base_head = self.T_base_head0 @ self.profile.pose(0.0)
+        self.T_base_head = self.T_base_head_at(0.0)
 
     # ----- time ----------------------------------------------------------------------------
     def step(self, t_s: float) -> None:
@@ -258,7 +258,11 @@ class SimWorld:
         while (self.robot.steps + 1) * dt <= t_s + 1e-12:
             self.robot.step()
         self.t_s = float(t_s)
-        self.T_base_head = self.T_base_head0 @ self.profile.pose(self.t_s)
+        self.T_base_head = self.T_base_head_at(self.t_s)
+
+    def T_base_head_at(self, t_s: float) -> np.ndarray:
+        """The head in the base frame (4, 4) at time ``t_s`` (s) of its motion profile."""
+        return self.T_base_head0 @ self.profile.pose(t_s)
 
     # ----- sensing -------------------------------------------------------------------------
     def render(self, with_truth: bool = True) -> Frame:
@@ -319,8 +323,9 @@ class SimWorld:
         # (sudden_turns, an ideal feed-forward arm, calls jittered as on a loaded machine: up
         # to 0.30 N from one call to the next, 0.05 N with both at the arm's period).
         t_arm_s = min(self.t_s, self.robot.steps * self.robot.dt)
-        T_base_head = self.T_base_head0 @ self.profile.pose(t_arm_s)
-        return self.scalp.wrench(T_base_head, T_base_flange, self.T_flange_coil, t_arm_s)
+        return self.scalp.wrench(
+            self.T_base_head_at(t_arm_s), T_base_flange, self.T_flange_coil, t_arm_s
+        )
 
     def truth(self) -> dict:
         """Ground truth now: transforms (4, 4) and the coil-to-target error.

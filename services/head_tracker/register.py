@@ -310,8 +310,7 @@ class HeadRegistrar:
                 break
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t
-        self._last_cov = cov
-        return T, it
+        return T, it, cov
 
     def _quality(self, p_cam: np.ndarray, T_head_cam: np.ndarray) -> tuple[float, float]:
         q = p_cam @ T_head_cam[:3, :3].T + T_head_cam[:3, 3]
@@ -394,7 +393,6 @@ class HeadRegistrar:
         if self.s.backend == "open3d":
             T_head_cam, it = self._register_open3d(p, T0, mc, tk, mi)
         else:
-            T_head_cam, it = self._register_projective(p, T0, mc, tk, mi)
-            cov = self._last_cov
+            T_head_cam, it, cov = self._register_projective(p, T0, mc, tk, mi)
         fitness, rmse = self._quality(p, T_head_cam)
         return Registration(invert(T_head_cam), fitness, rmse, it, p.shape[0], cov)

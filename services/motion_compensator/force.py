@@ -96,10 +96,12 @@ class ForceLoop:
     def axial_force_n(self, wrench_flange: np.ndarray) -> float:
         """The push along the coil's +z (N, > 0 pressing) of a raw reading (6,), bias removed
         (if zeroed)."""
-        w = np.asarray(wrench_flange, dtype=np.float64)
-        if self.bias is not None:
-            w = w - self.bias
-        return -float(wrench_in_frame(w, self.T_flange_coil)[2])
+        raw = self._axial_raw_n(np.asarray(wrench_flange, dtype=np.float64))
+        return raw if self.bias is None else raw - self._axial_raw_n(self.bias)
+
+    def _axial_raw_n(self, wrench_flange: np.ndarray) -> float:
+        """The push along the coil's +z (N) of a wrench (6,), bias not removed."""
+        return -float(wrench_in_frame(wrench_flange, self.T_flange_coil)[2])
 
     def on_reading(self, stamp_ns: int, wrench_flange: np.ndarray) -> tuple[str, Verdict] | None:
         """Take a raw reading (6,) (force N, torque N m, flange frame) measured at
@@ -114,11 +116,12 @@ class ForceLoop:
         repeated = self._raw is not None and np.array_equal(w, self._raw)
         self._same = self._same + 1 if repeated else 0
         self._raw = w.copy()
-        force = self.axial_force_n(w)
+        raw = self._axial_raw_n(w)
+        force = raw if self.bias is None else raw - self._axial_raw_n(self.bias)
         self.last = (stamp_ns, force)
         if previous is not None and stamp_ns - previous[0] > L.max_age_ms * 1e6:
             self._recent.clear()  # no step across a gap: the stale verdict covers it
-        self._recent.append(-float(wrench_in_frame(w, self.T_flange_coil)[2]))
+        self._recent.append(raw)
         if self.state == "idle" and not repeated:
             self._free_air.append((stamp_ns, w))
         while self._free_air and stamp_ns - self._free_air[0][0] > L.zero_window_s * 1e9:
@@ -157,8 +160,7 @@ class ForceLoop:
         if len(self._recent) < 2 * n:
             return None
         r = np.fromiter(self._recent, dtype=np.float64)
-        bias = self.bias
-        offset = 0.0 if bias is None else -float(wrench_in_frame(bias, self.T_flange_coil)[2])
+        offset = 0.0 if self.bias is None else self._axial_raw_n(self.bias)
         return float(np.median(r[:n])) - offset, float(np.median(r[n:])) - offset
 
     def check_age(self, t_now_ns: int) -> Verdict | None:

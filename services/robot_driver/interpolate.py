@@ -72,6 +72,15 @@ def follow_step(q, qd, q_target, qd_target, dt_s, v_max, a_max) -> tuple[np.ndar
     return q_next, qd_next
 
 
+def _step_s(dt_s: float | None, period_s: float) -> float:
+    """The step (s) of one call: ``dt_s`` if given (> 0), else the period."""
+    if dt_s is None:
+        return period_s
+    if not dt_s > 0:
+        raise ValueError(f"dt_s must be > 0, got {dt_s}")
+    return float(dt_s)
+
+
 def _common_scale(x: np.ndarray, limit: np.ndarray) -> float:
     """The largest factor in [0, 1] that keeps every ``|factor * x_j| <= limit_j``."""
     ax = np.abs(x)
@@ -100,11 +109,7 @@ class Follower:
         self.q, self.qd = _vec6(q, "q").copy(), np.zeros(6)
 
     def _dt(self, dt_s: float | None) -> float:
-        if dt_s is None:
-            return self.dt_s
-        if not dt_s > 0:
-            raise ValueError(f"dt_s must be > 0, got {dt_s}")
-        return float(dt_s)
+        return _step_s(dt_s, self.dt_s)
 
     def step(
         self, q_target, qd_target=None, dt_s: float | None = None
@@ -205,9 +210,7 @@ class CommandSmoother:
         the smoothed command (6,) rad and its velocity (6,) rad/s, for the follower to feed
         forward (else it would lag a moving command by braking toward every set-point)."""
         q_command = _vec6(q_command, "q_command")
-        dt = self.dt_s if dt_s is None else float(dt_s)
-        if not dt > 0:
-            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        dt = _step_s(dt_s, self.dt_s)
         alpha = self.alpha if dt_s is None else self._alpha(dt)
         if self.q is None or self._inner is None:
             self.q, self._inner = q_command.copy(), q_command.copy()
