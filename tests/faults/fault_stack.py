@@ -176,10 +176,11 @@ class Watch:
         return keep
 
     # ---- queries ----
-    def since(self, series: str, t0_ns: int, t1_ns: int | None = None) -> list:
+    def since(self, series: str, t0_ns: int, t1_ns: int | None = None, key: int = 0) -> list:
+        """Items of ``series`` whose field ``key`` (0: the receive time) is in [t0, t1]."""
         with self.lock:
             items = list(getattr(self, series))
-        return [x for x in items if x[0] >= t0_ns and (t1_ns is None or x[0] <= t1_ns)]
+        return [x for x in items if x[key] >= t0_ns and (t1_ns is None or x[key] <= t1_ns)]
 
     def stamped(self, series: str, t0_ns: int, t1_ns: int | None = None) -> list:
         """Items of ``series`` (``truth`` or ``joint_stamps``) *stamped* in [t0, t1], in stamp
@@ -187,11 +188,8 @@ class Watch:
         the suite's process receives simulator frames over a second late, so a window in
         receive time holds frames measured before it, and two streams cannot be compared in
         it. The stamps are the simulator's clock, when each state was measured."""
-        with self.lock:
-            items = list(getattr(self, series))
         key = 1 if series == "truth" else 0
-        items = [x for x in items if x[key] >= t0_ns and (t1_ns is None or x[key] <= t1_ns)]
-        return sorted(items, key=lambda x: x[key])
+        return sorted(self.since(series, t0_ns, t1_ns, key), key=lambda x: x[key])
 
     def beat(self, service: str) -> tuple[int, Health] | None:
         with self.lock:
