@@ -71,8 +71,11 @@ class ProcessSpec(BaseModel):
     ready_timeout_s: float = Field(default=20.0, gt=0)
     #: Watchdog: a running process whose heartbeat has been heard and then stays silent this
     #: long (s) is killed and restarted by its policy: a process that hangs, or whose bus
-    #: session never rejoined after a stall (zenoh issue #2806, open upstream). None: off.
-    watchdog_s: float | None = Field(default=20.0, gt=0)
+    #: session never rejoined after a stall (zenoh issue #2806, open upstream). None (the
+    #: default): off. On for every process, it killed the head tracker during the demo's
+    #: calibration (its loop silent > 20 s with no head in view), and the restarts at
+    #: real-time priority starved the calibration: off until that is understood.
+    watchdog_s: float | None = Field(default=None, gt=0)
     enabled: bool = True
     #: Scheduling niceness (-20 .. 19): the latency-critical chain runs below 0, the recorder
     #: and the calibrator above, so two cores serve the loop first. Below 0 needs root.

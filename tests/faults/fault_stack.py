@@ -318,6 +318,8 @@ class FaultStack:
         shutil.copy(calibration_file, out / "calibration.json")
         self.stack = demo_stack(options, self.port)
         for spec in self.stack.process:
+            if spec.name == "ik-solver":
+                spec.watchdog_s = 20.0  # its session may not rejoin after the lease test
             if spec.name == "recorder":
                 # The production layout (deploy/stack.toml): one timestamped file per recorder
                 # start, so a restarted recorder never reopens the file a killed one left.
