@@ -18,9 +18,18 @@ stop (e-stop, lost state) calls ``servoStop(a)``, which decelerates the arm and 
 mode; the next ``servoJ`` re-enters it. After a protective stop (``isProtectiveStopped()``),
 the operator's next request unlocks it through the dashboard server (``unlock protective
 stop``, which the controller refuses for 5 s after the stop) and ``reuploadScript()`` restarts
-the control script before motion resumes. A lost connection is re-opened (``reconnect()``);
-until then :meth:`RtdeBackend.read` keeps the stamp of the last new data, so the driver sees
-the state age and holds.
+the control script before motion resumes.
+
+A lost connection ends the process, by design: :meth:`RtdeBackend.read` raises
+:class:`LinkLostError` and the driver exits (``EXIT_LINK_LOST``) for its supervisor to start it
+afresh, with new interfaces. Re-opening in the same process is not safe with ur_rtde 1.6.5:
+``RTDEControlInterface`` reconnects from inside its own receive thread and leaves that thread
+running beside the new one it starts, two threads reading one socket; when either next closes
+it, the other dereferences the closed socket. In our emulator runs that ended 1 of 6 dropped
+links in a segmentation fault (gdb: ``RTDE::isDataAvailable`` in a receive thread started by the
+library's reconnect, while the first thread was in ``reconnect()`` again), and it took a whole
+CI run down with it. A fresh process costs a second or two of holding; the arm's own servoJ
+watchdog stops it meanwhile.
 """
 
 from __future__ import annotations
@@ -33,16 +42,18 @@ import numpy as np
 
 from tmsbot.services.robot_driver.backend_sim import ArmState
 
-__all__ = ["RtdeBackend"]
+__all__ = ["EXIT_LINK_LOST", "LinkLostError", "RtdeBackend"]
 
 #: ur_rtde getSafetyMode(): 1 NORMAL, 2 REDUCED; anything else stops motion.
 SAFETY_MODES_OK = (1, 2)
 #: The controller's dashboard server port (fixed on every UR).
 DASHBOARD_PORT = 29999
-#: Seconds between attempts to re-open a lost RTDE connection.
-RECONNECT_PERIOD_S = 1.0
-#: The control interface's own reconnection is given this long before ours (s).
-CONTROL_GRACE_S = 3.0
+#: The driver's exit status after a lost link (EX_TEMPFAIL: start me again).
+EXIT_LINK_LOST = 75
+
+
+class LinkLostError(RuntimeError):
+    """The RTDE connection to the controller dropped; the process must end (module docstring)."""
 
 
 def dashboard_command(host: str, command: str, timeout_s: float = 2.0) -> str:
@@ -105,9 +116,6 @@ class RtdeBackend:
         self._reported_mode: int | None = None
         self._last_timestamp: float | None = None
         self._stamp_ns = 0
-        self._next_reconnect_s = 0.0
-        self._control_down_since: float | None = None
-        self.reconnects = 0
 
     @classmethod
     def connect(
@@ -135,9 +143,14 @@ class RtdeBackend:
         return cls(control, receive, period_s=1.0 / frequency_hz, host=host, **kwargs)
 
     def read(self) -> ArmState | None:
-        """The newest state; its stamp is when the controller's ``timestamp`` last moved on."""
-        if not self._connected():
-            return None
+        """The newest state (None on an invalid reading); its stamp is when the controller's
+        ``timestamp`` last moved on. Raises :class:`LinkLostError` once either interface is down."""
+        receive_ok, control_ok = self.receive.isConnected(), self.control.isConnected()
+        if not (receive_ok and control_ok):
+            raise LinkLostError(
+                f"RTDE link to {self.host or 'the controller'} lost (receive connected: "
+                f"{receive_ok}, control connected: {control_ok})"
+            )
         q = np.asarray(self.receive.getActualQ(), dtype=np.float64)
         if q.shape != (6,) or not np.all(np.isfinite(q)):
             return None
@@ -148,33 +161,6 @@ class RtdeBackend:
         if timestamp != self._last_timestamp:
             self._last_timestamp, self._stamp_ns = timestamp, time.time_ns()
         return ArmState(q, qd, self._stamp_ns, protective, settled)
-
-    def _connected(self) -> bool:
-        """Both interfaces connected; otherwise re-open what the library does not.
-
-        ``RTDEControlInterface`` reconnects by itself once (its receive thread); the receive
-        interface only stops. So the receive side is re-opened here (at most once a second),
-        the control side only when it is still down ``CONTROL_GRACE_S`` later.
-        """
-        receive_ok, control_ok = self.receive.isConnected(), self.control.isConnected()
-        if receive_ok and control_ok:
-            self._control_down_since = None
-            return True
-        now = time.monotonic()
-        if not control_ok and self._control_down_since is None:
-            self._control_down_since = now
-        if now < self._next_reconnect_s:
-            return False
-        self._next_reconnect_s = now + RECONNECT_PERIOD_S
-        try:
-            if not receive_ok:
-                self.receive.reconnect()
-            if not control_ok and now - self._control_down_since >= CONTROL_GRACE_S:
-                self.control.reconnect()
-        except RuntimeError:
-            return False
-        self.reconnects += 1
-        return self.receive.isConnected() and self.control.isConnected()
 
     def safety_reasons(self) -> list[str]:
         """A new safety mode other than normal/reduced, reported once per change."""

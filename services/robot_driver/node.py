@@ -16,13 +16,16 @@ Safety, announced once per transition on ``robot_driver/safety``:
 * stop (send the measured position once, then nothing; ``servoStop`` on a UR): the e-stop,
   a protective stop of the arm, no joint state younger than ``max_state_age_ms``. After a stop
   the follower restarts from the measured position and waits for a fresh ``ok`` command. A
-  protective stop is reset by the operator's next ``track``, ``approach`` or ``home`` request.
+  protective stop is reset by the operator's next ``track``, ``approach`` or ``home`` request;
+* end: a lost RTDE link (ur-rtde backend) is announced as a stop and ends the process with
+  ``EXIT_LINK_LOST`` (75), for the supervisor to start it afresh.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import os
 import time
 
 import numpy as np
@@ -41,6 +44,7 @@ from tmsbot.schemas import (
 )
 from tmsbot.services.ik_solver import kinematics
 from tmsbot.services.motion_compensator.goal import pose_from_vector
+from tmsbot.services.robot_driver.backend_rtde import EXIT_LINK_LOST, LinkLostError
 from tmsbot.services.robot_driver.config import RobotDriverSettings
 from tmsbot.services.robot_driver.interpolate import CommandSmoother, Follower
 from tmsbot.services.safety_types import SafetyLatch, Verdict
@@ -119,7 +123,10 @@ class RobotDriverService(Service):
                 dt_s = (
                     self.dt_s if last_s is None else min(max(t_s - last_s, MIN_STEP_S), self.dt_s)
                 )
-                self.cycle(now_ns(), dt_s)
+                try:
+                    self.cycle(now_ns(), dt_s)
+                except LinkLostError as error:
+                    self._end_on_lost_link(error)
                 last_s = t_s
                 next_s += self.dt_s
                 delay = next_s - time.monotonic()
@@ -275,6 +282,17 @@ class RobotDriverService(Service):
             self.estop = False
             self.latch.update(None)
             self._event("resume", "resume", "e-stop released; waiting for a command", t_now_ns)
+
+    def _end_on_lost_link(self, error: LinkLostError) -> None:
+        """Announce the lost link as a stop and end the process at once (``EXIT_LINK_LOST``),
+        for the supervisor to start it with fresh interfaces (``backend_rtde``'s docstring says
+        why not in this process). Nothing is sent to the arm: its link is gone."""
+        detail = f"{error}; robot-driver exits ({EXIT_LINK_LOST}) to be started afresh"
+        log.error(detail)
+        self.stopped = True
+        self._event("stale", "stop", detail, now_ns())  # always said, whatever was latched
+        time.sleep(0.02)  # the event's put leaves the session
+        os._exit(EXIT_LINK_LOST)  # no clean-up: the library's threads must not run on
 
     # ----------------------------------------------------------------- helpers
     def _restart(self, q: np.ndarray) -> None:

@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from tmsbot.services.robot_driver.backend_rtde import RtdeBackend
+from tmsbot.services.robot_driver.backend_rtde import LinkLostError, RtdeBackend
 
 
 class StandIn:
@@ -91,17 +91,17 @@ def test_bad_readings_and_settings():
         RtdeBackend(ur, ur, gain=50)
 
 
-def test_state_stamp_stays_while_the_controller_time_stands_and_a_lost_link_reopens():
+def test_state_stamp_stays_while_the_controller_time_stands_and_a_lost_link_raises():
     ur = StandIn()
-    backend = RtdeBackend(ur, ur)
+    backend = RtdeBackend(ur, ur, host="10.0.0.7")
     first = backend.read().stamp_ns
     time.sleep(0.002)
     assert backend.read().stamp_ns == first  # no new data: the state ages
     ur.timestamp = 1.008
     assert backend.read().stamp_ns > first
     ur.connected = False
-    ur_reconnect_calls = [c for c in ur.calls if c == ("reconnect",)]
-    assert ur_reconnect_calls == []
-    # The receive side is reopened at once; the stand-in's control shares its connection.
-    assert backend.read() is not None
-    assert ur.calls.count(("reconnect",)) == 1 and backend.reconnects == 1
+    with pytest.raises(
+        LinkLostError, match=r"RTDE link to 10.0.0.7 lost \(receive connected: False"
+    ):
+        backend.read()
+    assert ("reconnect",) not in ur.calls  # never re-opened in this process

@@ -3,10 +3,13 @@
 The emulator runs as its own process (``tmsbot run ur-emulator``): ur_rtde's constructors hold
 Python's GIL while they wait on the network, so a server in the same interpreter would never
 answer. Each test's emulator listens on its own loopback address (ur_rtde's ports are fixed).
+A dropped link is tested through a real robot-driver process, which it ends: the library's own
+reconnection is never let run in pytest's process (backend_rtde's docstring: it can crash it).
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
@@ -16,10 +19,16 @@ import time
 import numpy as np
 import pytest
 
-from tmsbot.services.robot_driver.backend_rtde import RtdeBackend, dashboard_command
+from tmsbot.schemas import JointState, SafetyEvent
+from tmsbot.services.bus import Bus
+from tmsbot.services.robot_driver.backend_rtde import (
+    EXIT_LINK_LOST,
+    RtdeBackend,
+    dashboard_command,
+)
 from tmsbot.sim.ur_controller import free_loopback_host
 
-from support import free_port, wait_until
+from support import endpoints, free_port, wait_until
 
 pytest.importorskip("rtde_control", reason="needs the ur extra (pip install tmsbot[ur])")
 
@@ -74,7 +83,7 @@ def _stream_sine(backend: RtdeBackend, seconds: float, amplitude_rad: float = 0.
     return np.array(times), np.array(sent), np.array(measured)
 
 
-def test_connect_stream_servoj_protective_stop_and_reconnect(emulator):
+def test_connect_stream_servoj_protective_stop_and_unlock(emulator):
     host, proc = emulator
     backend = RtdeBackend.connect(host, 125.0, lookahead_time_s=LOOKAHEAD_S, gain=GAIN)
     try:
@@ -117,20 +126,6 @@ def test_connect_stream_servoj_protective_stop_and_reconnect(emulator):
         assert backend.control.moveJ(Q0.tolist(), 1.0, 2.0)
         np.testing.assert_allclose(backend.read().q, Q0, atol=1e-4)
 
-        # A lost link (the emulator drops every connection): the library reconnects.
-        stamp = backend.read().stamp_ns
-        os.kill(proc.pid, signal.SIGUSR1)
-        assert wait_until(
-            lambda: backend.read() is not None and backend.read().stamp_ns > stamp, 15.0
-        )
-        assert wait_until(lambda: backend.control.isProgramRunning(), 10.0)
-        # ur_rtde 1.6's own reconnect starts a second receive thread from inside the first
-        # (RTDEControlInterface::reconnect from receiveCallback), so a dropped link may be
-        # reconnected more than once before it settles: stream until it has.
-        times, sent, measured = _stream_sine(backend, 4.0, amplitude_rad=0.02)
-        late = times > 3.0
-        assert np.abs(measured[late] - sent[late]).max() < 0.02 * np.pi * 0.1  # following again
-        assert backend.control.isConnected() and backend.receive.isConnected()
     finally:
         backend.close()
         backend.control.disconnect()
@@ -148,3 +143,42 @@ def test_dashboard_answers_what_ur_rtde_asks(emulator):
         conn.sendall(b"def other():\n  movej([0,0,0,0,0,0])\nend\n")  # not ur_rtde's script
     time.sleep(0.2)
     assert dashboard_command(host, "running") == "Program running: false"
+
+
+def test_a_lost_link_ends_the_driver_which_a_fresh_process_replaces(
+    emulator, listen_settings, port, processes
+):
+    """The emulator drops every connection (SIGUSR1): the driver announces a stop and exits
+    with EXIT_LINK_LOST, not a crash; a new driver process (as the supervisor starts one)
+    connects and publishes the arm's state again. Three drops in a row."""
+    host, emulator_proc = emulator
+    driver_args = (
+        "run", "robot-driver", *endpoints(port),
+        "--set", "backend=ur-rtde", "--set", f"rtde_host={host}",
+    )  # fmt: skip
+
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            states = bus.subscribe("robot_driver/joint_state", JointState, latest=False)
+            events = bus.subscribe("robot_driver/safety", SafetyEvent, latest=False)
+            for drop in range(3):
+                driver = processes.tmsbot(*driver_args)
+                first = await states.get(timeout=30)
+                np.testing.assert_allclose(first.position_rad, Q0, atol=1e-4)
+                await states.get(timeout=2)  # streaming, not one stray message
+                os.kill(emulator_proc.pid, signal.SIGUSR1)
+                deadline = time.monotonic() + 5.0
+                while driver.poll() is None and time.monotonic() < deadline:
+                    await asyncio.sleep(0.02)
+                out = driver.stdout.read().decode(errors="replace")
+                assert driver.returncode == EXIT_LINK_LOST, (drop, driver.returncode, out[-2000:])
+                while True:  # the stop it announced on the way out
+                    event = await events.get(timeout=2)
+                    if event.kind == "stale" and "RTDE link" in event.detail:
+                        break
+                assert event.action == "stop" and f"exits ({EXIT_LINK_LOST})" in event.detail
+                while states.poll() is not None:  # what the old process published
+                    pass
+                assert wait_until(lambda: _reachable(host), 10.0)  # the controller stays up
+
+    asyncio.run(main())
