@@ -23,6 +23,7 @@ backwards is tolerated) raise ValueError.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -80,6 +81,15 @@ class TrackerSettings:
         the last good and the reference rotation) tried when re-acquiring a lost head.
     reacquire_min_fitness : float
         Fitness a re-acquisition must reach (stricter than ``min_fitness``).
+    reacquire_coarse_points : int
+        The rotation hypotheses are scored on at most this many live points (an even
+        subsample); the best is refined on all of them.
+    reacquire_max_duty : float
+        Re-acquisition takes at most this share of the time while it keeps failing: after a
+        failed attempt that computed ``c`` seconds, frames stamped less than ``c / duty``
+        seconds after it are LOST without one ("re-acquisition paced"). An attempt on
+        every frame took a whole core while the head was hidden behind the calibration board
+        (0.2-0.8 s an attempt on a busy machine, at 30 Hz) and starved the event loop.
     first_pose_is_reference : bool
         The frame that completes the reference reports the reference's pose (the mean over
         its still frames) rather than its own registration.
@@ -100,7 +110,17 @@ class TrackerSettings:
     reacquire_yaw_deg: tuple[float, ...] = (0.0, -25.0, 25.0)
     reacquire_pitch_deg: tuple[float, ...] = (0.0, -15.0, 15.0)
     reacquire_min_fitness: float = 0.55
+    reacquire_coarse_points: int = 1500
+    reacquire_max_duty: float = 0.25
     first_pose_is_reference: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.reacquire_max_duty <= 1.0:
+            raise ValueError(f"reacquire_max_duty must be in (0, 1], got {self.reacquire_max_duty}")
+        if self.reacquire_coarse_points < 10:
+            raise ValueError(
+                f"reacquire_coarse_points must be >= 10, got {self.reacquire_coarse_points}"
+            )
 
 
 @dataclass(frozen=True)
@@ -282,6 +302,8 @@ class HeadTracker:
         self._prev: tuple[int, np.ndarray] | None = None
         self._good_R: np.ndarray | None = None
         self._filter = PoseFilter(self.s.smoothing)
+        #: Frame stamp (ns) before which no re-acquisition is tried (reacquire_max_duty).
+        self._reacquire_after_ns: int | None = None
 
     # ------------------------------------------------------------------ helpers
     def _result(self, state, T=None, reg: Registration | None = None, n=0, reason="ok"):
@@ -487,6 +509,8 @@ class HeadTracker:
         if p.shape[0] < self.s.min_points:
             return self._result(LOST, n=p.shape[0], reason="few points")
         p_mean = p.mean(axis=0).astype(np.float64)
+        step = -(-p.shape[0] // self.s.reacquire_coarse_points)  # ceil: an even subsample
+        p_coarse = p[::step]
         bases = [np.eye(3)] if self._good_R is None else [self._good_R, np.eye(3)]
         best: Registration | None = None
         for R0 in bases:
@@ -499,7 +523,7 @@ class HeadTracker:
                     # Match the live cloud's centroid to the reference's (at the H origin).
                     T0[:3, 3] = p_mean
                     coarse = self._register(
-                        p, T0, max_corr_m=0.04, tukey_k_m=0.02, max_iterations=15
+                        p_coarse, T0, max_corr_m=0.04, tukey_k_m=0.02, max_iterations=15
                     )
                     if best is None or coarse.fitness > best.fitness:
                         best = coarse
@@ -534,6 +558,7 @@ class HeadTracker:
         ValueError
             When ``depth_mm`` is not a 2-D uint16 array.
         """
+        t0 = time.perf_counter()
         check_depth(depth_mm)
         stamp_ns = int(stamp_ns)
         self.fuse_pending()
@@ -545,4 +570,12 @@ class HeadTracker:
         depth_mm = mask_exclusions(depth_mm, self.k, tuple(exclude), self._head_region())
         if self.reference is None:
             return self._initialise(depth_mm, stamp_ns)
-        return self._reacquire(depth_mm, stamp_ns)
+        if self._reacquire_after_ns is not None and stamp_ns < self._reacquire_after_ns:
+            return self._result(LOST, reason="re-acquisition paced")
+        res = self._reacquire(depth_mm, stamp_ns)
+        if res.state == TRACKING:
+            self._reacquire_after_ns = None
+        else:
+            interval_s = (time.perf_counter() - t0) / self.s.reacquire_max_duty
+            self._reacquire_after_ns = stamp_ns + int(interval_s * 1e9)
+        return res

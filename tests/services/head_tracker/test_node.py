@@ -303,3 +303,38 @@ def test_the_coil_and_the_arm_are_placed_in_the_camera_for_the_self_filter(liste
     elbow = link_segments(q)[1].mean(axis=0)  # the elbow housing, in the base frame
     elbow_cam = (T_cam_base[:3, :3] @ elbow + T_cam_base[:3, 3]).astype(np.float32)
     assert any(b.inside(elbow_cam[None])[0] for b in boxes[1:])
+
+
+def test_the_frame_loop_lets_the_other_tasks_run_while_frames_keep_coming(frames, listen_settings):
+    """Frames always waiting (the subscription never has to wait): the heartbeat's and the
+    requests' tasks still run between two frames."""
+
+    class AlwaysAFrame:  # a subscription whose next frame is always there already
+        def __init__(self, n):
+            self.n = n
+
+        async def __aiter__(self):
+            depth = frames["still"][0][0]
+            for seq in range(self.n):
+                yield frame_msg(seq, now_ns(), depth)
+
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            svc = HeadTrackerService(HeadTrackerSettings(), bus)
+            svc.depth_sub = AlwaysAFrame(6)
+            ticks = 0
+
+            async def other_task():
+                nonlocal ticks
+                while True:
+                    ticks += 1
+                    await asyncio.sleep(0)
+
+            other = asyncio.create_task(other_task())
+            await asyncio.sleep(0)
+            await svc._track_frames()
+            other.cancel()
+            assert svc.counts["frames"] == 6
+            assert ticks >= 6, ticks  # once before the first frame, then after every one
+
+    asyncio.run(main())

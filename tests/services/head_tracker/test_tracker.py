@@ -1,5 +1,7 @@
 """Tests for services/head_tracker/tracker.py (with reference.py and register.py end to end)."""
 
+import time
+
 import numpy as np
 import pytest
 
@@ -194,3 +196,33 @@ def test_prediction_does_not_extrapolate_across_a_camera_stall():
     tracker._prev, tracker._last = (0, T0), (period, T1)
     np.testing.assert_allclose(tracker._predict(2 * period)[:3, 3], [0.0006, 0, 0], atol=1e-12)
     np.testing.assert_array_equal(tracker._predict(period + 3_000_000_000), T1)
+
+
+def test_a_failing_re_acquisition_is_paced_to_its_share_of_the_time_and_still_recovers():
+    """Head-sized frames it cannot re-acquire (the head upside down: a board or an arm in
+    front of it, say) for 2 s: at most ``reacquire_max_duty`` of that time goes into attempts;
+    the head back, it is tracked again within 0.5 s."""
+    tracker = HeadTracker(K, TrackerSettings(reacquire_max_duty=0.25))
+    frames = list(sequence(make_profile("still"), 12))
+    for _k, stamp, depth, _T in frames:
+        res = tracker.update(depth, stamp)
+    assert res.state == TRACKING
+    t, period = frames[-1][1], 33_333_333
+    unfindable = np.ascontiguousarray(frames[-1][2][::-1, ::-1])
+    tracker.update(unfindable, t := t + period)  # the fit fails: LOST
+    reasons, busy_s = [], 0.0
+    for _ in range(60):
+        t0 = time.perf_counter()
+        res = tracker.update(unfindable, t := t + period)
+        busy_s += time.perf_counter() - t0
+        reasons.append(res.reason)
+        assert res.state == LOST
+    attempts = reasons.count("re-acquisition failed")
+    assert attempts >= 2 and reasons.count("re-acquisition paced") >= attempts, reasons
+    # The attempts' compute over the frames' 2 s, plus the last attempt's own share.
+    assert busy_s <= 0.25 * 60 * period * 1e-9 + busy_s / attempts, (busy_s, attempts)
+    for k in range(15):  # noqa: B007 - how many frames it took, asserted below
+        res = tracker.update(frames[-1][2], t := t + period)
+        if res.state == TRACKING:
+            break
+    assert res.state == TRACKING and k * period * 1e-9 < 0.5, (k, res.reason)
