@@ -359,6 +359,55 @@ def intrinsics_cmd(
     )
 
 
+@calibrate_app.command("depth-sim")
+def depth_sim_cmd(
+    out: Annotated[Path, typer.Argument(help="Depth-correction JSON file to write.")],
+    noise: Annotated[str, typer.Option(help="Simulator sensor profile (the 'device').")] = (
+        "nominal"
+    ),
+    views: Annotated[int, typer.Option(help="Board views.")] = 160,
+    frames: Annotated[int, typer.Option(help="Frames a view.")] = 4,
+    z_min_m: Annotated[float, typer.Option(help="Nearest board centre, m.")] = 0.55,
+    z_max_m: Annotated[float, typer.Option(help="Farthest board centre, m.")] = 1.65,
+    seed: Annotated[int, typer.Option(help="Scene and noise seed.")] = 9001,
+    camera_id: Annotated[str, typer.Option(help="Camera id stored in the file.")] = (
+        "sim-kinect-v2"
+    ),
+    outside: Annotated[str, typer.Option(help="Beyond the range: clamp, raw or drop.")] = "clamp",
+) -> None:
+    """Depth correction of the simulated Kinect: a flat board rendered at many distances.
+
+    A standalone collection in the simulator (``services/calibrator/depth_sim.py``), not the
+    live hand-eye procedure; the file it writes is what the camera's
+    ``depth_correction_file`` reads.
+    """
+    from tmsbot.services.calibrator import depth_correction as dc
+    from tmsbot.services.calibrator.depth_sim import calibrate_depth_sim
+
+    try:
+        corr, report = calibrate_depth_sim(
+            noise, n_views=views, frames_per_view=frames, z_range_m=(z_min_m, z_max_m),
+            seed=seed, camera_id=camera_id, outside=outside,  # type: ignore[arg-type]
+        )  # fmt: skip
+    except ValueError as error:
+        typer.echo(f"depth calibration failed: {error}", err=True)
+        raise typer.Exit(1) from error
+    dc.save(out, corr)
+    typer.echo(
+        json.dumps(
+            {
+                "file": str(out),
+                "camera_id": corr.camera_id,
+                "range_m": [round(corr.z_min_m, 4), round(corr.z_max_m, 4)],
+                "outside": corr.outside,
+                "fit": corr.fit,
+            }
+            | report,
+            indent=1,
+        )
+    )
+
+
 @calibrate_app.command()
 def show(
     file: Annotated[Path, typer.Argument(help="Calibration file.")],

@@ -63,6 +63,13 @@ class CameraSettings(BaseSettings):
     #: Drop pixels with a 4-neighbour more than this many mm nearer or farther (0 = off).
     edge_jump_mm: int = Field(default=0, ge=0, le=65535)
 
+    # per-device depth correction (off by default)
+    #: A ``tmsbot-depth-correction`` JSON file (``tmsbot calibrate depth-sim`` or
+    #: ``services/calibrator/depth_correction.py``): every 16UC1 depth frame is corrected
+    #: through its lookup table before the filters; frames are unchanged without one. Its
+    #: ``camera_id`` should match the frames' (a mismatch is logged, not refused).
+    depth_correction_file: Path | None = None
+
     @model_validator(mode="after")
     def _replay_needs_file(self):
         if self.source == "replay" and self.replay_file is None:

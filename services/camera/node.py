@@ -1,7 +1,9 @@
 """camera wiring: a frame source in; ``camera/depth``, ``camera/ir``, ``camera/intrinsics`` out.
 
 Each frame is re-headed (this publisher's seq, ``frame_id``, the stamp the source chose and the
-source stamp) and given intrinsics (its own, else the settings'), then published; nothing is
+source stamp) and given intrinsics (its own, else the settings'), depth-corrected when a
+correction file is configured (``depth_correction_file``: one table lookup per measured
+pixel, on the frame's ``roi`` only), filtered when a filter is on, then published; nothing is
 queued. Gaps in the source's own ``header.seq`` are counted per stream.
 """
 
@@ -14,6 +16,8 @@ import logging
 import numpy as np
 
 from tmsbot.schemas import CameraIntrinsics, DepthFrame, InfraredFrame
+from tmsbot.services.calibrator.depth_correction import DepthCorrection
+from tmsbot.services.calibrator.depth_correction import load as load_depth_correction
 from tmsbot.services.camera.config import CameraSettings
 from tmsbot.services.camera.filters import DepthFilter
 from tmsbot.services.camera.sources import DeviceSource, ReplaySource, RosbagSource, SimSource
@@ -46,6 +50,47 @@ class SeqGaps:
         return gap
 
 
+def load_correction(path) -> DepthCorrection | None:
+    """The depth correction of ``path`` (a ``tmsbot-depth-correction`` file), None for None.
+
+    Raises
+    ------
+    ValueError
+        When the file is not a readable depth-correction file (the service does not start
+        on a correction it was told to use and cannot).
+    """
+    if path is None:
+        return None
+    try:
+        corr = load_depth_correction(path)
+    except OSError as error:
+        raise ValueError(f"depth_correction_file {path}: {error}") from error
+    corr.lut_mm()  # build the table now, not on the first frame
+    log.info(
+        "event=depth_correction file=%s camera_id=%s range_m=%.3f-%.3f outside=%s",
+        path, corr.camera_id, corr.z_min_m, corr.z_max_m, corr.outside,
+    )  # fmt: skip
+    return corr
+
+
+def correct_frame(frame: DepthFrame, correction: DepthCorrection) -> DepthFrame:
+    """``frame`` with its depth corrected in place (data replaced; header, roi kept).
+
+    ``16UC1``: the correction's lookup table on the ``roi`` rectangle only (dither fixed in
+    the image); ``32FC1``: :meth:`DepthCorrection.apply_m`. Other encodings are returned as
+    they are.
+    """
+    if frame.encoding == "16UC1":
+        x, y, w, h = frame.roi or (0, 0, frame.width, frame.height)
+        data = np.frombuffer(frame.data, dtype="<u2").reshape(h, w)
+        frame.data = correction.apply_mm(data, x, y).astype("<u2").tobytes()
+    elif frame.encoding == "32FC1":
+        x, y, w, h = frame.roi or (0, 0, frame.width, frame.height)
+        data = np.frombuffer(frame.data, dtype="<f4").reshape(h, w)
+        frame.data = correction.apply_m(data).astype("<f4").tobytes()
+    return frame
+
+
 class CameraService(Service):
     name = "camera"
     Settings = CameraSettings
@@ -59,8 +104,13 @@ class CameraService(Service):
         )  # fmt: skip
         self.intrinsics: CameraIntrinsics | None = None
         self.filter = DepthFilter(s.temporal_median_frames, s.edge_jump_mm)
+        #: The per-device depth correction, or None (frames unchanged).
+        self.correction = load_correction(s.depth_correction_file)
+        self._correction_checked: str | None = None
         self.gaps = {"depth": SeqGaps(), "ir": SeqGaps()}
-        self.counts = {"depth": 0, "ir": 0, "size_mismatch": 0, "unsupported": 0}
+        self.counts = {
+            "depth": 0, "ir": 0, "size_mismatch": 0, "unsupported": 0, "depth_corrected": 0
+        }  # fmt: skip
         #: Receive -> publish of the last depth frames (ms), received sources only.
         self.relay_ms: collections.deque[float] = collections.deque(maxlen=RELAY_WINDOW)
         self.source = self._make_source()
@@ -131,6 +181,10 @@ class CameraService(Service):
             log.info("event=intrinsics camera_id=%s %dx%d", intrinsics.camera_id,
                      intrinsics.width, intrinsics.height)  # fmt: skip
         header = self.depth_pub.header(stamp_ns, self.settings.frame_id, source_stamp_ns)
+        if self.correction is not None:
+            self._check_camera(intrinsics.camera_id)
+            frame = correct_frame(frame, self.correction)
+            self.counts["depth_corrected"] += 1
         if self.filter.active and frame.encoding == "16UC1":
             frame = DepthFrame.from_array(
                 header, self.filter.apply(frame.to_array()), intrinsics=intrinsics
@@ -141,6 +195,15 @@ class CameraService(Service):
         self.counts["depth"] += 1
         if recv_ns > 0:
             self.relay_ms.append((frame.header.sent_ns - recv_ns) / 1e6)
+
+    def _check_camera(self, camera_id: str) -> None:
+        if camera_id != self._correction_checked:
+            self._correction_checked = camera_id
+            if camera_id != self.correction.camera_id:
+                log.warning(
+                    "event=depth_correction_camera_mismatch file_camera=%s frame_camera=%s "
+                    "(applied anyway)", self.correction.camera_id, camera_id,
+                )  # fmt: skip
 
     def _reject(self, kind: str, why: str) -> None:
         self.counts[kind] += 1
@@ -157,6 +220,7 @@ class CameraService(Service):
             "ir_gaps": str(self.gaps["ir"].missing),
             "source_restarts": str(self.gaps["depth"].restarts),
             "filter": "on" if self.filter.active else "off",
+            "depth_correction": "off" if self.correction is None else self.correction.camera_id,
         }
         if self.relay_ms:
             p50, p99 = np.percentile(np.asarray(self.relay_ms), [50, 99])
