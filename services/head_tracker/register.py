@@ -270,13 +270,22 @@ class HeadRegistrar:
         return idx, d, np.take(self._nf, inear, axis=0), wgt
 
     def _register_projective(self, p_cam, T_head_cam, max_corr, tukey_k, max_iterations):
+        """Gauss-Newton point-to-plane ICP; (T_head_cam, iterations, covariance, quality).
+
+        ``quality`` is ``(fitness, rmse)`` of the last association when the loop converged (the
+        pose then moved less than ``tol_m`` since, so :meth:`_quality` would pair the same
+        points: one association, a fifth of a frame's registration, saved), else None.
+        """
         R, t = T_head_cam[:3, :3], T_head_cam[:3, 3]
         it = 0
         cov = None
+        quality = None
+        inlier2 = self.s.inlier_m * self.s.inlier_m
         for it in range(1, max_iterations + 1):  # noqa: B007 (returned)
             q = p_cam @ R.T + t
             idx, d, n, pw = self._associate(q)
-            close = np.flatnonzero(np.einsum("ij,ij->i", d, d) < max_corr * max_corr)
+            d2 = np.einsum("ij,ij->i", d, d)
+            close = np.flatnonzero(d2 < max_corr * max_corr)
             qi = np.take(q, np.take(idx, close), axis=0)
             n, d = np.take(n, close, axis=0), np.take(d, close, axis=0)
             if qi.shape[0] < 6:
@@ -307,10 +316,17 @@ class HeadRegistrar:
             t = dT[:3, :3] @ t + dT[:3, 3]
             step = np.linalg.norm(xi[3:]) + np.linalg.norm(xi[:3]) * self.ref.radius_m
             if step < self.s.tol_m:
+                inl = np.take(d2, close) < inlier2
+                if self.s.inlier_m <= max_corr and inl.any():  # every inlier is in `close`
+                    e_in = e[inl]
+                    quality = (
+                        float(np.count_nonzero(inl) / max(1, p_cam.shape[0])),
+                        float(np.sqrt(np.mean(e_in * e_in))),
+                    )
                 break
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t
-        return T, it, cov
+        return T, it, cov, quality
 
     def _quality(self, p_cam: np.ndarray, T_head_cam: np.ndarray) -> tuple[float, float]:
         q = p_cam @ T_head_cam[:3, :3].T + T_head_cam[:3, 3]
@@ -389,10 +405,10 @@ class HeadRegistrar:
         mi = self.s.max_iterations if max_iterations is None else max_iterations
         if p.shape[0] < 6:
             return Registration(invert(T0), 0.0, float("inf"), 0, p.shape[0])
-        cov = None
+        cov = quality = None
         if self.s.backend == "open3d":
             T_head_cam, it = self._register_open3d(p, T0, mc, tk, mi)
         else:
-            T_head_cam, it, cov = self._register_projective(p, T0, mc, tk, mi)
-        fitness, rmse = self._quality(p, T_head_cam)
+            T_head_cam, it, cov, quality = self._register_projective(p, T0, mc, tk, mi)
+        fitness, rmse = self._quality(p, T_head_cam) if quality is None else quality
         return Registration(invert(T_head_cam), fitness, rmse, it, p.shape[0], cov)

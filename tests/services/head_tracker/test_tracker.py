@@ -226,3 +226,25 @@ def test_a_failing_re_acquisition_is_paced_to_its_share_of_the_time_and_still_re
         if res.state == TRACKING:
             break
     assert res.state == TRACKING and k * period * 1e-9 < 0.5, (k, res.reason)
+
+
+def test_a_converged_registration_reports_the_quality_a_fresh_pairing_gives():
+    """The projective back end takes fitness and RMS from its last pairing once converged
+    (the pose moved < tol_m since): the same figures as pairing again at the final pose."""
+    tracker = HeadTracker(K)
+    frames = list(sequence(make_profile("random_smooth", seed=2), 30))
+    for _k, stamp, depth, _T in frames[:12]:
+        tracker.update(depth, stamp)
+    registrar = tracker._registrar
+    compared = 0
+    for _k, stamp, depth, _T in frames[12:]:
+        T_pred = tracker._predict(stamp)
+        p = tracker._cloud_near(depth, T_pred[:3, 3], tracker.reference.radius_m + 0.015)
+        reg = registrar.register(p, T_pred)
+        fitness, rmse = registrar._quality(p, np.linalg.inv(reg.T_cam_head))
+        if reg.iterations < registrar.s.max_iterations:  # converged
+            compared += 1
+            assert abs(reg.fitness - fitness) <= 0.01, (reg.fitness, fitness)
+            assert abs(reg.inlier_rmse_m - rmse) <= 0.02 * rmse, (reg.inlier_rmse_m, rmse)
+        tracker.update(depth, stamp)
+    assert compared >= 10, compared
