@@ -3,7 +3,9 @@
 Everything rigid that more than one module needs lives here, as pytransform3d keeps its
 ``transformations`` and ``rotations`` in one place: validation (:func:`check_transform`,
 :func:`check_transforms`), inverse (:func:`invert`), rotation angle, pose error, rotation
-vectors and quaternions (via ``scipy.spatial.transform.Rotation``). Positions are metres,
+vectors and quaternions (for one rotation, or a few, on plain floats: the same results as
+``scipy.spatial.transform.Rotation`` to rounding, which does the rest; scipy 1.17 takes ~0.1 ms
+to convert one matrix, several times a pose on the hot path). Positions are metres,
 angles radians, quaternions (x, y, z, w). ``T_a_b`` maps coordinates in frame b into frame a.
 """
 
@@ -163,6 +165,13 @@ def invert(T: np.ndarray) -> np.ndarray:
     Uses R^T and -R^T t, exact for rigid input (no general matrix inverse).
     """
     T = np.asarray(T, dtype=np.float64)
+    if T.shape == (4, 4):  # one transform: plain matrix products, no einsum set-up
+        Rt = T[:3, :3].T
+        out = np.zeros((4, 4))
+        out[:3, :3] = Rt
+        out[:3, 3] = -(Rt @ T[:3, 3])
+        out[3, 3] = 1.0
+        return out
     Rt = np.swapaxes(T[..., :3, :3], -1, -2)
     out = np.zeros_like(T)
     out[..., :3, :3] = Rt
@@ -200,6 +209,10 @@ def rotation_angle_rad(R: np.ndarray) -> float | np.ndarray:
     digits (1e-8 rad reads as 0 from the trace alone).
     """
     R = np.asarray(R, dtype=np.float64)
+    if R.shape == (3, 3):  # one rotation: the same formula on floats, ~10x faster than numpy
+        r = R.ravel().tolist()
+        a, b, c = r[7] - r[5], r[2] - r[6], r[3] - r[1]
+        return math.atan2(0.5 * math.sqrt(a * a + b * b + c * c), 0.5 * (r[0] + r[4] + r[8] - 1.0))
     s = 0.5 * np.linalg.norm(
         np.stack(
             [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]],
@@ -233,19 +246,144 @@ def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float] | tuple[
     return (float(d), float(angle)) if np.ndim(d) == 0 else (d, angle)
 
 
+#: Largest |R R^T - I| entry for which the fast conversions below take a matrix as a rotation
+#: as it is. scipy's ``Rotation.from_matrix`` (1.17) projects a matrix onto SO(3) (an SVD) only
+#: when it is further from orthogonal than 1e-12; below that both give the same result to
+#: rounding, and anything else (further off, non-finite, a reflection) is left to scipy.
+_ORTHOGONAL_TOL = 1e-12
+#: Rotation angles (rad) above which the rotation vector is left to scipy: near pi the
+#: antisymmetric part (2 sin(angle) times the axis) loses the axis.
+_LOG_MAX_ANGLE_RAD = 3.0
+
+
+def _orthonormal_rows(r: list[float]) -> bool:
+    """Whether a row-major (3, 3) rotation (9 floats) is orthonormal within
+    :data:`_ORTHOGONAL_TOL` with det +1 (False for NaN too)."""
+    x0, x1, x2, y0, y1, y2, z0, z1, z2 = r
+    tol = _ORTHOGONAL_TOL
+    return (
+        abs(x0 * x0 + x1 * x1 + x2 * x2 - 1.0) <= tol
+        and abs(y0 * y0 + y1 * y1 + y2 * y2 - 1.0) <= tol
+        and abs(z0 * z0 + z1 * z1 + z2 * z2 - 1.0) <= tol
+        and abs(x0 * y0 + x1 * y1 + x2 * y2) <= tol
+        and abs(x0 * z0 + x1 * z1 + x2 * z2) <= tol
+        and abs(y0 * z0 + y1 * z1 + y2 * z2) <= tol
+        and x0 * (y1 * z2 - y2 * z1) - x1 * (y0 * z2 - y2 * z0) + x2 * (y0 * z1 - y1 * z0) > 0.0
+    )
+
+
+def _log_rows(r: list[float]) -> list[float] | None:
+    """Rotation vector (3 floats, rad) of one orthonormal rotation given as 9 row-major floats,
+    or None when it is not orthonormal or turns by more than :data:`_LOG_MAX_ANGLE_RAD`.
+
+    ``angle = atan2(|a| / 2, (trace - 1) / 2)`` with ``a`` the axial vector of ``R - R^T``
+    (``2 sin(angle)`` times the unit axis), and the rotation vector ``a * angle / |a|``.
+    """
+    if not _orthonormal_rows(r):
+        return None
+    a, b, c = r[7] - r[5], r[2] - r[6], r[3] - r[1]
+    s = math.sqrt(a * a + b * b + c * c)
+    angle = math.atan2(s, r[0] + r[4] + r[8] - 1.0)
+    if angle > _LOG_MAX_ANGLE_RAD:
+        return None
+    k = angle / s if s > 0.0 else 0.5
+    return [k * a, k * b, k * c]
+
+
 def rotation_vector(R: np.ndarray) -> np.ndarray:
-    """Rotation vector (axis times angle, rad) of (3, 3) or (n, 3, 3) rotations: (3,) or (n, 3)."""
-    return Rotation.from_matrix(R).as_rotvec()
+    """Rotation vector (axis times angle, rad) of (3, 3) or (n, 3, 3) rotations: (3,) or (n, 3).
+
+    The log map on floats for rotations orthonormal within 1e-12 and turning by at most
+    3 rad (the same result as ``Rotation.from_matrix(R).as_rotvec()`` to rounding, ~20x
+    faster: scipy took ~0.1 ms for one matrix); anything else goes to scipy.
+    """
+    A = np.asarray(R, dtype=np.float64)
+    if A.shape == (3, 3):
+        w = _log_rows(A.ravel().tolist())
+        if w is not None:
+            return np.array(w)
+    elif A.ndim == 3 and A.shape[1:] == (3, 3) and 0 < A.shape[0] <= 16:
+        rows = A.reshape(-1, 9).tolist()
+        out = [_log_rows(r) for r in rows]
+        if None not in out:
+            return np.array(out)
+    return Rotation.from_matrix(A).as_rotvec()
+
+
+def _exp_rows(x: float, y: float, z: float) -> list[list[float]]:
+    """Rotation matrix (3 rows) of the rotation vector (x, y, z) (rad), Rodrigues' formula
+    ``I + A K + B K^2`` with ``A = sin(t) / t``, ``B = (1 - cos t) / t^2`` (as 2 sin^2(t/2) /
+    t^2: no cancellation) and their series below 1e-6 rad."""
+    tt = x * x + y * y + z * z
+    t = math.sqrt(tt)
+    if t < 1e-6:
+        A, B = 1.0 - tt / 6.0, 0.5 - tt / 24.0
+    else:
+        A = math.sin(t) / t
+        h = math.sin(0.5 * t) / t
+        B = 2.0 * h * h
+    Bxy, Bxz, Byz = B * x * y, B * x * z, B * y * z
+    return [
+        [1.0 + B * (x * x - tt), Bxy - A * z, Bxz + A * y],
+        [Bxy + A * z, 1.0 + B * (y * y - tt), Byz - A * x],
+        [Bxz - A * y, Byz + A * x, 1.0 + B * (z * z - tt)],
+    ]
 
 
 def rotation_from_vector(w: np.ndarray) -> np.ndarray:
-    """Rotation matrices (3, 3) or (n, 3, 3) from rotation vectors (3,) or (n, 3) in radians."""
+    """Rotation matrices (3, 3) or (n, 3, 3) from rotation vectors (3,) or (n, 3) in radians.
+
+    One finite vector by Rodrigues' formula on floats (the same matrix as scipy's
+    ``Rotation.from_rotvec(w).as_matrix()`` to rounding, ~5x faster); anything else by scipy.
+    """
+    v = np.asarray(w, dtype=np.float64)
+    if v.shape == (3,):
+        x, y, z = v.tolist()
+        if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+            return np.array(_exp_rows(x, y, z))
     return Rotation.from_rotvec(w).as_matrix()
 
 
 def rotation_from_quaternion(q_xyzw: np.ndarray) -> np.ndarray:
-    """(4,) quaternion (x, y, z, w), normalised here -> (3, 3) rotation matrix."""
-    return Rotation.from_quat(np.asarray(q_xyzw, dtype=float)).as_matrix()
+    """(4,) quaternion (x, y, z, w), normalised here -> (3, 3) rotation matrix.
+
+    One finite, non-zero quaternion on floats (scipy's ``as_matrix`` formula, ~5x faster than
+    the scipy call); anything else by scipy (which raises for a zero norm).
+    """
+    q = np.asarray(q_xyzw, dtype=float)
+    if q.shape == (4,):
+        x, y, z, w = q.tolist()
+        nn = x * x + y * y + z * z + w * w
+        if 0.0 < nn < math.inf:
+            n = math.sqrt(nn)
+            x, y, z, w = x / n, y / n, z / n, w / n
+            x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+            xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+            return np.array(
+                [
+                    [x2 - y2 - z2 + w2, 2.0 * (xy - zw), 2.0 * (xz + yw)],
+                    [2.0 * (xy + zw), -x2 + y2 - z2 + w2, 2.0 * (yz - xw)],
+                    [2.0 * (xz - yw), 2.0 * (yz + xw), -x2 - y2 + z2 + w2],
+                ]
+            )
+    return Rotation.from_quat(q).as_matrix()
+
+
+def _quaternion_rows(r: list[float]) -> list[float]:
+    """Unit quaternion (x, y, z, w) of an orthonormal rotation (9 row-major floats): scipy's
+    method (the first largest of m00, m11, m22 and the trace picks the formula), normalised."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = r
+    tr = m00 + m11 + m22
+    if m00 >= m11 and m00 >= m22 and m00 >= tr:
+        q = [1.0 - tr + 2.0 * m00, m10 + m01, m20 + m02, m21 - m12]
+    elif m11 >= m22 and m11 >= tr:
+        q = [m10 + m01, 1.0 - tr + 2.0 * m11, m21 + m12, m02 - m20]
+    elif m22 >= tr:
+        q = [m20 + m02, m21 + m12, 1.0 - tr + 2.0 * m22, m10 - m01]
+    else:
+        q = [m21 - m12, m02 - m20, m10 - m01, 1.0 + tr]
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
 
 
 def quaternion_from_rotation(R: np.ndarray) -> np.ndarray:
@@ -259,6 +397,10 @@ def quaternion_from_rotation(R: np.ndarray) -> np.ndarray:
     R = np.asarray(R, dtype=float)
     if R.shape != (3, 3):
         raise ValueError(f"R must be (3, 3), got {R.shape}")
+    r = R.ravel().tolist()
+    if _orthonormal_rows(r):  # the usual case (False for NaN): no scipy call (~0.1 ms)
+        q = _quaternion_rows(r)
+        return np.array(q if q[3] >= 0 else [-q[0], -q[1], -q[2], -q[3]])
     if not np.all(np.isfinite(R)):
         raise ValueError("R must be finite")
     if np.abs(R @ R.T - np.eye(3)).max() > RIGID_TOL or np.linalg.det(R) < 0:

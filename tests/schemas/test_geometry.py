@@ -16,6 +16,9 @@ from tmsbot.schemas.geometry import (
     project_to_so3,
     quaternion_from_rotation,
     rotation_angle_rad,
+    rotation_from_quaternion,
+    rotation_from_vector,
+    rotation_vector,
 )
 
 
@@ -142,3 +145,59 @@ def test_check_transforms_names_the_bad_index():
     T[2, 0, 3] = np.inf
     with pytest.raises(ValueError, match=r"M\[2\] must be finite"):
         check_transforms(T, "M")
+
+
+def scipy_quaternion(R):
+    q = Rotation.from_matrix(R).as_quat()
+    return q if q[3] >= 0 else -q
+
+
+def test_fast_rotation_conversions_match_scipy():
+    """The float paths (one rotation, a few) give scipy's results to rounding, and what they
+    do not take (near pi, not orthonormal within 1e-12, stacks, non-finite) goes to scipy."""
+    rng = np.random.default_rng(9)
+    Rs = list(Rotation.random(300, random_state=rng.integers(1 << 31)).as_matrix())
+    for scale in (1e-14, 1e-9, 1e-6, 1e-3, 0.5, 2.9, 3.05, np.pi - 1e-9):
+        for _ in range(20):
+            axis = rng.normal(size=3)
+            Rs.append(Rotation.from_rotvec(scale * axis / np.linalg.norm(axis)).as_matrix())
+    # Ties between the diagonal and the trace pick scipy's formula too.
+    Rs += [np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])]
+    for R in Rs:
+        np.testing.assert_allclose(quaternion_from_rotation(R), scipy_quaternion(R), atol=1e-15)
+        np.testing.assert_allclose(
+            rotation_vector(R), Rotation.from_matrix(R).as_rotvec(), rtol=1e-12, atol=1e-15
+        )
+    for n in (1, 5, 16, 17):
+        stack = np.stack(Rs[:n])
+        np.testing.assert_allclose(
+            rotation_vector(stack), Rotation.from_matrix(stack).as_rotvec(), atol=1e-14
+        )
+        np.testing.assert_allclose(
+            rotation_angle_rad(stack), [rotation_angle_rad(R) for R in stack], atol=1e-15
+        )
+    # 1e-9 off orthonormal: scipy projects it onto SO(3) (an SVD); so do these, through scipy.
+    R = Rs[0].copy()
+    R[0, 0] += 1e-9
+    np.testing.assert_array_equal(rotation_vector(R), Rotation.from_matrix(R).as_rotvec())
+    np.testing.assert_array_equal(quaternion_from_rotation(R), scipy_quaternion(R))
+    for w in [np.zeros(3), np.array([1e-300, 0, 0])] + [
+        rng.normal(size=3) * 10 ** rng.uniform(-12, 1) for _ in range(300)
+    ]:
+        np.testing.assert_allclose(
+            rotation_from_vector(w), Rotation.from_rotvec(w).as_matrix(), atol=1e-15
+        )
+    W = rng.normal(size=(4, 3))
+    np.testing.assert_array_equal(rotation_from_vector(W), Rotation.from_rotvec(W).as_matrix())
+    for q in [rng.normal(size=4) for _ in range(300)] + [np.array([0, 0, 0, 2.0])]:
+        np.testing.assert_allclose(
+            rotation_from_quaternion(q), Rotation.from_quat(q).as_matrix(), atol=1e-15
+        )
+    with pytest.raises(ValueError):
+        rotation_from_quaternion([0.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="finite"):
+        quaternion_from_rotation(np.full((3, 3), np.nan))
+    with pytest.raises(ValueError, match="rotation"):
+        quaternion_from_rotation(np.diag([1.0, 1.0, -1.0]))
+    T = random_T(rng)
+    np.testing.assert_allclose(invert(T), invert(T[None])[0], atol=1e-15)
