@@ -15,9 +15,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from tmsbot.schemas.geometry import check_transform, rotation_angle_rad
+from tmsbot.schemas.geometry import (
+    check_transform,
+    rotation_angle_rad,
+    rotation_from_vector,
+    rotation_vector,
+)
 from tmsbot.services.motion_compensator.safety import HeadModel
 
 __all__ = ["ApproachPath", "Limits", "lspb", "path_clearance_m", "plan_approach", "plan_retreat"]
@@ -80,8 +84,8 @@ def _interpolate(A: np.ndarray, B: np.ndarray, s: float) -> np.ndarray:
     """Pose a fraction ``s`` of the way from A to B: straight line and geodesic rotation."""
     T = np.eye(4)
     T[:3, 3] = (1.0 - s) * A[:3, 3] + s * B[:3, 3]
-    rotvec = Rotation.from_matrix(A[:3, :3].T @ B[:3, :3]).as_rotvec()
-    T[:3, :3] = A[:3, :3] @ Rotation.from_rotvec(s * rotvec).as_matrix()
+    rotvec = rotation_vector(A[:3, :3].T @ B[:3, :3])
+    T[:3, :3] = A[:3, :3] @ rotation_from_vector(s * rotvec)
     return T
 
 

@@ -569,7 +569,7 @@ class Compensator:
         if s.predict:
             source_ns = pose.source_stamp_ns or pose.stamp_ns
             horizon_s = (t_now_ns - source_ns) * 1e-9 + s.downstream_delay_ms * 1e-3
-            horizon_s = float(np.clip(horizon_s, 0.0, s.max_predict_ms * 1e-3))
+            horizon_s = min(max(horizon_s, 0.0), s.max_predict_ms * 1e-3)
             velocity = self.history.velocity(s.predict_window, int(s.predict_max_gap_ms * 1e6))
             T_cam_head_ahead = predict(T_cam_head, velocity, horizon_s)
         T_base_coil = goal.coil_goal(self.T_base_cam, T_cam_head_ahead, T_head_coil)
@@ -577,7 +577,8 @@ class Compensator:
         if verdict is None:
             # Proximity against the head as measured: a prediction (or a path) that would
             # push the coil deeper than the target into the current head is refused.
-            T_head_goal = invert(self.T_base_cam @ T_cam_head) @ T_base_coil
+            T_head_base = invert(self.T_base_cam @ T_cam_head)
+            T_head_goal = T_head_base @ T_base_coil
             reference = safety.proximity_reference_m(
                 self.head, self.T_head_coil if self.T_head_coil is not None else T_head_coil,
                 s.min_clearance_m,
@@ -585,8 +586,8 @@ class Compensator:
             T_base_coil_now = self._coil_pose(t_now_ns)
             from_m = None
             if T_base_coil_now is not None:
-                T_head_coil_now = invert(self.T_base_cam @ T_cam_head) @ T_base_coil_now
-                from_m = float(self.head.distance_m(T_head_coil_now[:3, 3]))
+                T_head_coil_now = T_head_base @ T_base_coil_now
+                from_m = self.head.point_distance_m(T_head_coil_now[:3, 3])
             verdict = safety.gate_proximity(
                 T_head_goal, self.head, reference, s.proximity_tolerance_m, from_m
             )
@@ -604,7 +605,7 @@ class Compensator:
         ):
             reference = self.last_goal[1]
             # One frame's worth at most: after a pause the catch-up stays at the speed limit.
-            dt_s = float(np.clip((t_now_ns - self.last_goal[0]) * 1e-9, 1.0 / 30.0, 0.05))
+            dt_s = min(max((t_now_ns - self.last_goal[0]) * 1e-9, 1.0 / 30.0), 0.05)
         else:
             reference, dt_s = self._coil_pose(t_now_ns), 1.0 / 30.0
         if reference is None:
@@ -714,7 +715,7 @@ class Compensator:
             # head-tracker restarts in the fault suite retracted for it (jumps up to 3.7 mm).
             # The bar is the coil's own clearance at the new frame's first pose instead: a
             # head that then comes into the held coil still backs it off.
-            clearance_m = float(self.head.distance_m(T_head_coil_now[:3, 3]))
+            clearance_m = self.head.point_distance_m(T_head_coil_now[:3, 3])
             if self._closing_bar is None or self._closing_bar[0] != pose.reference_stamp_ns:
                 self._closing_bar = (pose.reference_stamp_ns, min(reference, clearance_m))
             reference = self._closing_bar[1]

@@ -45,6 +45,11 @@ class MotionCompensatorService(Service):
         super().__init__(settings, bus)
         self.core = Compensator(settings, now_ns())
         self.coil_sub = None
+        #: The tool offset of every goal, a constant: built (and validated) once.
+        self._T_flange_coil = Pose.from_matrix(self.core.T_flange_coil)
+        #: The newest coil pose message and its matrix, so a message peeked at again is not
+        #: converted again.
+        self._coil_cache: tuple[Transform, CoilPose] | None = None
 
     async def run(self) -> None:
         b = self.bus
@@ -133,9 +138,15 @@ class MotionCompensatorService(Service):
 
     def _coil(self) -> CoilPose | None:
         message = self.coil_sub.peek() if self.coil_sub is not None else None
-        return (
-            None if message is None else CoilPose(message.header.stamp_ns, message.pose.to_matrix())
-        )
+        if message is None:
+            return None
+        cached = self._coil_cache
+        if cached is None or cached[0] is not message:
+            cached = self._coil_cache = (
+                message,
+                CoilPose(message.header.stamp_ns, message.pose.to_matrix()),
+            )
+        return cached[1]
 
     # ----------------------------------------------------------------- core -> bus
     def _publish(self, out: Output | None) -> None:
@@ -147,7 +158,7 @@ class MotionCompensatorService(Service):
                 CoilGoal(
                     header=header,
                     T_base_coil=Pose.from_matrix(g.T_base_coil),
-                    T_flange_coil=Pose.from_matrix(self.core.T_flange_coil),
+                    T_flange_coil=self._T_flange_coil,
                     mode=g.mode,
                 )
             )

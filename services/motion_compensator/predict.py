@@ -13,13 +13,15 @@ import collections
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from tmsbot.schemas.geometry import rotation_from_vector, rotation_vector
 
 __all__ = [
     "PoseHistory",
     "Velocity",
     "fit_pose",
     "fit_velocity",
+    "line_weights",
     "predict",
 ]
 
@@ -51,12 +53,31 @@ def _fit_line(stamps_ns: np.ndarray, Ts: np.ndarray) -> tuple[np.ndarray, np.nda
     """Least-squares line through (position, rotation vector relative to the newest pose)
     against time (s, 0 at the newest stamp): ``coef`` (2, 6) = (slope, value at 0), and the
     newest rotation (3, 3) the rotation vectors are relative to. N >= 2 checked poses."""
-    t = (stamps_ns - stamps_ns[-1]).astype(np.float64) * 1e-9
     R_last = Ts[-1, :3, :3]
-    rotvecs = Rotation.from_matrix(Ts[:, :3, :3] @ R_last.T).as_rotvec()
-    A = np.column_stack([t, np.ones_like(t)])
-    coef, *_ = np.linalg.lstsq(A, np.column_stack([Ts[:, :3, 3], rotvecs]), rcond=None)
-    return coef, R_last
+    y = np.empty((Ts.shape[0], 6))
+    y[:, :3] = Ts[:, :3, 3]
+    y[:, 3:] = rotation_vector(Ts[:, :3, :3] @ R_last.T)
+    return line_weights(stamps_ns) @ y, R_last
+
+
+def line_weights(stamps_ns: np.ndarray) -> np.ndarray:
+    """The least-squares line fit as weights: ``W`` (2, N) such that ``W @ y`` (y (N, k)) is
+    ``coef`` (2, k) = (slope per s, value at the newest stamp) of ``y ~ slope * t + value``,
+    t the stamps in s from the newest; what ``np.linalg.lstsq`` of ``[t, 1]`` gives.
+
+    The normal equations in closed form, t centred on its mean so they stay well conditioned:
+    ``slope = sum((t - mean t) y) / sum((t - mean t)^2)``, ``value = mean y - slope * mean t``.
+    ``stamps_ns`` (N,) int, N >= 2, not all equal. On floats: for the few poses of a window an
+    SVD (lstsq) cost ~30 us, this ~5 us.
+    """
+    s = stamps_ns.tolist()
+    last, n = s[-1], len(s)
+    t = [(x - last) * 1e-9 for x in s]
+    t_mean = sum(t) / n
+    dt = [x - t_mean for x in t]
+    sxx = sum(x * x for x in dt)
+    slope = [x / sxx for x in dt]
+    return np.array([slope, [1.0 / n - t_mean * w for w in slope]])
 
 
 def fit_velocity(stamps_ns: np.ndarray, Ts: np.ndarray) -> Velocity:
@@ -102,7 +123,7 @@ def fit_pose(stamps_ns: np.ndarray, Ts: np.ndarray, at_ns: int) -> np.ndarray:
     coef, R_last = _fit_line(stamps_ns, Ts)
     y = coef[1] + coef[0] * (int(at_ns) - int(stamps_ns[-1])) * 1e-9
     out = np.eye(4)
-    out[:3, :3] = Rotation.from_rotvec(y[3:]).as_matrix() @ R_last
+    out[:3, :3] = rotation_from_vector(y[3:]) @ R_last
     out[:3, 3] = y[:3]
     return out
 
@@ -110,7 +131,7 @@ def fit_pose(stamps_ns: np.ndarray, Ts: np.ndarray, at_ns: int) -> np.ndarray:
 def predict(T: np.ndarray, velocity: Velocity, horizon_s: float) -> np.ndarray:
     """Move pose ``T`` (4, 4) forward by ``horizon_s`` seconds at constant ``velocity``."""
     out = np.eye(4)
-    out[:3, :3] = Rotation.from_rotvec(velocity.angular_rad_s * horizon_s).as_matrix() @ T[:3, :3]
+    out[:3, :3] = rotation_from_vector(velocity.angular_rad_s * horizon_s) @ T[:3, :3]
     out[:3, 3] = T[:3, 3] + velocity.linear_m_s * horizon_s
     return out
 
@@ -171,7 +192,9 @@ class PoseHistory:
 
     def velocity(self, window: int, max_gap_ns: int) -> Velocity:
         """Fitted velocity of the newest ``window`` poses, after the newest gap > ``max_gap_ns``."""
-        items = self._after_last_gap(list(self._items)[-max(window, 1) :], max_gap_ns)
+        n = min(max(window, 1), len(self._items))
+        # Indexed from the end (a deque's ends are O(1)): not a copy of the whole history.
+        items = self._after_last_gap([self._items[i] for i in range(-n, 0)], max_gap_ns)
         if len(items) < 2:
             return ZERO_VELOCITY
         return fit_velocity(np.array([s for s, _ in items]), np.stack([T for _, T in items]))

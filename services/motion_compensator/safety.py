@@ -8,11 +8,17 @@ them too) and are re-exported here.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from tmsbot.schemas.geometry import invert, rotation_angle_rad
+from tmsbot.schemas.geometry import (
+    invert,
+    rotation_angle_rad,
+    rotation_from_vector,
+    rotation_vector,
+)
 from tmsbot.services.safety_types import SafetyLatch, Transition, Verdict
 
 __all__ = [
@@ -52,6 +58,9 @@ class HeadModel:
             object.__setattr__(self, name, arr)
         if np.any(self.semi_axes_m <= 0):
             raise ValueError(f"HeadModel.semi_axes_m must be > 0, got {self.semi_axes_m}")
+        # Plain floats for :meth:`point_distance_m` (not fields: equality and repr unchanged).
+        object.__setattr__(self, "_centre", tuple(self.centre_m.tolist()))
+        object.__setattr__(self, "_inverse_axes", tuple((1.0 / self.semi_axes_m).tolist()))
 
     def inflated(self, margin_m: float) -> HeadModel:
         """The same ellipsoid grown by ``margin_m`` along every axis."""
@@ -69,6 +78,19 @@ class HeadModel:
         safe = np.where(r[..., None] > 1e-12, d / np.maximum(r, 1e-12)[..., None], [1.0, 0, 0])
         out = r - self.surface_radius_m(safe)
         return np.where(r > 1e-12, out, -float(self.semi_axes_m.min()))
+
+    def point_distance_m(self, point_head: np.ndarray) -> float:
+        """:meth:`distance_m` of one point (3,) (head frame, m), as a float: the same formula
+        on plain floats, ~10x faster than the array version (3 calls a goal)."""
+        x, y, z = np.asarray(point_head, dtype=np.float64).tolist()
+        cx, cy, cz = self._centre
+        dx, dy, dz = x - cx, y - cy, z - cz
+        r = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if not r > 1e-12:
+            return -float(self.semi_axes_m.min())
+        ix, iy, iz = self._inverse_axes
+        ux, uy, uz = dx / r * ix, dy / r * iy, dz / r * iz
+        return r - 1.0 / math.sqrt(ux * ux + uy * uy + uz * uz)
 
 
 def gate_age(stamp_ns: int, now_ns: int, max_age_ns: int) -> Verdict | None:
@@ -108,7 +130,7 @@ def gate_speed(
     dt_s = (stamp_ns - stamp_prev_ns) * 1e-9
     if dt_s <= 0:
         raise ValueError(f"stamp_ns must be after stamp_prev_ns, got dt = {dt_s} s")
-    v = float(np.linalg.norm(T[:3, 3] - T_prev[:3, 3])) / dt_s
+    v = math.dist(T[:3, 3].tolist(), T_prev[:3, 3].tolist()) / dt_s
     w = rotation_angle_rad(T[:3, :3] @ T_prev[:3, :3].T) / dt_s
     if v > max_speed_m_s:
         return Verdict("speed", f"head at {v * 1e3:.0f} mm/s > {max_speed_m_s * 1e3:.0f} mm/s")
@@ -140,7 +162,7 @@ def proximity_reference_m(head: HeadModel, T_head_target: np.ndarray, min_cleara
     allowed (a coil taught touching the scalp sits inside any ellipsoid that covers the whole
     head), and a goal deeper into the head than the target is not.
     """
-    return min(float(head.distance_m(T_head_target[:3, 3])), float(min_clearance_m))
+    return min(head.point_distance_m(T_head_target[:3, 3]), float(min_clearance_m))
 
 
 def gate_proximity(
@@ -166,7 +188,7 @@ def gate_proximity(
         coil already is moves it out (or keeps it), which is never refused: a coil the head has
         come into must be able to back away, not be frozen there.
     """
-    d = float(head.distance_m(T_head_coil[:3, 3]))
+    d = head.point_distance_m(T_head_coil[:3, 3])
     if from_m is not None and d >= from_m:
         return None
     if d < reference_m - tolerance_m:
@@ -183,7 +205,7 @@ def gate_step(
 ) -> Verdict | None:
     """Refuse a goal further than the step limit from the reference pose (kind ``step``)."""
     delta = invert(T_ref) @ T_goal
-    d = float(np.linalg.norm(delta[:3, 3]))
+    d = math.hypot(*delta[:3, 3].tolist())
     a = rotation_angle_rad(delta[:3, :3])
     if d > max_step_m:
         return Verdict("step", f"goal jumps {d * 1e3:.1f} mm > {max_step_m * 1e3:.1f} mm")
@@ -203,17 +225,13 @@ def limit_step(
     The coil's speed limit: after a hold the loop catches up with the head at this speed
     instead of at the arm's joint limits. Returns ``T_goal`` itself when within the limits.
     """
-    from scipy.spatial.transform import Rotation
-
     delta = invert(T_ref) @ T_goal
-    d = float(np.linalg.norm(delta[:3, 3]))
+    d = math.hypot(*delta[:3, 3].tolist())
     a = rotation_angle_rad(delta[:3, :3])
     fraction = min(1.0, max_step_m / d if d > 0 else 1.0, max_step_rad / a if a > 0 else 1.0)
     if fraction >= 1.0:
         return T_goal
     step = np.eye(4)
-    step[:3, :3] = Rotation.from_rotvec(
-        fraction * Rotation.from_matrix(delta[:3, :3]).as_rotvec()
-    ).as_matrix()
+    step[:3, :3] = rotation_from_vector(fraction * rotation_vector(delta[:3, :3]))
     step[:3, 3] = fraction * delta[:3, 3]
     return T_ref @ step

@@ -9,6 +9,7 @@ from tmsbot.services.motion_compensator.predict import (
     PoseHistory,
     fit_pose,
     fit_velocity,
+    line_weights,
     predict,
 )
 
@@ -83,3 +84,51 @@ def test_rejections():
         fit_velocity(np.array([0, 0]), np.stack([np.eye(4)] * 2))
     with pytest.raises(ValueError, match="Ts must be"):
         fit_velocity(np.array([0, 1]), np.eye(4))
+
+
+def test_line_weights_are_the_least_squares_line_of_polyfit():
+    rng = np.random.default_rng(7)
+    for n in (2, 3, 5, 15, 60):
+        # Irregular frame intervals (20-50 ms) ending at an epoch-sized stamp, as the tracker's.
+        stamps = 1_700_000_000_000_000_000 + np.cumsum(rng.integers(20_000_000, 50_000_000, n))
+        y = rng.normal(0.0, 0.1, (n, 6))
+        t = (stamps - stamps[-1]) * 1e-9
+        coef = line_weights(stamps) @ y
+        for k in range(6):
+            np.testing.assert_allclose(coef[:, k], np.polyfit(t, y[:, k], 1), rtol=1e-9, atol=1e-12)
+
+
+def test_fast_fit_equals_the_reference_formula():
+    """fit_velocity and fit_pose against the formula they replaced: np.linalg.lstsq of
+    [t, 1] on positions and scipy's rotation vectors relative to the newest pose."""
+    rng = np.random.default_rng(8)
+    for _ in range(50):
+        n = int(rng.integers(2, 16))
+        stamps = np.cumsum(rng.integers(20_000_000, 50_000_000, n))
+        Ts = np.stack(
+            [
+                moving_pose(s * 1e-9, v=rng.normal(0, 0.05, 3), w=rng.normal(0, 0.5, 3))
+                for s in stamps
+            ]
+        )
+        Ts[:, :3, 3] += rng.normal(0, 0.0005, (n, 3))
+        t = (stamps - stamps[-1]) * 1e-9
+        R_last = Ts[-1, :3, :3]
+        y = np.column_stack(
+            [Ts[:, :3, 3], Rotation.from_matrix(Ts[:, :3, :3] @ R_last.T).as_rotvec()]
+        )
+        coef, *_ = np.linalg.lstsq(np.column_stack([t, np.ones(n)]), y, rcond=None)
+        vel = fit_velocity(stamps, Ts)
+        np.testing.assert_allclose(vel.linear_m_s, coef[0, :3], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(vel.angular_rad_s, coef[0, 3:], rtol=1e-9, atol=1e-12)
+        at = int(stamps[-1]) + int(rng.integers(-100_000_000, 100_000_000))
+        y_at = coef[1] + coef[0] * (at - int(stamps[-1])) * 1e-9
+        expected = np.eye(4)
+        expected[:3, :3] = Rotation.from_rotvec(y_at[3:]).as_matrix() @ R_last
+        expected[:3, 3] = y_at[:3]
+        np.testing.assert_allclose(fit_pose(stamps, Ts, at), expected, atol=1e-12)
+        horizon_s = float(rng.uniform(0, 0.15))
+        ahead = np.eye(4)
+        ahead[:3, :3] = Rotation.from_rotvec(vel.angular_rad_s * horizon_s).as_matrix() @ R_last
+        ahead[:3, 3] = Ts[-1, :3, 3] + vel.linear_m_s * horizon_s
+        np.testing.assert_allclose(predict(Ts[-1], vel, horizon_s), ahead, atol=1e-12)

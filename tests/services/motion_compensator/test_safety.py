@@ -107,3 +107,43 @@ def test_latch_announces_transitions_once_and_counts():
     assert latch.update(None).kind == "resume"
     assert latch.update(None) is None
     assert latch.counts == {"lost": 30, "stale": 1} and latch.events == 3
+
+
+def test_point_distance_is_the_array_distance():
+    head = safety.HeadModel(np.array([0.09, 0.11, 0.13]), np.array([0.01, -0.02, 0.03]))
+    rng = np.random.default_rng(5)
+    points = np.vstack([rng.normal(0.0, 0.15, (500, 3)), head.centre_m, head.centre_m + 1e-13])
+    expected = head.distance_m(points)
+    got = [head.point_distance_m(p) for p in points]
+    assert all(isinstance(d, float) for d in got)
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-15)
+    assert head.point_distance_m([0.01, -0.02, 0.03]) == -0.09  # the centre: the shortest axis
+
+
+def test_limit_step_equals_the_scipy_formula():
+    rng = np.random.default_rng(6)
+    for _ in range(200):
+        T_ref = np.eye(4)
+        T_ref[:3, :3] = Rotation.random(random_state=rng.integers(1 << 31)).as_matrix()
+        T_ref[:3, 3] = rng.normal(0.0, 0.3, 3)
+        delta = np.eye(4)
+        delta[:3, :3] = Rotation.from_rotvec(rng.normal(0.0, 0.2, 3)).as_matrix()
+        delta[:3, 3] = rng.normal(0.0, 0.01, 3)
+        T_goal = T_ref @ delta
+        max_m, max_rad = rng.uniform(0.001, 0.02), rng.uniform(0.01, 0.3)
+        d, a = (
+            np.linalg.norm(delta[:3, 3]),
+            np.linalg.norm(Rotation.from_matrix(delta[:3, :3]).as_rotvec()),
+        )
+        fraction = min(1.0, max_m / d, max_rad / a)
+        expected = T_goal
+        if fraction < 1.0:
+            step = np.eye(4)
+            step[:3, :3] = Rotation.from_rotvec(
+                fraction * Rotation.from_matrix(delta[:3, :3]).as_rotvec()
+            ).as_matrix()
+            step[:3, 3] = fraction * delta[:3, 3]
+            expected = T_ref @ step
+        np.testing.assert_allclose(
+            safety.limit_step(T_ref, T_goal, max_m, max_rad), expected, atol=1e-12
+        )
