@@ -55,6 +55,7 @@ __all__ = [
     "inverse_batch",
     "nearest",
     "nearest_batch",
+    "solve_nearest",
     "wrap_angle",
 ]
 
@@ -703,9 +704,11 @@ def _limits_rows(joint_limits: object | None, m: RobotModel) -> list[list[float]
     L = np.asarray(joint_limits, dtype=np.float64)
     if L.shape != (6, 2):
         raise ValueError(f"joint_limits must be (6, 2), got {L.shape}")
-    if np.isnan(L).any() or np.any(L[:, 0] > L[:, 1]):
+    rows = L.tolist()
+    # On floats (NaN is the one value unequal to itself): numpy's checks cost more per solve.
+    if any(lo != lo or hi != hi or lo > hi for lo, hi in rows):
         raise ValueError("joint_limits must be [lower, upper] rows with lower <= upper, no NaN")
-    return L.tolist()
+    return rows
 
 
 def _weights_list(weights: object | None) -> list[float] | None:
@@ -714,9 +717,10 @@ def _weights_list(weights: object | None) -> list[float] | None:
     w = np.asarray(weights, dtype=np.float64)
     if w.shape != (6,):
         raise ValueError(f"weights must be (6,), got {w.shape}")
-    if not np.isfinite(w).all() or np.any(w < 0.0):
-        raise ValueError(f"weights must be finite and >= 0, got {w.tolist()}")
-    return w.tolist()
+    out = w.tolist()
+    if not all(math.isfinite(x) and x >= 0.0 for x in out):
+        raise ValueError(f"weights must be finite and >= 0, got {out}")
+    return out
 
 
 def nearest(
@@ -762,6 +766,31 @@ def nearest(
     ValueError
         Bad model, transform, ``q_current``, ``weights`` or ``joint_limits``.
     """
+    return solve_nearest(T_base_flange, q_current, model, weights, joint_limits, T_flange_tool)[0]
+
+
+def solve_nearest(
+    T_base_flange: object,
+    q_current: object,
+    model: str | RobotModel = "ur5",
+    weights: object | None = None,
+    joint_limits: object | None = None,
+    T_flange_tool: object | None = None,
+) -> tuple[np.ndarray | None, int]:
+    """:func:`nearest`, and how many closed-form solutions the pose has, from one solve.
+
+    Returns
+    -------
+    (q, n_solutions)
+        ``q`` as :func:`nearest` returns it (None: out of reach or every solution outside the
+        limits); ``n_solutions`` as ``len(inverse(...))``, 0 when the pose is out of reach.
+        The ik-solver answers "unreachable" and "limits" apart without solving twice.
+
+    Raises
+    ------
+    ValueError
+        As :func:`nearest`.
+    """
     m = get_model(model)
     cur = _check_q(q_current, "q_current")
     r = _flange_rows(T_base_flange, _tool_inverse(T_flange_tool), "T_base_flange")
@@ -769,14 +798,15 @@ def nearest(
     lim = _limits_rows(joint_limits, m)
     best: list[float] | None = None
     best_cost = math.inf
-    for s in _ik_rows(r, m._k, cur[5]):
+    solutions = _ik_rows(r, m._k, cur[5])
+    joints = tuple(zip(cur, lim, w if w is not None else (1.0,) * 6, strict=True))
+    for s in solutions:
         cost = 0.0
         cand = []
-        for j in range(6):
-            c = cur[j]
-            v = s[j] - c
-            v = c + v - _TWO_PI * math.ceil((v - _PI) / _TWO_PI)  # as wrap_angle
-            lo, hi = lim[j]
+        for sj, (c, (lo, hi), wj) in zip(s, joints, strict=True):
+            v = sj - c
+            # The wrap below (as wrap_angle) adds no turn for |v| < 3 < pi: skip its ceil.
+            v = c + v if -3.0 < v < 3.0 else c + v - _TWO_PI * math.ceil((v - _PI) / _TWO_PI)
             if v > hi:
                 v -= _TWO_PI * math.ceil((v - hi) / _TWO_PI)
                 if v < lo:
@@ -785,12 +815,13 @@ def nearest(
                 v += _TWO_PI * math.ceil((lo - v) / _TWO_PI)
                 if v > hi:
                     break
-            cost += abs(v - c) if w is None else w[j] * abs(v - c)
+            cost += wj * abs(v - c)
+            if cost >= best_cost:
+                break  # the weights are >= 0: this one can no longer be the least
             cand.append(v)
         else:
-            if cost < best_cost:
-                best_cost, best = cost, cand
-    return None if best is None else np.array(best)
+            best_cost, best = cost, cand
+    return (None if best is None else np.array(best)), len(solutions)
 
 
 def nearest_batch(

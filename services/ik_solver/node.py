@@ -13,7 +13,8 @@ import logging
 
 import numpy as np
 
-from tmsbot.schemas import CoilGoal, JointCommand, JointState, now_ns
+from tmsbot.schemas import CoilGoal, JointCommand, JointState, Pose, now_ns
+from tmsbot.schemas.geometry import check_transform, invert
 from tmsbot.services.ik_solver import kinematics
 from tmsbot.services.ik_solver.config import IkSolverSettings
 from tmsbot.services.service import Service
@@ -32,6 +33,8 @@ class IkSolverService(Service):
         self.counts = {"ok": 0, "hold": 0, "unreachable": 0, "singular": 0, "limits": 0}
         self._limits = np.asarray(settings.joint_limits_rad, dtype=float)
         self._weights = np.asarray(settings.weights, dtype=float)
+        #: ((position, orientation) of the goals' T_flange_coil, its inverse (4, 4)).
+        self._tool: tuple[tuple, np.ndarray] | None = None
 
     async def run(self) -> None:
         self.state_sub = self.bus.subscribe("robot_driver/joint_state", JointState, wake=False)
@@ -62,7 +65,7 @@ class IkSolverService(Service):
                 ),
                 model=s.model,
                 status=status,
-                position_rad=None if q is None else tuple(float(x) for x in q),
+                position_rad=None if q is None else tuple(q.tolist()),
                 goal_seq=goal.header.seq,
                 goal_source=source,
                 detail=detail,
@@ -79,19 +82,13 @@ class IkSolverService(Service):
         if state_age_ms > s.max_state_age_ms:
             return reply("hold", detail=f"stale joint state: {state_age_ms:.0f} ms old")
         q_current = np.asarray(state.position_rad)
-        T_base_coil = goal.T_base_coil.to_matrix()
-        T_flange_coil = goal.T_flange_coil.to_matrix()
-        solutions = kinematics.inverse(T_base_coil, s.model, T_flange_tool=T_flange_coil)
-        if len(solutions) == 0:
-            return reply("unreachable", detail="no inverse kinematics solution")
-        q = kinematics.nearest(
-            T_base_coil,
-            q_current,
-            s.model,
-            weights=self._weights,
-            joint_limits=self._limits,
-            T_flange_tool=T_flange_coil,
+        T_base_flange = goal.T_base_coil.to_matrix() @ self._T_coil_flange(goal.T_flange_coil)
+        # One solve gives both the nearest solution and whether there was any.
+        q, n_solutions = kinematics.solve_nearest(
+            T_base_flange, q_current, s.model, weights=self._weights, joint_limits=self._limits
         )
+        if n_solutions == 0:
+            return reply("unreachable", detail="no inverse kinematics solution")
         if q is None:
             return reply("limits", detail="every solution breaks a joint limit")
         if abs(np.sin(q[4])) < s.wrist_singularity_sin:
@@ -101,6 +98,15 @@ class IkSolverService(Service):
         if step > max_step:
             return reply("hold", detail=f"nearest solution is {step:.2f} rad away (a flip)")
         return reply("ok", q)
+
+    def _T_coil_flange(self, T_flange_coil: Pose) -> np.ndarray:
+        """``inv(T_flange_coil)`` (4, 4), checked rigid; kept while the goals' tool offset (a
+        constant of the compensator's settings) stays the same, not rebuilt per goal."""
+        key = (T_flange_coil.position_m, T_flange_coil.orientation_xyzw)
+        if self._tool is None or self._tool[0] != key:
+            T = check_transform(T_flange_coil.to_matrix(), "T_flange_tool")
+            self._tool = (key, invert(T))
+        return self._tool[1]
 
     def detail(self) -> dict[str, str]:
         return {k: str(v) for k, v in self.counts.items()}

@@ -475,3 +475,32 @@ def test_joint_frames_end_at_the_flange():
             assert F.shape == (7, 4, 4)
             np.testing.assert_allclose(F[0], np.eye(4))
             np.testing.assert_allclose(F[6], kin.forward(q, model), atol=1e-12)
+
+
+def test_solve_nearest_is_nearest_and_the_solution_count_from_one_solve():
+    rng = np.random.default_rng(11)
+    T_flange_tool = np.eye(4)
+    T_flange_tool[2, 3] = 0.075
+    elbow_down = np.tile([-2 * PI, 2 * PI], (6, 1))
+    elbow_down[2] = (-PI, 0.0)
+    narrow = elbow_down.copy()
+    narrow[0] = (2.0, 2.1)  # solutions exist, but mostly none within the limits
+    weights = np.array([2.0, 1.0, 1.0, 0.5, 0.5, 0.25])
+    seen = {"ok": 0, "limits": 0, "unreachable": 0}
+    for i in range(300):
+        q = rng.uniform(-PI, PI, 6)
+        T = kin.forward(q, T_flange_tool=T_flange_tool)
+        if i % 10 == 0:
+            T[:3, 3] *= 3.0  # out of reach
+        current = q + rng.normal(0.0, 0.05, 6)
+        for limits in (None, elbow_down, narrow):
+            got, n = kin.solve_nearest(T, current, "ur5", weights, limits, T_flange_tool)
+            expected = kin.nearest(T, current, "ur5", weights, limits, T_flange_tool)
+            assert n == len(kin.inverse(T, "ur5", T_flange_tool=T_flange_tool))
+            if expected is None:
+                assert got is None
+                seen["unreachable" if n == 0 else "limits"] += 1
+            else:
+                np.testing.assert_array_equal(got, expected)
+                seen["ok"] += 1
+    assert all(seen.values()), seen

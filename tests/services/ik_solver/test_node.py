@@ -5,9 +5,11 @@ import time
 
 import numpy as np
 
-from tmsbot.schemas import CoilGoal, JointCommand, JointState, Pose
+from tmsbot.schemas import CoilGoal, Header, JointCommand, JointState, Pose
 from tmsbot.services.bus import Bus
+from tmsbot.services.ik_solver.config import IkSolverSettings
 from tmsbot.services.ik_solver.kinematics import forward
+from tmsbot.services.ik_solver.node import IkSolverService
 
 Q_HOME = np.array([0.3, -1.4, 1.6, -1.8, -1.57, 0.2])
 T_FLANGE_COIL = np.eye(4)
@@ -82,3 +84,53 @@ def test_ik_solver_process_answers_goals(listen_settings, port, processes):
             assert sum(beat.invalid.values()) >= 1
 
     asyncio.run(main())
+
+
+class _Headers:
+    """The publisher's part answer() uses: numbered headers."""
+
+    def __init__(self) -> None:
+        self.seq = 0
+
+    def header(self, stamp_ns, frame_id, source_stamp_ns=0):
+        self.seq += 1
+        return Header(
+            stamp_ns=stamp_ns, seq=self.seq, frame_id=frame_id, source_stamp_ns=source_stamp_ns
+        )
+
+
+def test_answer_solves_once_and_tells_unreachable_from_limits():
+    """answer() without a bus: ok (the nearest solution, also after the tool offset changes),
+    unreachable (no solution) and limits (solutions, none inside) from the one solve."""
+
+    def service(**kw):
+        svc = IkSolverService(IkSolverSettings(**kw), None)
+        svc.pub = _Headers()
+        return svc
+
+    now = time.time_ns()
+    state = JointState(
+        header=Header(stamp_ns=now, seq=0, frame_id="joints"), position_rad=tuple(Q_HOME)
+    )
+
+    def goal(T_base_coil, T_flange_coil=T_FLANGE_COIL):
+        return CoilGoal(
+            header=Header(stamp_ns=now, seq=1, frame_id="base", source_stamp_ns=now),
+            T_base_coil=Pose.from_matrix(T_base_coil),
+            T_flange_coil=Pose.from_matrix(T_flange_coil),
+        )
+
+    svc = service()
+    q_goal = Q_HOME + 0.05
+    for T_flange_coil in (T_FLANGE_COIL, np.eye(4), T_FLANGE_COIL):
+        T = forward(q_goal, T_flange_tool=T_flange_coil)
+        command = svc.answer(goal(T, T_flange_coil), "motion_compensator", state, now)
+        assert command.status == "ok"
+        np.testing.assert_allclose(command.position_rad, q_goal, atol=1e-9)
+    far = np.eye(4)
+    far[:3, 3] = (2.0, 0.0, 0.3)
+    command = svc.answer(goal(far), "motion_compensator", state, now)
+    assert command.status == "unreachable" and command.position_rad is None
+    narrow = service(joint_limits_rad=((2.0, 2.1),) + ((-6.2832, 6.2832),) * 5)
+    command = narrow.answer(goal(forward(q_goal, T_flange_tool=T_FLANGE_COIL)), "x", state, now)
+    assert command.status == "limits" and command.position_rad is None
