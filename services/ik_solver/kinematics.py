@@ -278,20 +278,23 @@ def joint_frames(q: object, model: str | RobotModel = "ur5") -> np.ndarray:
     """Every DH frame along the arm: ``(7, 4, 4)`` poses in the base, from the base frame
     (index 0) through joints 1-5 to the flange (index 6 = :func:`forward`), metres.
 
-    For geometry near the arm (self-filtering a camera's view, say); plain numpy, slower than
-    :func:`forward`. Raises ValueError like :func:`forward`.
+    For geometry near the arm (self-filtering a camera's view, say: the head tracker calls it
+    per depth frame); plain numpy, slower than :func:`forward`. The six link transforms are
+    built at once and chained in place. Raises ValueError like :func:`forward`.
     """
     m = get_model(model)
-    qs = _check_q(q, "q")
-    frames = [np.eye(4)]
-    for theta, d, a, alpha in zip(qs, m.d, m.a, m.alpha, strict=True):
-        ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
-        A = np.array(
-            [[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st],
-             [0.0, sa, ca, d], [0.0, 0.0, 0.0, 1.0]]
-        )  # fmt: skip
-        frames.append(frames[-1] @ A)
-    return np.stack(frames)
+    theta = np.array(_check_q(q, "q"))
+    ct, st = np.cos(theta), np.sin(theta)
+    ca, sa = np.cos(m.alpha), np.sin(m.alpha)
+    A = np.zeros((6, 4, 4))
+    A[:, 0, 0], A[:, 0, 1], A[:, 0, 2], A[:, 0, 3] = ct, -st * ca, st * sa, m.a * ct
+    A[:, 1, 0], A[:, 1, 1], A[:, 1, 2], A[:, 1, 3] = st, ct * ca, -ct * sa, m.a * st
+    A[:, 2, 1], A[:, 2, 2], A[:, 2, 3], A[:, 3, 3] = sa, ca, m.d, 1.0
+    frames = np.empty((7, 4, 4))
+    frames[0] = np.eye(4)
+    for i in range(6):
+        np.matmul(frames[i], A[i], out=frames[i + 1])
+    return frames
 
 
 #: Lateral offsets (m) of the physical links from the DH chain, along the shoulder-lift and
@@ -316,16 +319,15 @@ def link_segments(q: object, model: str = "ur5") -> np.ndarray:
     F = joint_frames(q, model)
     o, z2, z3 = F[:, :3, 3], F[2, :3, 2], F[3, :3, 2]
     forearm = shoulder - elbow
-    return np.array(
-        [
-            [o[1] + shoulder * z2, o[2] + shoulder * z2],  # upper arm (z1 = z2: parallel axes)
-            [o[2] + shoulder * z2, o[2] + forearm * z2],  # elbow housing
-            [o[2] + forearm * z2, o[3] + forearm * z3],  # forearm
-            [o[3] + forearm * z3, o[4]],  # wrist 1
-            [o[4], o[5]],  # wrist 2
-            [o[5], o[6]],  # wrist 3 to the flange
-        ]
-    )
+    seg = np.empty((6, 2, 3))
+    seg[0, 0] = o[1] + shoulder * z2  # upper arm (z1 = z2: parallel axes)
+    seg[0, 1] = seg[1, 0] = o[2] + shoulder * z2  # elbow housing
+    seg[1, 1] = seg[2, 0] = o[2] + forearm * z2  # forearm
+    seg[2, 1] = seg[3, 0] = o[3] + forearm * z3  # wrist 1
+    seg[3, 1], seg[4, 0] = o[4], o[4]  # wrist 2
+    seg[4, 1], seg[5, 0] = o[5], o[5]  # wrist 3 to the flange
+    seg[5, 1] = o[6]
+    return seg
 
 
 def _forward_rows(q1, q2, q3, q4, q5, q6, k) -> list[list[float]]:

@@ -504,3 +504,43 @@ def test_solve_nearest_is_nearest_and_the_solution_count_from_one_solve():
                 np.testing.assert_array_equal(got, expected)
                 seen["ok"] += 1
     assert all(seen.values()), seen
+
+
+def test_joint_frames_and_link_segments_are_the_textbook_chain():
+    """The batched joint_frames against each partial textbook DH product, and link_segments
+    against its definition from those frames."""
+    rng = np.random.default_rng(12)
+    for model in ("ur3", "ur5", "ur10"):
+        shoulder, elbow = kin.LINK_OFFSETS_M[model]
+        for q in rng.uniform(-2 * np.pi, 2 * np.pi, (20, 6)):
+            F = kin.joint_frames(q, model)
+            for i in range(7):
+                np.testing.assert_allclose(F[i], dh_product_upto(q, model, i), atol=1e-15)
+            o, z2, z3 = F[:, :3, 3], F[2, :3, 2], F[3, :3, 2]
+            forearm = shoulder - elbow
+            expected = [
+                [o[1] + shoulder * z2, o[2] + shoulder * z2],
+                [o[2] + shoulder * z2, o[2] + forearm * z2],
+                [o[2] + forearm * z2, o[3] + forearm * z3],
+                [o[3] + forearm * z3, o[4]],
+                [o[4], o[5]],
+                [o[5], o[6]],
+            ]
+            np.testing.assert_array_equal(kin.link_segments(q, model), expected)
+
+
+def dh_product_upto(q, model, n):
+    """The textbook product of the first ``n`` standard DH matrices (the base frame for 0)."""
+    m = kin.MODELS[model]
+    T = np.eye(4)
+    for th, d, a, al in list(zip(q, m.d, m.a, m.alpha, strict=True))[:n]:
+        ct, st, ca, sa = np.cos(th), np.sin(th), np.cos(al), np.sin(al)
+        T = T @ np.array(
+            [
+                [ct, -st * ca, st * sa, a * ct],
+                [st, ct * ca, -ct * sa, a * st],
+                [0.0, sa, ca, d],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
+    return T
