@@ -29,6 +29,14 @@ talking). Prints one JSON object.
 off in turn (``no_*``), each alone on an exact sensor (``only_*``), ``all_off``; every motion
 named by ``--motions`` (default the turn, the nod and smooth random motion), the matrix's seeds;
 each error split into bias (0.5 s moving average) and jitter (the rest), see ``bias_jitter``.
+``--depth-correction sim`` applies a per-device depth correction to every frame before any
+method sees it (every method gets the same corrected depth): for each noise profile one is
+fitted in a separate calibration scene (``tmsbot.services.calibrator.depth_sim``: a flat
+board at 0.55-1.65 m, no head, seed ``depth_sim.DEFAULT_SEED``, none of the bench's heads or
+seeds), then applied by the camera service's own function (``camera.node.correct_frame``'s
+lookup table). ``--depth-correction nominal=FILE,harsh=FILE`` uses fitted files instead;
+profiles without one are left uncorrected; ``oracle`` uses the simulator's own wiggling curve
+(the bound a perfect calibration would reach). ``--save-depth-correction DIR`` keeps the fits.
 Timing: per-frame wall and thread CPU time of the method's call (ours: the whole ``update``;
 on a shared machine the CPU time is the honest one), and the process's CPU time over wall
 time while a method ran (``cores_used``: <= 1 means it ran on one core at most).
@@ -131,6 +139,64 @@ def render(head, profile_s, motion, face, n, seed):
 
 
 # ------------------------------------------------------------------------- methods
+def depth_corrections(spec: str, noises: dict, save_dir: str = "") -> tuple[dict, dict]:
+    """({profile: DepthCorrection}, {profile: report}) for ``--depth-correction``.
+
+    ``spec`` "sim": fitted per profile (those with wiggling) in the separate calibration
+    scene; "oracle": the profile's own wiggling curve (an upper bound of what a correction
+    can give; not a calibration); "name=FILE,...": read from files.
+    """
+    from tmsbot.services.calibrator import depth_correction as dc
+
+    out, reports = {}, {}
+    if spec == "oracle":  # the simulator's own wiggling curve: what a perfect fit would give
+        for name, prof_s in noises.items():
+            if prof_s.wiggle_amplitude_m == 0.0:
+                continue
+            z = np.linspace(0.5, 1.8, 20001)
+            corr = dc.fit_depth_correction(
+                z + prof_s.wiggle_m(z), z, f"oracle-{name}", knot_spacing_m=0.02,
+                z_range_m=(0.5, 1.8), source="the simulator's wiggle_m (oracle)",
+            )  # fmt: skip
+            out[name] = corr
+            reports[name] = {"oracle": True, "fit": corr.fit, "range_m": [0.5, 1.8]}
+        return out, reports
+    if spec == "sim":
+        from tmsbot.services.calibrator.depth_sim import calibrate_depth_sim
+
+        for name, prof_s in noises.items():
+            if prof_s.wiggle_amplitude_m == 0.0:
+                continue
+            corr, rep = calibrate_depth_sim(prof_s, camera_id=f"sim-kinect-v2-{name}")
+            out[name] = corr
+            reports[name] = {"fit": corr.fit, "range_m": [corr.z_min_m, corr.z_max_m]} | rep
+            if save_dir:
+                dc.save(os.path.join(save_dir, f"depth_correction_{name}.json"), corr)
+    else:
+        for item in spec.split(","):
+            name, path = item.split("=", 1)
+            corr = dc.load(path)
+            out[name] = corr
+            reports[name] = {"file": path, "fit": corr.fit, "range_m": [corr.z_min_m, corr.z_max_m]}
+    return out, reports
+
+
+def corrected(frames, correction):
+    """The frames with their depth corrected as the camera service does it, and the time the
+    correction took a frame (ms, wall)."""
+    from tmsbot.schemas import DepthFrame, Header
+    from tmsbot.services.camera.node import correct_frame
+
+    out, ms = [], []
+    for stamp, depth, T in frames:
+        t0 = time.perf_counter()
+        f = DepthFrame.from_array(Header(stamp_ns=stamp, seq=0, frame_id="cam"), depth)
+        d = correct_frame(f, correction).to_array()
+        ms.append((time.perf_counter() - t0) * 1e3)
+        out.append((stamp, np.array(d), T))
+    return out, ms
+
+
 def run_ours(frames, backend="projective"):
     """(tracker, [T_cam_head or None per frame], [ms per frame], cpu/wall)."""
     s = TrackerSettings(register=RegisterSettings(backend=backend))
@@ -376,6 +442,12 @@ def main(argv=None) -> None:
         help="instead of the matrix: the nominal profile's ablation on this (tuned) head, "
         "each effect off in turn and alone, error split into bias and jitter",
     )  # fmt: skip
+    ap.add_argument(
+        "--depth-correction", default="", metavar="sim|NAME=FILE,...",
+        help="correct every frame's depth first (the same for every method): 'sim' fits one "
+        "per noise profile in a separate calibration scene; or profile=file pairs",
+    )  # fmt: skip
+    ap.add_argument("--save-depth-correction", default="", metavar="DIR")
     args = ap.parse_args(argv)
     methods = args.methods.split(",")
     if args.ablate:
@@ -404,17 +476,27 @@ def main(argv=None) -> None:
     if args.split:
         head_list = [h for h in head_list if split_of[h[0]] == args.split]
 
-    rows, ms, cores = [], {m: [] for m in methods}, {m: [] for m in methods}
     t_start = time.perf_counter()
+    corrections, correction_reports = {}, {}
+    if args.depth_correction:
+        corrections, correction_reports = depth_corrections(
+            args.depth_correction, noises, args.save_depth_correction
+        )
+    correction_ms: list[float] = []
+    rows, ms, cores = [], {m: [] for m in methods}, {m: [] for m in methods}
     for hname, head in head_list:
         split = split_of[hname]
         seed = TUNED_SEED if split == "tuned" else HELD_OUT_SEED
         for nname, prof_s in noises.items():
             for mi, (mname, (profile, face, n)) in enumerate(motion_map.items()):
                 frames = render(head, prof_s, profile, face, n, seed * 100 + mi)
+                if nname in corrections:
+                    frames, c_ms = corrected(frames, corrections[nname])
+                    correction_ms.extend(c_ms)
                 tracker, poses, t_ms, cpu = run_ours(frames)
                 k0 = next((i for i, p in enumerate(poses) if p is not None), None)
                 row = {"head": hname, "noise": nname, "motion": mname, "split": split}
+                row["depth_corrected"] = nname in corrections
                 if k0 is None:
                     row["ours"] = {"lost_frames": n, "rms_mm": None}
                     rows.append(row)
@@ -482,6 +564,11 @@ def main(argv=None) -> None:
             "omp_num_threads_given": _OMP_GIVEN,
             "cpu_count": os.cpu_count(),
             "quick": bool(args.quick),
+            "depth_correction": args.depth_correction or None,
+            "depth_correction_fits": correction_reports,
+            "depth_correction_median_ms": round(float(np.median(correction_ms)), 3)
+            if correction_ms
+            else None,
             "wall_s": None,
         },
         "targets": TARGETS,

@@ -174,3 +174,25 @@ def test_simulated_board_calibration_removes_most_of_the_wiggling():
         wig = np.mean(sensor_profile("nominal").wiggle_m(truth[truth > 0]))
         assert before == pytest.approx(wig, abs=3e-4)
         assert abs(after) < 0.5e-3, (depth, before, after)
+
+
+def test_cli_depth_sim_writes_a_file_the_camera_reads(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from tmsbot.services.calibrator.cli import calibrate_app
+    from tmsbot.services.camera.node import load_correction
+
+    out = tmp_path / "depth.json"
+    args = ["depth-sim", str(out), "--views", "16", "--frames", "1", "--z-min-m", "0.8"]
+    res = CliRunner().invoke(calibrate_app, [*args, "--z-max-m", "1.2", "--camera-id", "k2"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout[res.stdout.index("{") :])
+    assert summary["views_used"] >= 14 and summary["camera_id"] == "k2"
+    corr = load_correction(out)
+    assert corr.camera_id == "k2" and corr.z_min_m < 0.8 < 1.2 < corr.z_max_m
+    bad = ["depth-sim", str(tmp_path / "x.json"), "--views", "1", "--outside", "extrapolate"]
+    res = CliRunner().invoke(calibrate_app, bad)
+    assert res.exit_code == 1 and "depth calibration failed" in res.output
+    assert not (tmp_path / "x.json").exists()
