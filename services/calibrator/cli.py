@@ -359,6 +359,106 @@ def intrinsics_cmd(
     )
 
 
+@calibrate_app.command("depth")
+def depth_cmd(
+    out: Annotated[Path, typer.Argument(help="Depth-correction JSON file to write.")],
+    views: Annotated[int, typer.Option(help="Board views to collect.")] = 40,
+    frames: Annotated[int, typer.Option(help="Frames a view (the board held still).")] = 4,
+    interval_s: Annotated[float, typer.Option(help="Seconds between views.")] = 2.0,
+    knot_spacing_m: Annotated[float, typer.Option(help="B-spline knot spacing, m.")] = 0.08,
+    outside: Annotated[str, typer.Option(help="Beyond the range: clamp, raw or drop.")] = "clamp",
+    set_: SetOpt = None,
+    rig: RigOpt = None,
+    connect: ConnectOpt = None,
+    config: ConfigOpt = None,
+) -> None:
+    """Depth correction of the live camera from views of a flat board on camera/ir and
+    camera/depth.
+
+    Hold the board still for each view and move it between views over the whole working
+    distance (e.g. 0.6-1.6 m), tilted a little and across the image; the calibrated range is
+    the one the views span. The board is the calibrator's (``--set board_square_m=...`` etc.;
+    a large one, 60 mm squares, fixes its distance from its corners best). Run it with the
+    camera's ``depth_correction_file`` unset: the raw depth is what is calibrated.
+    """
+    import numpy as np
+
+    from tmsbot.services.calibrator import board as bd
+    from tmsbot.services.calibrator import depth_correction as dc
+
+    settings = _settings(set_, None, None)
+    board = bd.Checkerboard(
+        settings.board_cols_inner, settings.board_rows_inner, settings.board_square_m
+    )
+    measured: list[np.ndarray] = []
+    true: list[np.ndarray] = []
+    skipped: list[str] = []
+    camera_id = ""
+
+    async def collect():
+        nonlocal camera_id
+        from tmsbot.schemas import DepthFrame, InfraredFrame
+        from tmsbot.services.bus import Bus
+        from tmsbot.services.cli import bus_settings
+
+        async with Bus(bus_settings(rig, None, connect, None, config), "calibrate") as bus:
+            # Newest frame wins: a view is the frames after the wait, not those queued in it.
+            ir_sub = bus.subscribe("camera/ir", InfraredFrame, latest=True)
+            depth_sub = bus.subscribe("camera/depth", DepthFrame, latest=True)
+            timeout = settings.frame_timeout_s
+            while len(measured) < views:
+                irs = [(await ir_sub.get(timeout=timeout)).to_array() for _ in range(frames)]
+                depth_frames = [await depth_sub.get(timeout=timeout) for _ in range(frames)]
+                intr = depth_frames[-1].intrinsics
+                if intr is None:
+                    skipped.append("depth frame without intrinsics")
+                    continue
+                camera_id = intr.camera_id
+                K = np.array([[intr.fx, 0, intr.cx], [0, intr.fy, intr.cy], [0, 0, 1.0]])
+                got = await asyncio.to_thread(
+                    dc.board_depth_samples, np.stack(irs),
+                    np.stack([f.to_array() for f in depth_frames]), K, board,
+                )  # fmt: skip
+                if isinstance(got, str):
+                    skipped.append(got)
+                else:
+                    measured.append(got.measured_m)
+                    true.append(got.true_m)
+                    typer.echo(
+                        f"view {len(measured)}/{views} at {float(np.median(got.true_m)):.3f} m",
+                        err=True,
+                    )
+                await asyncio.sleep(interval_s)
+
+    try:
+        asyncio.run(collect())
+        if not measured:
+            raise ValueError(f"no usable view ({len(skipped)} skipped)")
+        corr = dc.fit_depth_correction(
+            np.concatenate(measured), np.concatenate(true), camera_id,
+            knot_spacing_m=knot_spacing_m, outside=outside,  # type: ignore[arg-type]
+            n_views=len(measured), source=f"live: {len(measured)} views of the board",
+        )  # fmt: skip
+    except (ValueError, TimeoutError) as error:
+        typer.echo(f"depth calibration failed: {error!r} (skipped: {skipped[:3]})", err=True)
+        raise typer.Exit(1) from error
+    dc.save(out, corr)
+    typer.echo(
+        json.dumps(
+            {
+                "file": str(out),
+                "camera_id": corr.camera_id,
+                "range_m": [round(corr.z_min_m, 4), round(corr.z_max_m, 4)],
+                "outside": corr.outside,
+                "fit": corr.fit,
+                "views_used": len(measured),
+                "views_skipped": skipped,
+            },
+            indent=1,
+        )
+    )
+
+
 @calibrate_app.command("depth-sim")
 def depth_sim_cmd(
     out: Annotated[Path, typer.Argument(help="Depth-correction JSON file to write.")],

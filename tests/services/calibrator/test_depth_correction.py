@@ -196,3 +196,59 @@ def test_cli_depth_sim_writes_a_file_the_camera_reads(tmp_path):
     res = CliRunner().invoke(calibrate_app, bad)
     assert res.exit_code == 1 and "depth calibration failed" in res.output
     assert not (tmp_path / "x.json").exists()
+
+
+def test_live_depth_command_calibrates_from_camera_frames(
+    tmp_path, listen_settings, port, processes
+):
+    """``tmsbot calibrate depth`` on camera/ir and camera/depth: a board held still at one of
+    six distances (0.8-1.3 m, 1.2 s each in turn; rendered with ``nominal`` noise, published
+    as a camera would) gives a file for the frames' camera whose curve follows the wiggling
+    over the range its views spanned."""
+    import asyncio
+    import json
+
+    from tmsbot.schemas import CameraIntrinsics, DepthFrame, Header, InfraredFrame, now_ns
+    from tmsbot.services.bus import Bus
+    from tmsbot.sim.kinect_noise import sensor_profile
+
+    intr = CameraIntrinsics(
+        width=512, height=424, fx=365.0, fy=365.0, cx=255.5, cy=211.5, camera_id="live-k2"
+    )
+    steps = []
+    for i, z in enumerate(np.linspace(0.8, 1.3, 6)):
+        frames, _, _ = _board_view("nominal", _facing(z, (12.0 - 5 * i, 8.0)), seed=i, frames=2)
+        steps.append([(f.ir, f.depth_mm) for f in frames])
+    out = tmp_path / "live.json"
+
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            ir_pub = bus.publisher("camera/ir")
+            depth_pub = bus.publisher("camera/depth")
+            proc = processes.tmsbot(
+                "calibrate", "depth", str(out), "--views", "6", "--frames", "2",
+                "--interval-s", "0.6", "--knot-spacing-m", "0.1",
+                "--set", "board_cols_inner=8", "--set", "board_rows_inner=6",
+                "--set", "board_square_m=0.06", "-e", f"tcp/127.0.0.1:{port}",
+            )  # fmt: skip
+            seq, t0 = 0, asyncio.get_running_loop().time()
+            while proc.poll() is None and asyncio.get_running_loop().time() - t0 < 60:
+                step = steps[int((asyncio.get_running_loop().time() - t0) / 1.2) % 6]
+                ir, depth = step[seq % 2]
+                header = Header(stamp_ns=now_ns(), seq=seq, frame_id="cam")
+                ir_pub.put_raw(InfraredFrame.from_array(header, ir).to_json())
+                depth_pub.put_raw(DepthFrame.from_array(header, depth, intrinsics=intr).to_json())
+                seq += 1
+                await asyncio.sleep(0.033)
+            return proc
+
+    proc = asyncio.run(main())
+    log = proc.stdout.read().decode()
+    assert proc.wait(timeout=10) == 0, log
+    summary = json.loads(log[log.index("{") :])
+    assert summary["camera_id"] == "live-k2" and summary["views_used"] == 6
+    corr = dc.load(out)
+    assert corr.z_max_m - corr.z_min_m > 0.25  # 6 views of 6 distances (a few seen twice)
+    z = np.linspace(corr.z_min_m, corr.z_max_m, 41)
+    err = corr.bias_m(z) - sensor_profile("nominal").wiggle_m(z)
+    assert np.sqrt(np.mean((err - err.mean()) ** 2)) < 0.6e-3, err
