@@ -423,6 +423,13 @@ class SimService(Service):
             )
 
         self.pub_wrench.put(message(self.pub_wrench, reading, False))
+        if getattr(self, "ur_controller", None) is not None:
+            # The emulated UR reports the same reading as its TCP force (tool0, base axes).
+            R = world.robot.T_base_tool0()[:3, :3]
+            self.ur_controller.tcp_force = [
+                *(R @ reading[:3]).tolist(),
+                *(R @ reading[3:]).tolist(),
+            ]
         self.pub_truth_wrench.put(message(self.pub_truth_wrench, contact.wrench_flange, True))
         force_n, depth_m = contact.normal_force_n, contact.depth_m
         over = force_n > s.scalp_max_force_n or depth_m > s.scalp_thickness_mm * 1e-3

@@ -358,6 +358,9 @@ class URController:
         self._watchdog_hz = 0.0
         self._last_command_write = time.monotonic()
         self._start_s = time.monotonic()
+        #: The external wrench on the tool at the TCP (tool0 here), base axes (N, N m): RTDE's
+        #: ``actual_TCP_force``. The simulator sets it from its flange sensor's reading.
+        self.tcp_force: list[float] = [0.0] * 6
         self.cycles = 0
         self.counts = {"servoj": 0, "commands": 0, "protective_stops": 0, "programs": 0}
         self._unknown_reported: set[int] = set()
@@ -580,6 +583,7 @@ class URController:
             "target_qd": (self._set_qd if self._set_qd is not None else qd).tolist(),
             "actual_TCP_pose": tcp,
             "target_TCP_pose": tcp,
+            "actual_TCP_force": list(self.tcp_force),
             "robot_mode": ROBOT_MODE_RUNNING,
             "joint_mode": [JOINT_MODE_RUNNING] * 6,
             "safety_mode": SAFETY_PROTECTIVE_STOP if protective else SAFETY_NORMAL,
@@ -997,6 +1001,9 @@ class UREmulatorSettings(BaseSettings):
     unlock_delay_s: float = Field(default=5.0, ge=0)
     max_joint_speed_rad_s: float = Field(default=3.14, gt=0)
     max_joint_acc_rad_s2: float = Field(default=20.0, gt=0)
+    #: A constant external wrench on the tool (N, N m at tool0, base axes), reported as
+    #: ``actual_TCP_force``: this arm has no scalp to touch (tests of a driver's force path).
+    tcp_force: tuple[float, float, float, float, float, float] = (0.0,) * 6
     q0: tuple[float, float, float, float, float, float] = (
         0.0,
         -1.5708,
@@ -1019,9 +1026,11 @@ def make_controller(settings: UREmulatorSettings, q0=None) -> URController:
         max_joint_acc_rad_s2=(settings.max_joint_acc_rad_s2,) * 6,
         q0=np.asarray(settings.q0 if q0 is None else q0),
     )
-    return URController(
+    controller = URController(
         robot, settings.series, settings.unlock_delay_s, model=settings.model.upper()
     )
+    controller.tcp_force = [float(x) for x in settings.tcp_force]
+    return controller
 
 
 class UREmulatorService(Service):

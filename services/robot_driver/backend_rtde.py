@@ -40,6 +40,9 @@ import time
 
 import numpy as np
 
+from tmsbot.schemas import Header, Wrench
+from tmsbot.schemas.force import wrench_in_frame
+from tmsbot.schemas.geometry import invert, rotation_from_vector
 from tmsbot.services.robot_driver.backend_sim import ArmState
 
 __all__ = ["EXIT_LINK_LOST", "LinkLostError", "RtdeBackend"]
@@ -84,6 +87,12 @@ class RtdeBackend:
         Deceleration of ``servoStop``.
     host : str, optional
         The controller's address, for its dashboard server (unlocking a protective stop).
+    T_flange_tool : (4, 4) float64, optional
+        The tool (coil) in the flange, for the wrench in the tool frame; the flange's own
+        frame when None.
+    T_flange_tcp : (4, 4) float64, optional
+        The TCP configured on the controller, in the flange (the controller's TCP force is
+        given at it); the flange (UR's default, no TCP offset) when None.
     """
 
     name = "ur-rtde"
@@ -99,6 +108,8 @@ class RtdeBackend:
         acceleration: float = 0.5,
         stop_acc_rad_s2: float = 10.0,
         host: str | None = None,
+        T_flange_tool: np.ndarray | None = None,
+        T_flange_tcp: np.ndarray | None = None,
     ) -> None:
         if not period_s > 0:
             raise ValueError(f"period_s must be > 0, got {period_s}")
@@ -112,6 +123,8 @@ class RtdeBackend:
         self.velocity, self.acceleration = float(velocity), float(acceleration)
         self.stop_acc = float(stop_acc_rad_s2)
         self.host = host
+        self.T_flange_tool = np.eye(4) if T_flange_tool is None else np.asarray(T_flange_tool)
+        self.T_tcp_flange = np.eye(4) if T_flange_tcp is None else invert(T_flange_tcp)
         self._stopped = False
         self._reported_mode: int | None = None
         self._last_timestamp: float | None = None
@@ -161,6 +174,35 @@ class RtdeBackend:
         if timestamp != self._last_timestamp:
             self._last_timestamp, self._stamp_ns = timestamp, time.time_ns()
         return ArmState(q, qd, self._stamp_ns, protective, settled)
+
+    def read_wrench(self) -> Wrench | None:
+        """The controller's wrench at the TCP (``getActualTCPForce``: force N and torque N m on
+        the tool, about the TCP, in base axes; payload-compensated, on an e-Series from its
+        flange sensor, on a CB3 estimated from the joint currents) in the flange and tool
+        frames, stamped as the last state (:meth:`read` first). Not zeroed: the compensator
+        zeroes it in free air. None before a state, on a non-finite reading or one beyond the
+        schema's bounds (the consumer then sees the wrench go stale)."""
+        if self._last_timestamp is None:
+            return None
+        w_base = np.asarray(self.receive.getActualTCPForce(), dtype=np.float64)
+        tcp = np.asarray(self.receive.getActualTCPPose(), dtype=np.float64)
+        if w_base.shape != (6,) or tcp.shape != (6,) or not np.all(np.isfinite([*w_base, *tcp])):
+            return None
+        R_tcp_base = rotation_from_vector(tcp[3:]).T
+        w_tcp = np.concatenate([R_tcp_base @ w_base[:3], R_tcp_base @ w_base[3:]])
+        w_flange = wrench_in_frame(w_tcp, self.T_tcp_flange)
+        w_tool = wrench_in_frame(w_flange, self.T_flange_tool)
+        try:
+            return Wrench(
+                header=Header(stamp_ns=self._stamp_ns, seq=0, frame_id="flange"),
+                force_n=tuple(w_flange[:3].tolist()),
+                torque_n_m=tuple(w_flange[3:].tolist()),
+                force_tool_n=tuple(w_tool[:3].tolist()),
+                torque_tool_n_m=tuple(w_tool[3:].tolist()),
+                zeroed=False,
+            )
+        except ValueError:  # beyond the schema's bounds: no reading (the wrench goes stale)
+            return None
 
     def safety_reasons(self) -> list[str]:
         """A new safety mode other than normal/reduced, reported once per change."""

@@ -69,3 +69,6 @@ class RobotDriverSettings(BaseSettings):
     rtde_acceleration: float = Field(default=0.5, gt=0)
     #: Deceleration of servoStop on a hold-to-stop (rad/s^2).
     rtde_stop_acc_rad_s2: float = Field(default=10.0, gt=0)
+    #: The TCP configured on the controller, in the flange (x, y, z, qx, qy, qz, qw): the
+    #: controller's TCP force (robot_driver/wrench) is given at it. The flange by default.
+    rtde_T_flange_tcp: Pose7 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)

@@ -102,6 +102,8 @@ class RobotDriverService(Service):
                 velocity=s.rtde_velocity,
                 acceleration=s.rtde_acceleration,
                 stop_acc_rad_s2=s.rtde_stop_acc_rad_s2,
+                T_flange_tool=self.T_flange_coil,
+                T_flange_tcp=pose_from_vector(s.rtde_T_flange_tcp, "rtde_T_flange_tcp"),
             )
         self.servo_pub = b.publisher("robot_driver/servo", ServoCommand)
         self.state_pub = b.publisher("robot_driver/joint_state", JointState)

@@ -18,6 +18,8 @@ class StandIn:
         self.safety_mode = 1
         self.timestamp = 1.0
         self.connected = True
+        self.tcp_force = [0.0] * 6
+        self.tcp_pose = [0.0] * 6
 
     def servoJ(self, q, speed, acceleration, time, lookahead_time, gain):  # noqa: N802
         self.calls.append(("servoJ", list(q), time, lookahead_time, gain))
@@ -55,6 +57,12 @@ class StandIn:
 
     def isProtectiveStopped(self):  # noqa: N802
         return self.protective
+
+    def getActualTCPForce(self):  # noqa: N802
+        return self.tcp_force
+
+    def getActualTCPPose(self):  # noqa: N802
+        return self.tcp_pose
 
     def getSafetyMode(self):  # noqa: N802
         return self.safety_mode
@@ -105,3 +113,46 @@ def test_state_stamp_stays_while_the_controller_time_stands_and_a_lost_link_rais
     ):
         backend.read()
     assert ("reconnect",) not in ur.calls  # never re-opened in this process
+
+
+def test_the_controllers_tcp_force_in_the_flange_and_tool_frames():
+    """getActualTCPForce is the wrench on the tool at the controller's TCP in base axes: seen
+    from the flange (TCP 10 cm out along z) and the tool (coil 7.5 cm out, turned 90 deg about
+    z), with the lever arms' torques."""
+    from scipy.spatial.transform import Rotation
+
+    ur = StandIn()
+    T_flange_tcp = np.eye(4)
+    T_flange_tcp[2, 3] = 0.10
+    T_flange_tool = np.eye(4)
+    T_flange_tool[:3, :3] = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    T_flange_tool[2, 3] = 0.075
+    backend = RtdeBackend(ur, ur, T_flange_tool=T_flange_tool, T_flange_tcp=T_flange_tcp)
+    assert backend.read_wrench() is None  # no state read yet
+    R_base_tcp = Rotation.from_euler("x", 180, degrees=True).as_matrix()  # tool pointing down
+    ur.tcp_pose = [0.4, 0.1, 0.3, *Rotation.from_matrix(R_base_tcp).as_rotvec()]
+    ur.tcp_force = [0.0, 0.0, 3.0, 0.0, 0.0, 0.0]  # the scalp pushes the tool up, at the TCP
+    state = backend.read()
+    wrench = backend.read_wrench()
+    assert wrench.header.stamp_ns == state.stamp_ns and wrench.zeroed is False
+    # In the flange (z along the tool, down in base): 3 N along -z, and no torque (the force
+    # lies on the flange's axis).
+    np.testing.assert_allclose(wrench.force_n, [0.0, 0.0, -3.0], atol=1e-12)
+    np.testing.assert_allclose(wrench.torque_n_m, [0.0, 0.0, 0.0], atol=1e-12)
+    assert wrench.axial_force_n == pytest.approx(3.0)  # the tool presses with 3 N
+    # A sideways 2 N at the TCP (base x): about the flange a torque of the 10 cm lever arm.
+    ur.tcp_force = [2.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    w = backend.read_wrench()
+    f_flange = R_base_tcp.T @ [2.0, 0.0, 0.0]  # TCP axes = flange axes here
+    np.testing.assert_allclose(w.force_n, f_flange, atol=1e-12)
+    np.testing.assert_allclose(w.torque_n_m, np.cross([0.0, 0.0, 0.10], f_flange), atol=1e-12)
+    # The tool frame: its axes turned 90 deg, its origin 2.5 cm nearer the TCP.
+    R_ft = T_flange_tool[:3, :3]
+    np.testing.assert_allclose(w.force_tool_n, R_ft.T @ f_flange, atol=1e-12)
+    np.testing.assert_allclose(
+        w.torque_tool_n_m, R_ft.T @ np.cross([0.0, 0.0, 0.025], f_flange), atol=1e-12
+    )
+    ur.tcp_force = [float("nan")] + [0.0] * 5
+    assert backend.read_wrench() is None
+    ur.tcp_force = [1e6, 0.0, 0.0, 0.0, 0.0, 0.0]  # beyond the schema's bounds
+    assert backend.read_wrench() is None

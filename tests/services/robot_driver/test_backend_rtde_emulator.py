@@ -21,6 +21,7 @@ import pytest
 
 from tmsbot.schemas import JointState, SafetyEvent
 from tmsbot.services.bus import Bus
+from tmsbot.services.ik_solver import kinematics
 from tmsbot.services.robot_driver.backend_rtde import (
     EXIT_LINK_LOST,
     RtdeBackend,
@@ -36,6 +37,8 @@ pytestmark = pytest.mark.slow
 
 Q0 = np.array([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
 LOOKAHEAD_S, GAIN = 0.05, 500.0
+#: The emulator's constant external wrench on the tool (N, N m at tool0, base axes).
+TCP_FORCE = [1.0, -2.0, 3.0, 0.1, 0.0, -0.2]
 
 
 def _reachable(host: str) -> bool:
@@ -57,6 +60,7 @@ def emulator(processes):
     proc = processes.tmsbot(
         "run", "ur-emulator", "--set", f"host={host}", "--set", "series=cb3",
         "--set", "unlock_delay_s=0.3", "--set", f"q0={json.dumps(Q0.tolist())}",
+        "--set", f"tcp_force={json.dumps(TCP_FORCE)}",
         env=env,
     )  # fmt: skip
     assert wait_until(lambda: _reachable(host), 30.0), proc.stdout.read1().decode()
@@ -90,6 +94,13 @@ def test_connect_stream_servoj_protective_stop_and_unlock(emulator):
         state = backend.read()
         np.testing.assert_allclose(state.q, Q0, atol=1e-9)
         assert backend.control.isProgramRunning() and backend.safety_reasons() == []
+        # The controller's TCP force (actual_TCP_force through ur_rtde), in the flange frame
+        # our own kinematics give at Q0 (the emulator's arm is the URDF, not our DH table).
+        wrench = backend.read_wrench()
+        R_base_flange = kinematics.forward(Q0, "ur5")[:3, :3]
+        np.testing.assert_allclose(wrench.force_n, R_base_flange.T @ TCP_FORCE[:3], atol=1e-4)
+        np.testing.assert_allclose(wrench.torque_n_m, R_base_flange.T @ TCP_FORCE[3:], atol=1e-4)
+        assert wrench.header.stamp_ns == state.stamp_ns
 
         # servoJ at 125 Hz for 3 s: every call accepted, the arm follows with servoJ's lag.
         times, sent, measured = _stream_sine(backend, 3.0)
