@@ -5,8 +5,9 @@ A standalone collection, not the hand-eye procedure: the board stands in front o
 (on a stand, not the arm, whose reach and the hand-eye scheme's 0.6-0.9 m do not span a
 working range of 0.55-1.65 m), at ``n_views`` distances spread over the range (more of them
 far away, in a shuffled order), each tilted up to ``max_tilt_deg`` about both board axes and
-moved across the image, ``frames_per_view`` frames a view. The scene holds the board only (no
-head) and its own seed (:data:`DEFAULT_SEED`), apart from the head-tracking bench's scenes.
+moved across the image, ``frames_per_view`` frames a view (``CAPTURE_PERIOD_S`` apart). The
+scene holds the board only (no head) and its own seed (:data:`DEFAULT_SEED`), apart from the
+head-tracking bench's scenes.
 
 The board is larger than the hand-eye board on the flange (30 mm squares): its pose from
 corners alone fixes depth to 5-10 mm a view at 1.6 m with 30 mm squares, to 0.2-0.7 mm RMS
@@ -24,6 +25,9 @@ from tmsbot.services.calibrator import depth_correction as dc
 DEPTH_BOARD = (9, 7, 0.06, 0.03)
 #: Seed of the calibration scene (the head-tracking bench uses 100-104 and 200-204).
 DEFAULT_SEED = 9001
+#: Time between captured calibration frames (s): a view is captured, the board moved and
+#: held still for the next, so frames are seconds apart, not a video's 1/30 s.
+CAPTURE_PERIOD_S = 0.5
 #: Working range spanned by the views (m): the tracker's heads sit at 1.0 m (nominal) and
 #: 1.5 m (harsh) and move by a few cm.
 DEFAULT_RANGE_M = (0.55, 1.65)
@@ -70,6 +74,7 @@ def calibrate_depth_sim(
     board_geometry: tuple[int, int, float, float] = DEPTH_BOARD,
     knot_spacing_m: float = 0.08,
     outside: dc.Outside = "clamp",
+    frame_period_s: float | None = CAPTURE_PERIOD_S,
 ) -> tuple[dc.DepthCorrection, dict]:
     """Render the board at ``n_views`` poses with sensor profile ``noise`` and fit a correction.
 
@@ -88,6 +93,11 @@ def calibrate_depth_sim(
         Squares, not inner corners.
     knot_spacing_m : float
     outside : "clamp", "raw" or "drop"
+    frame_period_s : float or None
+        Simulated time between two captured frames (s); None keeps the profile's 1/30 s.
+        The profile's correlated depth field (2-5 s time constants) does not average out
+        over frames 1/30 s apart: 640 such frames (21 s) left its mean over the board as a
+        0.17 mm (nominal) / 0.39 mm (harsh) offset in the fitted curve.
 
     Returns
     -------
@@ -99,11 +109,15 @@ def calibrate_depth_sim(
 
     from tmsbot.services.calibrator import board as bd
     from tmsbot.sim.kinect import DepthRenderer, Intrinsics
+    from tmsbot.sim.kinect_noise import sensor_profile
 
     t0 = time.perf_counter()
     K = Intrinsics()
     cols, rows, square_m, margin_m = board_geometry
-    renderer = DepthRenderer(K, noise, seed=seed)
+    profile = sensor_profile(noise) if isinstance(noise, str) else noise
+    if frame_period_s is not None:
+        profile = profile.with_(frame_period_s=frame_period_s)
+    renderer = DepthRenderer(K, profile, seed=seed)
     renderer.add_plane_board("board", cols, rows, square_m, margin_m)
     board = bd.Checkerboard(cols - 1, rows - 1, square_m)
     rng = np.random.default_rng([seed, 0xD])
