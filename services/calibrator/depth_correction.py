@@ -161,7 +161,8 @@ class DepthCorrection:
         """(16, 65536) uint16: corrected depth (mm) by dither cell and raw depth (mm).
 
         Row ``i`` rounds ``correct_m(raw) * 1000`` down after adding threshold
-        ``DITHER_THRESHOLDS[i]``; raw 0 stays 0; built once (~20 ms), 2 MB.
+        ``DITHER_THRESHOLDS[i]``; raw 0 stays 0; built once (~0.4 s: the camera does it at start),
+        2 MB. Applying it costs ~0.1 ms on a 150 x 150 roi, ~1 ms on a whole 512 x 424 image.
         """
         lut = self.__dict__.get("_lut")
         if lut is None:
@@ -510,7 +511,7 @@ def board_depth_samples(
     plane. Measured depths are every non-zero reading inside :func:`board_interior_mask`.
     The pose's depth error grows with distance and shrinks with the board's size in the
     image: a 30 mm-square board gave 1-2 mm at 0.6-0.9 m and 5-10 mm at 1.6 m a view in the
-    simulator, 60 mm squares 0.1-0.7 mm (``depth_sim.DEPTH_BOARD``).
+    simulator, 60 mm squares 0.2-0.7 mm RMS with refined corners (``depth_sim.DEPTH_BOARD``).
 
     Parameters
     ----------
