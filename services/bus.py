@@ -631,6 +631,40 @@ class CommandQueue(_Woken[M]):
             return self._queue[-1][0] if self._queue else self._last
 
 
+class CallbackStream(Subscription[M]):
+    """Every valid sample handed to ``callback(message, recv_ns)`` as it is admitted, on
+    zenoh's thread (the publisher's, from this process): for a relay whose hop must not wait
+    for the event loop to wake, as the camera's. The callback must be quick and safe against
+    the loop's own use of what it touches; an exception in it is logged and the sample is
+    lost, never zenoh's thread. Only :meth:`peek`'s newest is kept; nothing waits to be read."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        key_expr: str,
+        admission: Admission[M],
+        callback: Callable[[M, int], None],
+    ) -> None:
+        self._callback = callback
+        super().__init__(bus, key_expr, admission)
+
+    def _arrived(self, payload: bytes | M, source: str, recv_ns: int) -> None:
+        message = self.admission.admit(payload, source, recv_ns)
+        if message is None:
+            return
+        self._last, self._last_recv_ns = message, recv_ns
+        try:
+            self._callback(message, recv_ns)
+        except Exception:  # noqa: BLE001 - zenoh's thread must go on
+            log.exception("event=callback_error key=%s", self.key_expr)
+
+    def _take(self) -> M | None:
+        return None
+
+    async def get(self, timeout: float | None = None) -> M:
+        raise TypeError(f"{self.key_expr}: a callback subscription is not read with get()")
+
+
 class UnwokenStream(Subscription[M]):
     """A fast stream only read with :meth:`peek` (a 125 Hz robot state that a 30 Hz consumer
     looks up): each sample is admitted on zenoh's thread and kept as the newest, without
@@ -832,6 +866,7 @@ class Bus:
         maxsize: int = 1024,
         eager: bool = True,
         wake: bool = True,
+        callback: Callable[[M, int], None] | None = None,
     ) -> Subscription[M]:
         """Typed subscription to a registered key; streams keep the newest, commands queue.
 
@@ -841,6 +876,8 @@ class Bus:
         (at most ``maxsize`` waiting). ``wake=False`` for a fast stream only read with
         ``peek()``, admitted on zenoh's thread and never waking the loop:
         :class:`UnwokenStream`, or :class:`UnwokenQueue` with ``latest=False`` (``drain()``).
+        ``callback``: every valid sample handed to ``callback(message, recv_ns)`` on zenoh's
+        thread (:class:`CallbackStream`; the other flags do not apply).
         """
         if name not in REGISTRY:
             raise ValueError(f"unknown key {name!r}")
@@ -849,7 +886,9 @@ class Bus:
             latest = spec.kind != "command"
         key_expr = self.key(name)
         admission = Admission(key_expr, model or spec.model, spec, self.settings, self.counters)
-        if not wake:
+        if callback is not None:
+            sub = CallbackStream(self, key_expr, admission, callback)
+        elif not wake:
             sub = (
                 UnwokenStream(self, key_expr, admission)
                 if latest

@@ -33,6 +33,12 @@ class CameraSettings(BaseSettings):
     cy: float = 211.5
     camera_id: str = Field(default="sim-kinect-v2", max_length=64)
 
+    # sim
+    #: Relay each simulator depth frame on the bus's receiving thread as it is admitted,
+    #: without waiting for the event loop to wake (``source=sim``); False relays it from the
+    #: loop, as the other streams are.
+    relay_on_arrival: bool = True
+
     # replay
     #: MCAP file to play (``source=replay``).
     replay_file: Path | None = None

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import logging
+import threading
 
 import numpy as np
 
@@ -113,6 +114,9 @@ class CameraService(Service):
         }  # fmt: skip
         #: Receive -> publish of the last depth frames (ms), received sources only.
         self.relay_ms: collections.deque[float] = collections.deque(maxlen=RELAY_WINDOW)
+        #: Held by :meth:`on_frame` and the intrinsics beat: the simulator's depth frames are
+        #: relayed on the bus's receiving thread (``relay_on_arrival``), beside the loop.
+        self._lock = threading.Lock()
         self.source = self._make_source()
         self.depth_pub = bus.publisher("camera/depth", DepthFrame)
         self.ir_pub = bus.publisher("camera/ir", InfraredFrame)
@@ -121,7 +125,7 @@ class CameraService(Service):
     def _make_source(self):
         s = self.settings
         if s.source == "sim":
-            return SimSource(self.bus)
+            return SimSource(self.bus, on_arrival=s.relay_on_arrival)
         if s.source == "replay":
             return ReplaySource(
                 s.replay_file, s.replay_loop, s.replay_rate, s.replay_depth_keys, s.replay_ir_keys
@@ -141,8 +145,9 @@ class CameraService(Service):
     async def _intrinsics_beat(self) -> None:
         while True:
             await asyncio.sleep(self.settings.intrinsics_period_s)
-            if self.intrinsics is not None:
-                self.intrinsics_pub.put(self.intrinsics)
+            with self._lock:
+                if self.intrinsics is not None:
+                    self.intrinsics_pub.put(self.intrinsics)
 
     def on_frame(
         self,
@@ -155,8 +160,13 @@ class CameraService(Service):
 
         ``recv_ns`` (wall clock, ns): when the frame's bytes reached this process, for a source
         that receives them (the simulator's keys); the relay's own time, receive to publish
-        (decode, wake-up, re-head), is kept for the heartbeat (``relay_p50_ms``).
+        (decode, wake-up, re-head), is kept for the heartbeat (``relay_p50_ms``). Called from
+        the loop or the bus's receiving thread (one at a time, under the service's lock).
         """
+        with self._lock:
+            self._on_frame(frame, stamp_ns, source_stamp_ns, recv_ns)
+
+    def _on_frame(self, frame, stamp_ns: int, source_stamp_ns: int, recv_ns: int) -> None:
         kind = "depth" if isinstance(frame, DepthFrame) else "ir"
         self.gaps[kind].see(frame.header.seq)
         if kind == "ir":
@@ -213,6 +223,10 @@ class CameraService(Service):
         self.last_error = why
 
     def detail(self) -> dict[str, str]:
+        with self._lock:  # a frame may be relayed on the bus's thread meanwhile
+            return self._detail()
+
+    def _detail(self) -> dict[str, str]:
         d = {k: str(v) for k, v in self.counts.items()}
         d |= {
             "source": self.settings.source,

@@ -243,6 +243,47 @@ def test_unwoken_stream_keeps_the_newest_valid_and_counts_every_bad_one(
     asyncio.run(main())
 
 
+def test_a_callback_subscription_hands_each_valid_message_over_on_zenohs_thread(
+    listen_settings, connect_settings
+):
+    """callback=: every valid message reaches the callback as it is admitted, on zenoh's
+    thread (not the loop's), bad ones are counted and never handed over, and a callback that
+    raises loses that sample only."""
+
+    async def main():
+        async with Bus(listen_settings, "a") as a, Bus(connect_settings, "b") as b:
+            got: list[tuple[float, int, int]] = []
+
+            def on_target(message, recv_ns):
+                z = message.T_head_coil.position_m[2]
+                if z == 0.5:
+                    raise RuntimeError("a handler's bug")
+                got.append((z, recv_ns, threading.get_ident()))
+
+            sub = b.subscribe("motion_compensator/target", callback=on_target)
+            pub = a.publisher("motion_compensator/target")
+            await pub.wait_matched(5)
+            deadline = time.monotonic() + 5
+            while not got and time.monotonic() < deadline:  # sessions meet
+                pub.put(target(pub, z=0.1))
+                await asyncio.sleep(0.05)
+            got.clear()
+            pub.put(target(pub, z=0.5))  # the callback raises
+            pub.put_raw(target(pub, z=0.2).to_json().replace(b"0.2", b"NaN"))
+            for z in (0.3, 0.4):
+                pub.put(target(pub, z=z))
+            await asyncio.sleep(0.5)
+            assert [z for z, _, _ in got] == [0.3, 0.4]
+            assert all(recv_ns > 0 for _, recv_ns, _ in got)
+            assert {ident for _, _, ident in got} != {threading.get_ident()}
+            assert b.counters.invalid[sub.key_expr] == 1
+            assert sub.peek().T_head_coil.position_m[2] == 0.4 and sub.poll() is None
+            with pytest.raises(TypeError, match="not read with get"):
+                await sub.get(timeout=0.1)
+
+    asyncio.run(main())
+
+
 def test_unwoken_queue_keeps_every_valid_message_with_its_arrival_time(
     listen_settings, connect_settings
 ):

@@ -43,9 +43,12 @@ def test_settings_env_prefix_and_replay_needs_file(monkeypatch):
         CameraSettings(source="replay")
 
 
+@pytest.mark.parametrize("on_arrival", [True, False], ids=["on-arrival", "from-the-loop"])
 def test_sim_frames_relayed_with_stamps_intrinsics_gaps_and_bad_input_counted(
-    listen_settings, port, processes
+    listen_settings, port, processes, on_arrival
 ):
+    """Both ways of relaying: on the bus's receiving thread (the default) and from the loop."""
+
     async def main():
         async with Bus(listen_settings, "test") as bus:
             depth_pub = bus.publisher("sim/depth")
@@ -54,7 +57,10 @@ def test_sim_frames_relayed_with_stamps_intrinsics_gaps_and_bad_input_counted(
             out_ir = bus.subscribe("camera/ir", InfraredFrame, latest=False)
             intrinsics = bus.subscribe("camera/intrinsics", CameraIntrinsics)
             health = bus.subscribe("camera/health", Health)
-            proc = processes.tmsbot("run", "camera", "--set", "source=sim", *endpoints(port))
+            proc = processes.tmsbot(
+                "run", "camera", "--set", "source=sim",
+                "--set", f"relay_on_arrival={str(on_arrival).lower()}", *endpoints(port),
+            )  # fmt: skip
             await ready(health)
             await asyncio.gather(depth_pub.wait_matched(10), ir_pub.wait_matched(10))
             sent, got = [], []
