@@ -442,21 +442,22 @@ def depth_cmd(
     except (ValueError, TimeoutError) as error:
         typer.echo(f"depth calibration failed: {error!r} (skipped: {skipped[:3]})", err=True)
         raise typer.Exit(1) from error
+    _save_and_echo(out, corr, {"views_used": len(measured), "views_skipped": skipped})
+
+
+def _save_and_echo(out: Path, corr, extra: dict) -> None:
+    """Write a depth correction to ``out`` and print its summary (JSON) with ``extra``."""
+    from tmsbot.services.calibrator import depth_correction as dc
+
     dc.save(out, corr)
-    typer.echo(
-        json.dumps(
-            {
-                "file": str(out),
-                "camera_id": corr.camera_id,
-                "range_m": [round(corr.z_min_m, 4), round(corr.z_max_m, 4)],
-                "outside": corr.outside,
-                "fit": corr.fit,
-                "views_used": len(measured),
-                "views_skipped": skipped,
-            },
-            indent=1,
-        )
-    )
+    summary = {
+        "file": str(out),
+        "camera_id": corr.camera_id,
+        "range_m": [round(corr.z_min_m, 4), round(corr.z_max_m, 4)],
+        "outside": corr.outside,
+        "fit": corr.fit,
+    }
+    typer.echo(json.dumps(summary | extra, indent=1))
 
 
 @calibrate_app.command("depth-sim")
@@ -481,7 +482,6 @@ def depth_sim_cmd(
     live hand-eye procedure; the file it writes is what the camera's
     ``depth_correction_file`` reads.
     """
-    from tmsbot.services.calibrator import depth_correction as dc
     from tmsbot.services.calibrator.depth_sim import calibrate_depth_sim
 
     try:
@@ -492,20 +492,7 @@ def depth_sim_cmd(
     except ValueError as error:
         typer.echo(f"depth calibration failed: {error}", err=True)
         raise typer.Exit(1) from error
-    dc.save(out, corr)
-    typer.echo(
-        json.dumps(
-            {
-                "file": str(out),
-                "camera_id": corr.camera_id,
-                "range_m": [round(corr.z_min_m, 4), round(corr.z_max_m, 4)],
-                "outside": corr.outside,
-                "fit": corr.fit,
-            }
-            | report,
-            indent=1,
-        )
-    )
+    _save_and_echo(out, corr, report)
 
 
 @calibrate_app.command()
