@@ -20,6 +20,8 @@ from tmsbot.schemas.keys import REGISTRY
 from tmsbot.schemas.system import EStop
 from tmsbot.services.security.policy import USERS, engage_keys, may_put, receives, user
 
+from support import wait_until
+
 RIG = "bench"
 #: Registry-style names: every registered key and every user's e-stop button.
 NAMES = list(dict.fromkeys([*REGISTRY, *engage_keys()]))
@@ -209,7 +211,11 @@ def test_anyone_engages_the_estop_only_the_operator_releases(sessions, secured_r
     messages = [EStop.from_json(p) for _, p in got.snapshot()]
     releases = [m.reason for m in messages if not m.engaged]
     assert releases == ["operator releases"]
-    assert "release from camera refused" in secured_router.log.read_text()
+    # The relay logs its refusal in the router's process, unordered with the operator's
+    # release reaching the driver: wait for the line rather than read the log at once.
+    assert wait_until(
+        lambda: "release from camera refused" in secured_router.log.read_text(), 5.0
+    ), secured_router.log.read_text()
 
 
 def test_only_the_calibrator_answers_and_only_its_consumers_ask(sessions):
