@@ -29,14 +29,23 @@ it, the other dereferences the closed socket. In our emulator runs that ended 1 
 links in a segmentation fault (gdb: ``RTDE::isDataAvailable`` in a receive thread started by the
 library's reconnect, while the first thread was in ``reconnect()`` again), and it took a whole
 CI run down with it. A fresh process costs a second or two of holding; the arm's own servoJ
-watchdog stops it meanwhile.
+watchdog stops it meanwhile. The library's reconnection starts the moment its receive thread
+sees the drop and crashes once it has succeeded (tens of ms on loopback), so the driver does
+not wait for its next period to notice: :meth:`RtdeBackend.watch_link` polls both interfaces
+every millisecond on a thread of its own and hands a loss over at once (a clean-clone CI run,
+whose driver noticed only at its next read and then waited 20 ms to flush its event, crashed in
+1 of 3 drops). The library can still crash inside its first reconnection before anything of
+ours runs (2 of 90 emulator drops with the watcher): that ends the process too, and the
+supervisor restarts it the same way.
 """
 
 from __future__ import annotations
 
 import contextlib
 import socket
+import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -155,15 +164,33 @@ class RtdeBackend:
                 time.sleep(0.5)
         return cls(control, receive, period_s=1.0 / frequency_hz, host=host, **kwargs)
 
+    def _link_detail(self, receive_ok: bool, control_ok: bool) -> str:
+        return (
+            f"RTDE link to {self.host or 'the controller'} lost (receive connected: "
+            f"{receive_ok}, control connected: {control_ok})"
+        )
+
+    def watch_link(self, on_lost: Callable[[str], None], period_s: float = 0.002) -> None:
+        """Call ``on_lost(detail)`` once, from a daemon thread of its own, as soon as either
+        interface is down (polled every ``period_s`` s): the driver's period is too long to
+        notice a drop before ur_rtde's own reconnection does harm (module docstring)."""
+
+        def watch() -> None:
+            while True:
+                receive_ok, control_ok = self.receive.isConnected(), self.control.isConnected()
+                if not (receive_ok and control_ok):
+                    on_lost(self._link_detail(receive_ok, control_ok))
+                    return
+                time.sleep(period_s)
+
+        threading.Thread(target=watch, name="rtde-link-watch", daemon=True).start()
+
     def read(self) -> ArmState | None:
         """The newest state (None on an invalid reading); its stamp is when the controller's
         ``timestamp`` last moved on. Raises :class:`LinkLostError` once either interface is down."""
         receive_ok, control_ok = self.receive.isConnected(), self.control.isConnected()
         if not (receive_ok and control_ok):
-            raise LinkLostError(
-                f"RTDE link to {self.host or 'the controller'} lost (receive connected: "
-                f"{receive_ok}, control connected: {control_ok})"
-            )
+            raise LinkLostError(self._link_detail(receive_ok, control_ok))
         q = np.asarray(self.receive.getActualQ(), dtype=np.float64)
         if q.shape != (6,) or not np.all(np.isfinite(q)):
             return None

@@ -105,6 +105,9 @@ class RobotDriverService(Service):
                 T_flange_tool=self.T_flange_coil,
                 T_flange_tcp=pose_from_vector(s.rtde_T_flange_tcp, "rtde_T_flange_tcp"),
             )
+            self.backend.watch_link(
+                lambda detail: self._end_on_lost_link(LinkLostError(detail)), period_s=0.001
+            )
         self.servo_pub = b.publisher("robot_driver/servo", ServoCommand)
         self.state_pub = b.publisher("robot_driver/joint_state", JointState)
         self.flange_pub = b.publisher("robot_driver/flange_pose", Transform)
@@ -288,13 +291,14 @@ class RobotDriverService(Service):
     def _end_on_lost_link(self, error: LinkLostError) -> None:
         """Announce the lost link as a stop and end the process at once (``EXIT_LINK_LOST``),
         for the supervisor to start it with fresh interfaces (``backend_rtde``'s docstring says
-        why not in this process). Nothing is sent to the arm: its link is gone."""
+        why not in this process). Nothing is sent to the arm: its link is gone. Called from the
+        backend's link watcher (its own thread) or from a period that read a lost link."""
         detail = f"{error}; robot-driver exits ({EXIT_LINK_LOST}) to be started afresh"
         log.error(detail)
         self.stopped = True
         self._event("stale", "stop", detail, now_ns())  # always said, whatever was latched
-        time.sleep(0.02)  # the event's put leaves the session
-        os._exit(EXIT_LINK_LOST)  # no clean-up: the library's threads must not run on
+        time.sleep(0.0005)  # the put leaves the session; the library's threads run on meanwhile
+        os._exit(EXIT_LINK_LOST)  # no clean-up: they must not get further
 
     # ----------------------------------------------------------------- helpers
     def _restart(self, q: np.ndarray) -> None:

@@ -1,5 +1,6 @@
 """Tests of services/robot_driver/backend_rtde.py against a stand-in for ur_rtde (no robot here)."""
 
+import threading
 import time
 
 import numpy as np
@@ -156,3 +157,21 @@ def test_the_controllers_tcp_force_in_the_flange_and_tool_frames():
     assert backend.read_wrench() is None
     ur.tcp_force = [1e6, 0.0, 0.0, 0.0, 0.0, 0.0]  # beyond the schema's bounds
     assert backend.read_wrench() is None
+
+
+def test_the_link_watcher_tells_a_drop_at_once_from_its_own_thread():
+    ur = StandIn()
+    backend = RtdeBackend(ur, ur, host="10.0.0.7")
+    told: list[tuple[str, int]] = []
+    backend.watch_link(lambda detail: told.append((detail, threading.get_ident())), 0.001)
+    time.sleep(0.02)
+    assert told == []  # connected: nothing to tell
+    t0 = time.monotonic()
+    ur.connected = False
+    while not told and time.monotonic() - t0 < 1.0:
+        time.sleep(0.001)
+    assert time.monotonic() - t0 < 0.1
+    ((detail, ident),) = told
+    assert detail.startswith("RTDE link to 10.0.0.7 lost") and ident != threading.get_ident()
+    time.sleep(0.02)
+    assert len(told) == 1  # once
