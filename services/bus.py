@@ -471,6 +471,11 @@ class Subscription(Generic[M]):
     async def __aiter__(self) -> AsyncIterator[M]:
         while not self._closed:
             yield await self.get()
+            # get() returns a waiting message without awaiting anything: while messages come
+            # faster than they are handled, a loop over them would never let the service's
+            # other tasks (its heartbeat, its requests) run; the head tracker's went silent
+            # for over 20 s behind the calibration board.
+            await asyncio.sleep(0)
 
     def close(self) -> None:
         self._closed = True

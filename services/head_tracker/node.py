@@ -142,10 +142,6 @@ class HeadTrackerService(Service):
                 self.pub.put(pose)
             if self.tracker is not None:  # off the latency path: after the pose is out
                 self.tracker.fuse_pending()
-            # A subscription with a frame waiting returns it without yielding: while frames
-            # come faster than they are tracked, the heartbeat and the requests would never
-            # run (the supervisor's watchdog saw the tracker silent for over 20 s).
-            await asyncio.sleep(0)
 
     async def _serve_requests(self) -> None:
         async for request in self.request_sub:

@@ -28,7 +28,7 @@ from tmsbot.services.recorder.evaluate import head_offset, tracking_error
 from tmsbot.sim.head_model import head_mesh
 from tmsbot.sim.kinect import DepthRenderer, Intrinsics, KinectNoise
 
-from support import beat_where, endpoints, ready
+from support import beat_where, connected, endpoints, ready
 
 K = Intrinsics()
 INTRINSICS = CameraIntrinsics(
@@ -305,23 +305,27 @@ def test_the_coil_and_the_arm_are_placed_in_the_camera_for_the_self_filter(liste
     assert any(b.inside(elbow_cam[None])[0] for b in boxes[1:])
 
 
-def test_the_frame_loop_lets_the_other_tasks_run_while_frames_keep_coming(frames, listen_settings):
-    """Frames always waiting (the subscription never has to wait): the heartbeat's and the
-    requests' tasks still run between two frames."""
-
-    class AlwaysAFrame:  # a subscription whose next frame is always there already
-        def __init__(self, n):
-            self.n = n
-
-        async def __aiter__(self):
-            depth = frames["still"][0][0]
-            for seq in range(self.n):
-                yield frame_msg(seq, now_ns(), depth)
+def test_the_frame_loop_lets_the_other_tasks_run_while_frames_keep_coming(
+    frames, listen_settings, connect_settings
+):
+    """Frames always waiting (six queued before the loop starts, so the subscription never has
+    to wait): the heartbeat's and the requests' tasks still run between two frames."""
 
     async def main():
-        async with Bus(listen_settings, "test") as bus:
-            svc = HeadTrackerService(HeadTrackerSettings(), bus)
-            svc.depth_sub = AlwaysAFrame(6)
+        async with Bus(listen_settings, "a") as a, Bus(connect_settings, "b") as b:
+            svc = HeadTrackerService(HeadTrackerSettings(max_frame_age_ms=60_000), b)
+            svc.depth_sub = b.subscribe("camera/depth", DepthFrame, latest=False)
+            pub = a.publisher("camera/depth")
+            depth = frames["still"][0][0]
+            await connected(svc.depth_sub, pub, lambda: frame_msg(0, now_ns(), depth))
+            await asyncio.sleep(0.2)
+            while svc.depth_sub.poll() is not None:  # what meeting delivered
+                pass
+            seq = 0
+            async with asyncio.timeout(10):  # one at a time until six wait (none is lost)
+                while len(svc.depth_sub._queue) < 6:
+                    pub.put_raw(frame_msg(seq := seq + 1, now_ns(), depth).to_json())
+                    await asyncio.sleep(0.05)
             ticks = 0
 
             async def other_task():
@@ -332,7 +336,11 @@ def test_the_frame_loop_lets_the_other_tasks_run_while_frames_keep_coming(frames
 
             other = asyncio.create_task(other_task())
             await asyncio.sleep(0)
-            await svc._track_frames()
+            loop = asyncio.create_task(svc._track_frames())
+            async with asyncio.timeout(10):
+                while svc.counts["frames"] < 6:
+                    await asyncio.sleep(0.01)
+            loop.cancel()
             other.cancel()
             assert svc.counts["frames"] == 6
             assert ticks >= 6, ticks  # once before the first frame, then after every one
