@@ -81,12 +81,11 @@ def correct_frame(frame: DepthFrame, correction: DepthCorrection) -> DepthFrame:
     the image); ``32FC1``: :meth:`DepthCorrection.apply_m`. Other encodings are returned as
     they are.
     """
+    x, y, w, h = frame.roi or (0, 0, frame.width, frame.height)
     if frame.encoding == "16UC1":
-        x, y, w, h = frame.roi or (0, 0, frame.width, frame.height)
         data = np.frombuffer(frame.data, dtype="<u2").reshape(h, w)
         frame.data = correction.apply_mm(data, x, y).astype("<u2").tobytes()
     elif frame.encoding == "32FC1":
-        x, y, w, h = frame.roi or (0, 0, frame.width, frame.height)
         data = np.frombuffer(frame.data, dtype="<f4").reshape(h, w)
         frame.data = correction.apply_m(data).astype("<f4").tobytes()
     return frame

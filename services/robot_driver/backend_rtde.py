@@ -170,7 +170,7 @@ class RtdeBackend:
             f"{receive_ok}, control connected: {control_ok})"
         )
 
-    def watch_link(self, on_lost: Callable[[str], None], period_s: float = 0.002) -> None:
+    def watch_link(self, on_lost: Callable[[str], None], period_s: float = 0.001) -> None:
         """Call ``on_lost(detail)`` once, from a daemon thread of its own, as soon as either
         interface is down (polled every ``period_s`` s): the driver's period is too long to
         notice a drop before ur_rtde's own reconnection does harm (module docstring)."""
@@ -215,9 +215,10 @@ class RtdeBackend:
         tcp = np.asarray(self.receive.getActualTCPPose(), dtype=np.float64)
         if w_base.shape != (6,) or tcp.shape != (6,) or not np.all(np.isfinite([*w_base, *tcp])):
             return None
-        R_tcp_base = rotation_from_vector(tcp[3:]).T
-        w_tcp = np.concatenate([R_tcp_base @ w_base[:3], R_tcp_base @ w_base[3:]])
-        w_flange = wrench_in_frame(w_tcp, self.T_tcp_flange)
+        # The wrench acts at the TCP in base axes: a frame at the TCP with the base's axes.
+        T_at_tcp_tcp = np.eye(4)
+        T_at_tcp_tcp[:3, :3] = rotation_from_vector(tcp[3:])
+        w_flange = wrench_in_frame(w_base, T_at_tcp_tcp @ self.T_tcp_flange)
         w_tool = wrench_in_frame(w_flange, self.T_flange_tool)
         try:
             return Wrench(

@@ -105,9 +105,7 @@ class RobotDriverService(Service):
                 T_flange_tool=self.T_flange_coil,
                 T_flange_tcp=pose_from_vector(s.rtde_T_flange_tcp, "rtde_T_flange_tcp"),
             )
-            self.backend.watch_link(
-                lambda detail: self._end_on_lost_link(LinkLostError(detail)), period_s=0.001
-            )
+            self.backend.watch_link(lambda detail: self._end_on_lost_link(LinkLostError(detail)))
         self.servo_pub = b.publisher("robot_driver/servo", ServoCommand)
         self.state_pub = b.publisher("robot_driver/joint_state", JointState)
         self.flange_pub = b.publisher("robot_driver/flange_pose", Transform)
