@@ -72,9 +72,10 @@ class ProcessSpec(BaseModel):
     #: Watchdog: a running process whose heartbeat has been heard and then stays silent this
     #: long (s) is killed and restarted by its policy: a process that hangs, or whose bus
     #: session never rejoined after a stall (zenoh issue #2806, open upstream). None (the
-    #: default): off. On for every process, it killed the head tracker during the demo's
-    #: calibration (its loop silent > 20 s with no head in view), and the restarts at
-    #: real-time priority starved the calibration: off until that is understood.
+    #: default): off. On for every process, it once killed the head tracker during the demo's
+    #: calibration, whose loop a re-acquisition on every frame kept from sending heartbeats
+    #: (since paced, and every subscription loop now yields between messages); not yet run on
+    #: for every process through a whole test suite, so still off by default.
     watchdog_s: float | None = Field(default=None, gt=0)
     enabled: bool = True
     #: Scheduling niceness (-20 .. 19): the latency-critical chain runs below 0, the recorder
