@@ -307,6 +307,68 @@ class _SmoothField:
         return self.window(u0, int(u.max()) + 1, v0, int(v.max()) + 1)[v - v0, u - u0]
 
 
+def field_common_mode_rms_m(
+    profile: SensorProfile,
+    u_px: np.ndarray,
+    v_px: np.ndarray,
+    z_m: np.ndarray,
+    r_rel: np.ndarray | float = 0.0,
+    n_frames: int = 120,
+    reference_frames: int = 8,
+    trials: int = 200,
+    seed: int = 0,
+) -> float:
+    """RMS (m) of the correlated depth field's mean over a set of pixels, relative to that
+    mean over the first ``reference_frames`` frames, over the frames after them and over
+    ``trials`` independent fields (Monte Carlo of this model's own field).
+
+    Why it matters: a depth offset common to every pixel of a head moves each of its points
+    along its own viewing ray by the same amount; for a head ~1 m away that is a translation
+    along the line of sight (plus a scale change of offset / depth, 3e-4 for 0.3 mm: far below
+    the noise), so no tracker that sees only the head's depth can tell it from motion. Its RMS
+    is therefore a floor on the translation error of any such tracker whose reference is
+    taken over the first ``reference_frames`` frames, whatever else it does.
+
+    Parameters
+    ----------
+    profile : SensorProfile
+        Its ``correlated_fraction``, axial sigma, ``field_length_px``, time constant and frame
+        period are used.
+    u_px, v_px : (n,) int
+        The pixels (column, row) the head covers.
+    z_m : (n,) float
+        Their depth, metres (for the axial sigma, frontal incidence).
+    r_rel : (n,) float or float
+        Their normalised image radius (0 centre, 1 corner).
+    n_frames, reference_frames, trials, seed : int
+        Frames a run, frames the reference averages, runs, random seed.
+    """
+    u = np.asarray(u_px, dtype=np.intp)
+    v = np.asarray(v_px, dtype=np.intp)
+    if u.shape != v.shape or u.ndim != 1 or u.size == 0:
+        raise ValueError(
+            f"u_px and v_px must be equal non-empty 1-D arrays, got {u.shape}, {v.shape}"
+        )
+    if not 0 < reference_frames < n_frames:
+        raise ValueError(
+            f"need 0 < reference_frames < n_frames, got {reference_frames}, {n_frames}"
+        )
+    c = profile.correlated_fraction
+    if c == 0.0 or profile.axial_scale == 0.0:
+        return 0.0
+    sigma_c = profile.axial_sigma_m(z_m, 0.0, r_rel) * np.sqrt(c)
+    rng = np.random.default_rng([int(seed), 0x464C])
+    ms = []
+    for _ in range(trials):
+        field = _SmoothField(rng, profile.field_length_px, profile.field_time_constant_s)
+        mean = np.empty(n_frames)
+        for k in range(n_frames):
+            field.step(rng, profile.frame_period_s)
+            mean[k] = np.mean(sigma_c * field.at(u, v))
+        ms.append(np.mean((mean[reference_frames:] - mean[:reference_frames].mean()) ** 2))
+    return float(np.sqrt(np.mean(ms)))
+
+
 _KERNEL_3X3 = np.ones((3, 3), dtype=np.uint8)
 
 

@@ -25,10 +25,14 @@ split only (the first ``TUNED_HEADS`` heads, seed ``TUNED_SEED``).
 Usage: ``python tests/bench/head_tracking.py [--quick] [--methods ours,naive_o3d,...]``;
 ``--quick`` runs a subsample (a tuned and a held-out head, every noise, the 12 deg turn and
 talking). Prints one JSON object.
-``--ablate HEAD`` (a tuned head) runs instead the nominal profile's ablation: each noise effect
-off in turn (``no_*``), each alone on an exact sensor (``only_*``), ``all_off``; every motion
+``--ablate HEAD`` runs instead a profile's ablation (``--ablate-profile``, default nominal;
+a held-out head takes the held-out seed): each noise effect off in turn (``no_*``), each alone
+on an exact sensor (``only_*``, ``only_correlated_field``), ``all_off``; every motion
 named by ``--motions`` (default the turn, the nod and smooth random motion), the matrix's seeds;
-each error split into bias (0.5 s moving average) and jitter (the rest), see ``bias_jitter``.
+each error split into bias (0.5 s moving average) and jitter (the rest), see ``bias_jitter``;
+``--methods`` may add ``exact_ref`` there (``run_exact_reference``: a registration to a reference
+without any sensor error). ``--field-floor`` prints instead the floor the correlated depth
+field sets on any head-only tracker's translation error (``field_floor``).
 ``--depth-correction sim`` applies a per-device depth correction to every frame before any
 method sees it (every method gets the same corrected depth): for each noise profile one is
 fitted in a separate calibration scene (``tmsbot.services.calibrator.depth_sim``: a flat
@@ -328,10 +332,15 @@ def bias_jitter(poses, frames, k0, window: int = 15) -> dict | None:
     return out
 
 
-#: Ablation variants of the nominal profile: each effect off in turn (leave one out), each
-#: effect alone on an exact sensor (only one), and the two ends.
-def ablation_variants(nominal) -> dict[str, object]:
-    """{name: SensorProfile} derived from ``nominal``; see ``--ablate``."""
+#: Ablation variants of a profile: each effect off in turn (leave one out), each effect alone
+#: on an exact sensor (only one), and the two ends.
+def ablation_variants(base) -> dict[str, object]:
+    """{name: SensorProfile} derived from ``base`` (a named profile); see ``--ablate``.
+
+    ``only_correlated_field`` keeps the profile's correlated depth field at its own amplitude
+    (``sqrt(correlated_fraction)`` times the axial sigma, the same field as in ``base``) and
+    nothing else: no white noise, lateral noise, flying pixels, wiggling or holes.
+    """
     off = {
         "axial": {"axial_scale": 0.0},
         "lateral": {"lateral_px": 0.0},
@@ -347,32 +356,63 @@ def ablation_variants(nominal) -> dict[str, object]:
         "wiggle_amplitude_m": 0.0, "hair_hole_prob": 0.0, "dropout_prob": 0.0,
         "max_incidence_deg": 90.0,
     }  # fmt: skip
-    out = {"nominal": nominal}
+    out = {base.name: base}
     for k, v in off.items():
-        out[f"no_{k}"] = nominal.with_(name=f"no_{k}", **v)
+        out[f"no_{k}"] = base.with_(name=f"no_{k}", **v)
     for k in ("axial", "lateral", "flying_pixels", "wiggling", "holes"):
         alone = {key: val for key, val in ideal_part.items() if key not in off[k]}
         if k == "axial":  # the field is part of the axial noise
             alone.pop("axial_scale", None)
-        out[f"only_{k}"] = nominal.with_(name=f"only_{k}", **alone)
-    out["all_off"] = nominal.with_(name="all_off", **ideal_part)
+        out[f"only_{k}"] = base.with_(name=f"only_{k}", **alone)
+    field = ideal_part | {
+        "axial_scale": base.axial_scale * float(np.sqrt(base.correlated_fraction)),
+        "correlated_fraction": 1.0,
+    }
+    out["only_correlated_field"] = base.with_(name="only_correlated_field", **field)
+    out["all_off"] = base.with_(name="all_off", **ideal_part)
     return out
 
 
-def run_ablation(head_name, motion_names, methods, window=15) -> dict:
-    """Ablation of the nominal profile on one head: every variant x motion, ours (and peers)."""
-    from tmsbot.sim.head_library import head_shape
+def run_exact_reference(frames, exact_frames, k0):
+    """The floor of a rigid registration whose model is exact: open3d point-to-plane ICP of
+    each noisy frame (cropped as ours crops it) to the reference ours builds from the SAME
+    scene rendered without any sensor error (``exact_frames``: same head, motion and face,
+    the ``ideal`` profile), warm-started from its last pose. What it still misses is the
+    live frames' own error, not the model's. ([poses], tracker of the exact frames)."""
+    tracker, poses_x, _, _ = run_ours(exact_frames)
+    kx = next((i for i, p in enumerate(poses_x) if p is not None), None)
+    if kx is None:
+        return None
+    poses, _, _ = run_naive_o3d(frames, tracker, k0)
+    return poses
+
+
+def run_ablation(head_name, motion_names, methods, window=15, profile="nominal", only=()) -> dict:
+    """Ablation of a noise profile on one head: every variant x motion, ours (and peers).
+
+    ``methods`` may hold ``ours_open3d``, ``naive_o3d`` and ``exact_ref``
+    (:func:`run_exact_reference`) besides ours; ``only`` names the variants to run (default
+    every one).
+    """
+    from tmsbot.sim.head_library import HEAD_NAMES, head_shape
 
     head = head_shape(head_name)
-    nominal = noise_profiles()[1]["nominal"]
+    split = "tuned" if head_name in HEAD_NAMES[:TUNED_HEADS] else "held_out"
+    seed = TUNED_SEED if split == "tuned" else HELD_OUT_SEED
+    base = noise_profiles()[1][profile]
+    variants = ablation_variants(base)
+    # The same scene without any sensor error (1 mm quantisation only), for exact_ref.
+    exact = variants["all_off"].with_(name="exact")
+    if only:
+        variants = {k: v for k, v in variants.items() if k in only}
     all_motions = motions()
-    # The matrix's seed for each motion (its index among every motion), so the nominal
+    # The matrix's seed for each motion (its index among every motion), so the base
     # variant's frames are the matrix's own.
     motion_map = {k: (i, v) for i, (k, v) in enumerate(all_motions.items()) if k in motion_names}
     rows = []
-    for vname, prof_s in ablation_variants(nominal).items():
-        for mname, (mi, (profile, face, n)) in motion_map.items():
-            frames = render(head, prof_s, profile, face, n, TUNED_SEED * 100 + mi)
+    for vname, prof_s in variants.items():
+        for mname, (mi, (motion, face, n)) in motion_map.items():
+            frames = render(head, prof_s, motion, face, n, seed * 100 + mi)
             tracker, poses, _, _ = run_ours(frames)
             k0 = next((i for i, p in enumerate(poses) if p is not None), None)
             row = {"variant": vname, "motion": mname}
@@ -385,13 +425,20 @@ def run_ablation(head_name, motion_names, methods, window=15) -> dict:
                 res["ours_open3d"] = run_ours(frames, backend="open3d")[1]
             if "naive_o3d" in methods:
                 res["naive_o3d"] = run_naive_o3d(frames, tracker, k0)[0]
+            if "exact_ref" in methods:
+                exact_frames = render(head, exact, motion, face, n, seed * 100 + mi)
+                res["exact_ref"] = run_exact_reference(frames, exact_frames, k0)
             for m, p in res.items():
-                row[m] = bias_jitter(p, frames, k0, window) or score(p, frames, k0)
+                row[m] = (
+                    None
+                    if p is None
+                    else bias_jitter(p, frames, k0, window) or score(p, frames, k0)
+                )
             rows.append(row)
     mean = {}
-    for m in ["ours", *[x for x in methods if x in ("ours_open3d", "naive_o3d")]]:
+    for m in ["ours", *[x for x in methods if x in ("ours_open3d", "naive_o3d", "exact_ref")]]:
         mean[m] = {}
-        for vname in ablation_variants(nominal):
+        for vname in variants:
             sel = [r[m] for r in rows if r["variant"] == vname and r.get(m) and "bias_mm" in r[m]]
             if sel:
                 mean[m][vname] = {
@@ -400,14 +447,53 @@ def run_ablation(head_name, motion_names, methods, window=15) -> dict:
     return {
         "bench": "head_tracking_ablation",
         "head": head_name,
-        "split": "tuned",
-        "seed": TUNED_SEED,
+        "profile": profile,
+        "split": split,
+        "seed": seed,
         "motions": list(motion_map),
         "bias_window_frames": window,
-        "variants": {k: v.__dict__ for k, v in ablation_variants(nominal).items()},
+        "variants": {k: v.__dict__ for k, v in variants.items()},
         "rms_over_motions": mean,
         "rows": rows,
     }
+
+
+def field_floor(noise_names, trials=200) -> dict:
+    """The floor the correlated depth field sets, per profile and head (``--field-floor``).
+
+    For each head at the profile's scene (distance, yaw), its pixels and depths in a frame
+    without sensor error give ``kinect_noise.field_common_mode_rms_m``: the RMS of the field's
+    mean over the head relative to the reference's 8 frames, over a run as long as the
+    matrix's (130 frames). That mean moves the whole head along its line of sight and no
+    tracker that sees only the head's depth can tell it from motion: a floor on the
+    translation error whatever the method.
+    """
+    from tmsbot.sim.kinect_noise import field_common_mode_rms_m
+
+    _, noises = noise_profiles()
+    _, head_list = heads()
+    still = make_profile("turn_12deg")
+    rows = []
+    for nname in noise_names:
+        prof_s = noises[nname]
+        exact = ablation_variants(prof_s)["all_off"]
+        for i, (hname, head) in enumerate(head_list):
+            _, depth, _ = render(head, exact, still, "none", 1, 0)[0]
+            vv, uu = np.nonzero(depth > 0)
+            z = depth[vv, uu] * 1e-3
+            r = np.sqrt(((uu - K.cx) ** 2 + (vv - K.cy) ** 2) / (K.cx**2 + K.cy**2))
+            floor = field_common_mode_rms_m(prof_s, uu, vv, z, r, n_frames=130, trials=trials)
+            rows.append({
+                "noise": nname, "head": hname,
+                "split": "tuned" if i < TUNED_HEADS else "held_out",
+                "head_pixels": int(uu.size),
+                "field_sigma_mm": round(float(np.median(
+                    prof_s.axial_sigma_m(z, 0.0, r) * np.sqrt(prof_s.correlated_fraction)
+                )) * 1e3, 3),
+                "floor_rms_mm": round(floor * 1e3, 3),
+                "target_rms_mm": TARGETS[nname]["rms_mm"] if nname in TARGETS else None,
+            })  # fmt: skip
+    return {"bench": "head_tracking_field_floor", "trials": trials, "rows": rows}
 
 
 def _worst(rows, method, noise, split):
@@ -439,8 +525,18 @@ def main(argv=None) -> None:
     ap.add_argument("--split", default="", help="tuned or held_out only")
     ap.add_argument(
         "--ablate", default="", metavar="HEAD",
-        help="instead of the matrix: the nominal profile's ablation on this (tuned) head, "
+        help="instead of the matrix: a noise profile's ablation on this (tuned) head, "
         "each effect off in turn and alone, error split into bias and jitter",
+    )  # fmt: skip
+    ap.add_argument(
+        "--ablate-profile", default="nominal", choices=("nominal", "harsh"),
+        help="the profile --ablate takes apart (default nominal)",
+    )  # fmt: skip
+    ap.add_argument("--variants", default="", help="--ablate: only these variants (comma list)")
+    ap.add_argument(
+        "--field-floor", action="store_true",
+        help="instead of the matrix: the floor the correlated depth field sets on the "
+        "translation error of any head-only tracker, per profile and head",
     )  # fmt: skip
     ap.add_argument(
         "--depth-correction", default="", metavar="sim|NAME=FILE,...",
@@ -450,14 +546,28 @@ def main(argv=None) -> None:
     ap.add_argument("--save-depth-correction", default="", metavar="DIR")
     args = ap.parse_args(argv)
     methods = args.methods.split(",")
+    if args.field_floor:
+        names = args.noise.split(",") if args.noise else ["nominal", "harsh"]
+        json.dump(field_floor(names), sys.stdout)
+        sys.stdout.write("\n")
+        return
     if args.ablate:
         from tmsbot.sim.head_library import HEAD_NAMES
 
-        if args.ablate not in HEAD_NAMES[:TUNED_HEADS]:
-            ap.error(f"--ablate takes a tuned head: {HEAD_NAMES[:TUNED_HEADS]}")
+        if args.ablate not in HEAD_NAMES:
+            ap.error(f"--ablate takes a head of the library: {HEAD_NAMES}")
         names = args.motions.split(",") if args.motions else ["turn_12deg", "nod_8deg",
                                                                 "random_smooth"]  # fmt: skip
-        json.dump(run_ablation(args.ablate, names, methods), sys.stdout)
+        json.dump(
+            run_ablation(
+                args.ablate,
+                names,
+                methods,
+                profile=args.ablate_profile,
+                only=tuple(v for v in args.variants.split(",") if v),
+            ),
+            sys.stdout,
+        )
         sys.stdout.write("\n")
         return
     head_src, head_list = heads()

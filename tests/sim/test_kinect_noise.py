@@ -8,7 +8,12 @@ from scipy.spatial.transform import Rotation
 from tmsbot.sim.head_library import head_shape
 from tmsbot.sim.head_model import head_mesh
 from tmsbot.sim.kinect import KINECT_V2, DepthRenderer, KinectNoise
-from tmsbot.sim.kinect_noise import PROFILE_NAMES, SensorProfile, sensor_profile
+from tmsbot.sim.kinect_noise import (
+    PROFILE_NAMES,
+    SensorProfile,
+    field_common_mode_rms_m,
+    sensor_profile,
+)
 
 IDEAL = sensor_profile("ideal")
 NOMINAL = sensor_profile("nominal")
@@ -194,6 +199,50 @@ def test_noise_is_correlated_in_time_and_does_not_average_away():
     avg[mask] = ours.mean(0)
     a, b = avg[mask][:-1], np.roll(avg, -1, axis=1)[mask][:-1]
     assert np.corrcoef(a, b)[0, 1] > 0.5
+
+
+def test_field_common_mode_floor_of_a_field_new_every_frame():
+    # White in time: each frame's mean is independent, the reference averages 8 of them.
+    profile = NOMINAL.with_(field_time_constant_s=1e-9)
+    z = np.array([1.0])
+    floor = field_common_mode_rms_m(profile, np.array([256]), np.array([212]), z, trials=100)
+    sigma_c = float(profile.axial_sigma_m(z)[0]) * np.sqrt(profile.correlated_fraction)
+    assert floor == pytest.approx(sigma_c * np.sqrt(1.0 + 1.0 / 8.0), rel=0.05)
+
+
+def test_field_common_mode_floor_vanishes_without_a_field_or_a_change():
+    u, v, z = np.arange(200, 260), np.full(60, 212), np.full(60, 1.0)
+    assert field_common_mode_rms_m(NOMINAL.with_(correlated_fraction=0.0), u, v, z) == 0.0
+    frozen = NOMINAL.with_(field_time_constant_s=1e9)
+    sigma_c = float(NOMINAL.axial_sigma_m(1.0)) * np.sqrt(NOMINAL.correlated_fraction)
+    assert field_common_mode_rms_m(frozen, u, v, z, trials=20) < 1e-3 * sigma_c
+
+
+def test_field_common_mode_floor_matches_rendered_frames():
+    """The floor's Monte Carlo against the renderer's own frames: the mean depth error over a
+    patch of a tilted plane (tilted so that 1 mm quantisation dithers), relative to its
+    first 8 frames, with the field alone at the nominal amplitude and a short time constant
+    (50 ms: a few runs hold many independent samples)."""
+    c = NOMINAL.correlated_fraction
+    field_only = IDEAL.with_(
+        axial_mm=NOMINAL.axial_mm, incidence_mm=0.0, axial_scale=np.sqrt(c),
+        correlated_fraction=1.0, field_time_constant_s=0.05, radial_gain=0.0,
+    )  # fmt: skip
+    mask = centre_mask(30)
+    n, runs, errs = 40, 6, []
+    for seed in range(runs):
+        frames = plane_frames(field_only, 1.0, tilt_deg=30.0, n=n, seed=100 + seed, size_m=0.3)
+        m = np.array([np.mean(errors_m(f, mask)) for f in frames])
+        errs.append(np.mean((m[8:] - m[:8].mean()) ** 2))
+    rendered = float(np.sqrt(np.mean(errs)))
+    vv, uu = np.nonzero(mask)
+    z = frames[0].truth_depth_m[vv, uu]
+    modelled = field_common_mode_rms_m(
+        NOMINAL.with_(field_time_constant_s=0.05, radial_gain=0.0, incidence_mm=0.0), uu, vv, z,
+        n_frames=n, trials=100,
+    )  # fmt: skip
+    print(f"rendered {rendered * 1e3:.3f} mm, modelled {modelled * 1e3:.3f} mm")
+    assert rendered == pytest.approx(modelled, rel=0.2)
 
 
 def head_in_front_of_wall(profile, seed=0):
