@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import json
 import shutil
+import signal
 import sys
 import threading
 import time
@@ -184,6 +185,11 @@ async def run_stages(options: DemoOptions, port: int, progress, bus: dict | None
         await asyncio.sleep(0.5)
 
 
+def _interrupt(signum, frame) -> None:
+    """SIGTERM handler: raise KeyboardInterrupt in the main thread (the demo's stop path)."""
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def run_demo(options: DemoOptions) -> int:
     """Run the demo; returns the exit code (non-zero: a stage failed, said why)."""
     from tmsbot.services.recorder.cli import report_file
@@ -217,6 +223,11 @@ def run_demo(options: DemoOptions) -> int:
     progress(f"logs in {out / 'logs'}")
     thread.start()
     failure = None
+    # SIGTERM (a job runner's timeout, `kill`) stops the stack as Ctrl-C does. Without this
+    # the demo died at once and its processes, each in its own process group, kept running:
+    # a simulator left behind at real-time priority took 1.5 cores until killed by hand.
+    main = threading.current_thread() is threading.main_thread()  # signal.signal's rule
+    previous_term = signal.signal(signal.SIGTERM, _interrupt) if main else None
     try:
         asyncio.run(run_stages(options, port, progress, operator_bus))
     except StageError as error:
@@ -224,10 +235,14 @@ def run_demo(options: DemoOptions) -> int:
     except KeyboardInterrupt:
         failure = "interrupted"
     finally:
+        if main:  # a second SIGTERM must not cut the stop short
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
         progress("stopping the stack")
         supervisor.request_stop()
         thread.join(timeout=30)
         supervisor_log.close()
+        if main:
+            signal.signal(signal.SIGTERM, previous_term)
     peak_rss_mb = supervisor.peak_total_rss / 1e6
     recording = out / "run.mcap"
     if not recording.exists():
