@@ -7,12 +7,22 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import sys
 import time
 from pathlib import Path
 from typing import Annotated
 
-import typer
+#: One BLAS thread a process, set before numpy loads OpenBLAS (a user's value wins). Every
+#: tmsbot process is one service on a machine it shares with the others; OpenBLAS's own
+#: threads (one a core) busy-wait after each product, so the simulator's correlated-noise
+#: field (two 300 x 32 x 300 products a frame while the calibration board fills the image)
+#: kept 1.25 cores busy instead of 0.6, at real-time priority: the robot driver then ran at
+#: half its rate and the demo's calibration with the Kinect v2 `nominal` profile took 5-6 s
+#: a pose instead of 2 and timed out (tests/services/test_cli_blas_threads.py).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import typer  # noqa: E402
 
 from tmsbot.services.cli_options import ConfigOpt, ConnectOpt, ListenOpt, ModeOpt, RigOpt
 
