@@ -364,6 +364,10 @@ def ablation_variants(base) -> dict[str, object]:
         if k == "axial":  # the field is part of the axial noise
             alone.pop("axial_scale", None)
         out[f"only_{k}"] = base.with_(name=f"only_{k}", **alone)
+    # What a perfect depth correction leaves, without the field too.
+    out["no_wiggling_no_correlated_field"] = base.with_(
+        name="no_wiggling_no_correlated_field", wiggle_amplitude_m=0.0, correlated_fraction=0.0
+    )
     field = ideal_part | {
         "axial_scale": base.axial_scale * float(np.sqrt(base.correlated_fraction)),
         "correlated_fraction": 1.0,
