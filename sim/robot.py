@@ -458,7 +458,22 @@ class SimRobot:
         )
         self._q = np.where(done, self._target, self._q)
         self._qd = np.where(done, 0.0, self._qd)
+        self._end_stops()
         self._apply_q()
+
+    def _end_stops(self) -> None:
+        """A joint driven past its limit stops at it (velocity 0), as at a mechanical end.
+
+        Targets are inside the limits (:meth:`_refuse`), but a set-point's feed-forward
+        velocity, or servoj's lag, can carry a joint a little past a target at the limit:
+        wrist 3 reached -6.2856 rad against the UR5's -2 pi, and the joint state failed its
+        own schema and ended the simulator.
+        """
+        lo, hi = self.joint_limits[:, 0], self.joint_limits[:, 1]
+        out = (self._q < lo) | (self._q > hi)
+        if out.any():
+            self._q = np.clip(self._q, lo, hi)
+            self._qd = np.where(out, 0.0, self._qd)
 
     def _step_servoj(self, lookahead_time_s: float, gain: float) -> None:
         """One control period of :meth:`servoj`'s law."""
@@ -476,6 +491,7 @@ class SimRobot:
         v_des = np.where(v_des * e > 0, np.sign(v_des) * np.minimum(np.abs(v_des), v_stop), v_des)
         self._qd = self._qd + np.clip(v_des - self._qd, -adt, adt)
         self._q = self._q + self._qd * dt
+        self._end_stops()
         self._apply_q()
 
     def q(self) -> np.ndarray:

@@ -68,6 +68,8 @@ class RobotDriverService(Service):
         self.dt_s = s.control_period_ms * 1e-3
         self.follower = Follower(s.max_joint_speed_rad_s, s.max_joint_acc_rad_s2, self.dt_s)
         self.smoother = CommandSmoother(s.command_smoothing_ms * 1e-3, self.dt_s)
+        #: (6, 2) rad: no set-point goes past a joint's limit (see _within_limits).
+        self.joint_limits = kinematics.get_model(s.model).joint_limits_rad.copy()
         self.T_flange_coil = pose_from_vector(s.T_flange_coil, "T_flange_coil")
         self.latch = SafetyLatch()
         self.estop = False
@@ -209,8 +211,29 @@ class RobotDriverService(Service):
                 k = self._coil_step_scale(q_before, q, dt_s)
                 q, qd = q_before + k * (q - q_before), k * qd
                 self.follower.q, self.follower.qd = q.copy(), qd.copy()
+        q, qd = self._within_limits(q, qd)
         self._put_servo(q, qd, t_now_ns)
         self.backend.servo(q, qd)
+
+    def _within_limits(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The set-point (6,) rad and its velocity (6,) rad/s held at the joint limits.
+
+        A command at a limit (the IK keeps every goal inside them) was extrapolated by its own
+        velocity for up to ``extrapolate_max_ms``, and the smoothing and acceleration limits can
+        carry a set-point a little past its target: wrist 3 reached -6.285 rad against the
+        UR5's -2 pi during a calibration, the set-point failed its own schema and the driver
+        died. A joint at its limit stops there (velocity 0); the follower and the smoother are
+        held with it, so the next period starts from the held point.
+        """
+        lo, hi = self.joint_limits[:, 0], self.joint_limits[:, 1]
+        out = (q < lo) | (q > hi)
+        if not out.any():
+            return q, qd
+        q, qd = np.clip(q, lo, hi), np.where(out, 0.0, qd)
+        self.follower.q, self.follower.qd = q.copy(), qd.copy()
+        if self.smoother.q is not None:
+            self.smoother.q = q.copy()
+        return q, qd
 
     def _coil_step_scale(self, q_before: np.ndarray, q: np.ndarray, dt_s: float) -> float:
         """The factor in (0, 1] for the step ``q_before -> q`` (6,) rad that keeps the coil

@@ -169,3 +169,28 @@ def test_constructor_validation():
         SimRobot(max_joint_speed_rad_s=(1.0, 2.0))
     with pytest.raises(ValueError, match=r"q0 must be \(6,\)"):
         SimRobot(q0=np.zeros(3))
+
+
+@pytest.mark.parametrize("servoj", [False, True])
+def test_a_joint_driven_at_its_limit_stops_there(robot, servoj):
+    """A set-point stream ending at wrist 3's -2 pi with its velocity fed forward (or servoj's
+    lag) carried the joint past the limit: the joint state then failed its own schema."""
+    lo = robot.joint_limits[5, 0]
+    start = Q0.copy()
+    start[5] = lo + 0.05
+    robot.reset(start)
+    robot.reset_protective_stop()
+    v = np.zeros(6)
+    v[5] = -2.0
+    lowest = np.inf
+    for k in range(1, 80):
+        q_set = start + v * k * robot.dt
+        q_set[5] = max(q_set[5], lo)  # the stream stops at the limit, its velocity does not
+        if servoj:
+            assert robot.servoj(q_set, stamp_ns=k, lookahead_time_s=0.03, gain=300.0) is None
+        else:
+            assert robot.command(q_set, stamp_ns=k, qd_target=v) is None
+        robot.step()
+        lowest = min(lowest, robot.q()[5])
+    assert lowest >= lo
+    assert robot.q()[5] == pytest.approx(lo, abs=1e-3)
