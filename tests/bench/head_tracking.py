@@ -30,7 +30,7 @@ a held-out head takes the held-out seed): each noise effect off in turn (``no_*`
 on an exact sensor (``only_*``, ``only_correlated_field``), ``all_off``; every motion
 named by ``--motions`` (default the turn, the nod and smooth random motion), the matrix's seeds;
 each error split into bias (0.5 s moving average) and jitter (the rest), see ``bias_jitter``;
-``--methods`` may add ``exact_ref`` there (``run_exact_reference``: a registration to a reference
+``--methods`` may add ``exact_ref`` there (``exact_reference``: a registration to a reference
 without any sensor error). ``--field-floor`` prints instead the floor the correlated depth
 field sets on any head-only tracker's translation error (``field_floor``).
 ``--depth-correction sim`` applies a per-device depth correction to every frame before any
@@ -377,26 +377,24 @@ def ablation_variants(base) -> dict[str, object]:
     return out
 
 
-def run_exact_reference(frames, exact_frames, k0):
-    """The floor of a rigid registration whose model is exact: open3d point-to-plane ICP of
-    each noisy frame (cropped as ours crops it) to the reference ours builds from the SAME
-    scene rendered without any sensor error (``exact_frames``: same head, motion and face,
-    the ``ideal`` profile), warm-started from its last pose. What it still misses is the
-    live frames' own error, not the model's. ([poses], tracker of the exact frames)."""
-    tracker, poses_x, _, _ = run_ours(exact_frames)
-    kx = next((i for i, p in enumerate(poses_x) if p is not None), None)
-    if kx is None:
-        return None
-    poses, _, _ = run_naive_o3d(frames, tracker, k0)
-    return poses
+def exact_reference(exact_frames):
+    """Our tracker after building its reference from frames without any sensor error
+    (``exact_frames``: the same head, motion and face rendered with the profile's
+    ``all_off`` variant, its scene hints kept, 1 mm quantisation only), or None when it never
+    tracked. ``exact_ref`` registers each noisy frame to it with open3d point-to-plane ICP
+    (:func:`run_naive_o3d`, cropped as ours crops, warm-started from its last pose): the floor
+    of a rigid registration whose model is exact; what it still misses is the live frames'
+    own error, not the model's."""
+    tracker, poses, _, _ = run_ours(exact_frames)
+    return tracker if any(p is not None for p in poses) else None
 
 
 def run_ablation(head_name, motion_names, methods, window=15, profile="nominal", only=()) -> dict:
     """Ablation of a noise profile on one head: every variant x motion, ours (and peers).
 
     ``methods`` may hold ``ours_open3d``, ``naive_o3d`` and ``exact_ref``
-    (:func:`run_exact_reference`) besides ours; ``only`` names the variants to run (default
-    every one).
+    (:func:`exact_reference`, built once a motion) besides ours; ``only`` names the variants
+    to run (default every one).
     """
     from tmsbot.sim.head_library import HEAD_NAMES, head_shape
 
@@ -413,6 +411,7 @@ def run_ablation(head_name, motion_names, methods, window=15, profile="nominal",
     # The matrix's seed for each motion (its index among every motion), so the base
     # variant's frames are the matrix's own.
     motion_map = {k: (i, v) for i, (k, v) in enumerate(all_motions.items()) if k in motion_names}
+    exact_refs: dict[str, object] = {}  # motion -> exact reference: the same for every variant
     rows = []
     for vname, prof_s in variants.items():
         for mname, (mi, (motion, face, n)) in motion_map.items():
@@ -430,8 +429,11 @@ def run_ablation(head_name, motion_names, methods, window=15, profile="nominal",
             if "naive_o3d" in methods:
                 res["naive_o3d"] = run_naive_o3d(frames, tracker, k0)[0]
             if "exact_ref" in methods:
-                exact_frames = render(head, exact, motion, face, n, seed * 100 + mi)
-                res["exact_ref"] = run_exact_reference(frames, exact_frames, k0)
+                if mname not in exact_refs:
+                    exact_frames = render(head, exact, motion, face, n, seed * 100 + mi)
+                    exact_refs[mname] = exact_reference(exact_frames)
+                ref = exact_refs[mname]
+                res["exact_ref"] = None if ref is None else run_naive_o3d(frames, ref, k0)[0]
             for m, p in res.items():
                 row[m] = (
                     None
