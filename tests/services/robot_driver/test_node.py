@@ -1,9 +1,11 @@
-"""Tests of services/robot_driver/node.py: a real robot-driver process against a fake arm."""
+"""Tests of services/robot_driver/node.py: a real robot-driver process against a fake arm, and its
+joint-limit hold on a stand-in."""
 
 import asyncio
 import time
 
 import numpy as np
+import pytest
 
 from tmsbot.schemas import (
     EStop,
@@ -190,3 +192,33 @@ def test_a_command_is_stepped_on_at_once_not_at_the_next_period(listen_settings,
             assert max(delays_ms) < 25.0, delays_ms
 
     asyncio.run(main())
+
+
+def test_the_driver_holds_a_set_point_at_the_joint_limits():
+    """services/robot_driver/node.py's last step before a set-point goes out: a command at
+    wrist 3's -2 pi, extrapolated by its own velocity, reached -6.285 rad, failed the
+    ServoCommand schema and ended the driver. The joint is held at its limit, its velocity
+    zeroed, and the follower and smoother are held with it (the method on a stand-in driver; the
+    whole process is tested above)."""
+    from types import SimpleNamespace
+
+    from tmsbot.services.ik_solver.kinematics import get_model
+    from tmsbot.services.robot_driver.interpolate import CommandSmoother, Follower
+    from tmsbot.services.robot_driver.node import RobotDriverService
+
+    driver = SimpleNamespace(
+        joint_limits=get_model("ur5").joint_limits_rad.copy(),
+        follower=Follower(np.full(6, 3.0), np.full(6, 20.0), 0.008),
+        smoother=CommandSmoother(0.03, 0.008),
+    )
+    driver.smoother.reset(np.zeros(6))
+    q = np.array([0.1, -1.0, 1.0, 0.0, 1.0, -6.285])
+    qd = np.array([0.1, 0.0, 0.0, 0.0, 0.0, -0.5])
+    q_out, qd_out = RobotDriverService._within_limits(driver, q, qd)
+    assert q_out[5] == pytest.approx(-2.0 * np.pi) and qd_out[5] == 0.0
+    np.testing.assert_array_equal(q_out[:5], q[:5])
+    assert qd_out[0] == 0.1
+    np.testing.assert_array_equal(driver.follower.q, q_out)
+    np.testing.assert_array_equal(driver.smoother.q, q_out)
+    inside = np.zeros(6)
+    assert RobotDriverService._within_limits(driver, inside, inside)[0] is inside
