@@ -48,9 +48,9 @@ class SafetyLatch:
         if verdict is None:
             if self.active is None:
                 return None
-            self.active = None
+            cleared, self.active = self.active, None
             self.events += 1
-            return Transition("resume", "resume", "")
+            return Transition("resume", "resume", f"{cleared} cleared")
         self.counts[verdict.kind] += 1
         action = action or self.action
         if (verdict.kind, action) == (self.active, self.active_action):

@@ -133,6 +133,32 @@ _PEAK_SLOPE = 15.0 / 8.0
 
 
 @dataclass(frozen=True)
+class Shift:
+    """One move of the head by ``(dx_m, dy_m, dz_m)`` (head frame) over ``duration_s``, a
+    quintic ease, then still: a patient who settles elsewhere (e.g. while the camera stalls).
+
+    The duration is stretched when the move would exceed the speed limit.
+    """
+
+    dx_m: float = 0.04
+    dy_m: float = 0.0
+    dz_m: float = 0.0
+    duration_s: float = 4.0
+    max_speed_m_s: float = DEFAULT_MAX_SPEED_M_S
+    max_angular_speed_rad_s: float = DEFAULT_MAX_ANGULAR_SPEED_RAD_S
+
+    def __post_init__(self) -> None:
+        _check_limits(self.max_speed_m_s, self.max_angular_speed_rad_s)
+        if not (np.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ValueError(f"duration_s must be finite and > 0, got {self.duration_s}")
+
+    def pose(self, t_s: float) -> np.ndarray:
+        d = np.array([self.dx_m, self.dy_m, self.dz_m], dtype=float)
+        duration_s = max(self.duration_s, _PEAK_SLOPE * np.linalg.norm(d) / self.max_speed_m_s)
+        return _transform(np.zeros(3), d * _smootherstep(t_s / duration_s))
+
+
+@dataclass(frozen=True)
 class SuddenTurns:
     """Hold, then turn quickly to the next orientation in a repeating cycle.
 
@@ -392,6 +418,7 @@ _PROFILES = {
     "sudden_turns": SuddenTurns,
     "random_smooth": RandomSmooth,
     "from_file": FromFile,
+    "shift": Shift,
     "turn_12deg": turn_12deg,
     "nod_8deg": nod_8deg,
 }
@@ -399,7 +426,8 @@ _PROFILES = {
 
 def make_profile(name: str, **kw) -> Profile:
     """Build a profile by name: ``still``, ``drift``, ``breathing``, ``sudden_turns``,
-    ``random_smooth`` (``seed=``), ``from_file`` (``path=``), ``turn_12deg``, ``nod_8deg``;
+    ``random_smooth`` (``seed=``), ``from_file`` (``path=``), ``turn_12deg``, ``nod_8deg``,
+    ``shift`` (``dx_m=``, ``dy_m=``, ``dz_m=``, ``duration_s=``);
     keywords go to its constructor.
 
     Raises

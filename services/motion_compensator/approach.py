@@ -24,7 +24,15 @@ from tmsbot.schemas.geometry import (
 )
 from tmsbot.services.motion_compensator.safety import HeadModel
 
-__all__ = ["ApproachPath", "Limits", "lspb", "path_clearance_m", "plan_approach", "plan_retreat"]
+__all__ = [
+    "ApproachPath",
+    "Limits",
+    "lspb",
+    "path_clearance_m",
+    "plan_approach",
+    "plan_rejoin",
+    "plan_retreat",
+]
 
 #: Spacing (m) of the points at which a segment is checked against the head model.
 CHECK_STEP_M = 0.002
@@ -245,6 +253,54 @@ def plan_approach(
     waypoints += _route(waypoints[-1], pre, inflated, detour_m, max_detours)
     waypoints.append(T_target)
     return _timed(waypoints, limits)
+
+
+def plan_rejoin(
+    T_head_start: np.ndarray,
+    T_head_target: np.ndarray,
+    head: HeadModel,
+    margin_m: float = 0.02,
+    standoff_m: float = 0.09,
+    limits: Limits | None = None,
+    max_dip_m: float = 0.001,
+) -> tuple[ApproachPath, bool]:
+    """A path back to the target from a held coil near it (after a pause the head moved on).
+
+    The straight chord from the start to the target (one LSPB segment, translation and
+    rotation together) when no point of it comes closer to the head model than the nearer of
+    its two ends less ``max_dip_m``: the coil then never goes where neither the hold nor the
+    target put it. Otherwise the route of :func:`plan_approach` (out, round by the standoff
+    pose, in along the target's axis).
+
+    Parameters
+    ----------
+    T_head_start, T_head_target : (4, 4)
+        The held coil and the target in the head frame (m).
+    head, margin_m, standoff_m, limits
+        As :func:`plan_approach`.
+    max_dip_m : float
+        How much deeper (m) than its shallower end the chord may pass.
+
+    Returns
+    -------
+    (ApproachPath, bool)
+        The path (its last waypoint exactly ``T_head_target``) and whether it is the direct
+        chord.
+
+    Raises
+    ------
+    ValueError
+        As :func:`plan_approach`, or ``max_dip_m`` < 0.
+    """
+    T_start = check_transform(T_head_start, "T_head_start")
+    T_target = check_transform(T_head_target, "T_head_target")
+    if not max_dip_m >= 0:
+        raise ValueError(f"max_dip_m must be >= 0, got {max_dip_m}")
+    limits = limits or Limits()
+    d = head.distance_m(_segment_points(T_start, T_target))
+    if d.min() >= min(d[0], d[-1]) - max_dip_m:
+        return _timed([T_start, T_target], limits), True
+    return plan_approach(T_start, T_target, head, margin_m, standoff_m, limits), False
 
 
 def plan_retreat(

@@ -10,6 +10,13 @@ Modes (``Compensator.mode``):
 - ``approach`` / ``retreat``: goals at every tick along a head-relative path planned from the
   coil's pose (:mod:`approach`); the path's clock runs only while the gates pass. At its end
   ``approach`` hands over to ``after_approach``, ``retreat`` to ``hold``.
+- re-approach (``resume=auto``, the default): after a pause (no goal for
+  ``step_reference_max_age_ms``: a camera stall, a restarted tracker, a network hiccup) the
+  head may be more than a step from the held coil. The step gate still refuses that jump, and
+  instead of holding until an operator asks, the compensator plans a paced path from the held
+  coil to the target (:func:`approach.plan_rejoin`: the straight chord when it keeps clear of
+  the head, else the first approach's route) and follows it as an ``approach`` with every gate
+  of one, then tracks again. Its start is a ``resume`` event that says why and how far.
 
 - ``contact``: as ``track``, with the coil moved along its own axis by the force loop
   (:mod:`force`) so the scalp pushes back with ``contact_force_n``. Entered instead of
@@ -179,6 +186,11 @@ class Compensator:
         self._goal_dz_m = 0.0
         self.path: approach.ApproachPath | None = None
         self.path_t_s = 0.0
+        #: Why the current approach is a re-approach after a step hold (None: it is not one).
+        self._rejoining: str | None = None
+        #: Age (ms) of the last goal when the step gate compared a goal with the held coil
+        #: instead (a pause), for the latest step verdict; None: it compared with a goal.
+        self._step_after_pause_ms: float | None = None
         self.latch = SafetyLatch()
         self.goals = 0
         self.force = ForceLoop(
@@ -226,7 +238,7 @@ class Compensator:
         """The operator's e-stop engaged or released."""
         self._begin(None)
         if engaged and not self.estop:
-            self.estop, self.mode, self.path = True, "hold", None
+            self.estop, self.mode, self.path, self._rejoining = True, "hold", None, None
             self.force.release()
             self._rearming = self._reapproach_ns = None
             self._event("estop", "stop", reason or "operator e-stop", t_now_ns)
@@ -251,7 +263,9 @@ class Compensator:
         """
         self._begin(coil)
         if action in ("hold", "track", "approach", "home"):
-            self._reapproach_ns = None  # the operator's word replaces an automatic re-approach
+            # The operator's word replaces an automatic re-approach (after a force-limit
+            # retract, or a step hold after a pause).
+            self._reapproach_ns = self._rejoining = None
         if action == "teach_target":
             self._teach(stamp_ns, T_base_coil, t_now_ns)
         elif self.estop:
@@ -451,6 +465,8 @@ class Compensator:
             self.path_t_s += dt_s
             if self.path_t_s >= self.path.duration_s + dt_s:
                 done = self.settings.after_approach if self.mode == "approach" else "hold"
+                if self._rejoining is not None:
+                    done, self._rejoining = "track", None  # a re-approach resumes tracking
                 done = self._tracking_mode() if done == "track" else done
                 log.info("event=path_done mode=%s next=%s", self.mode, done)
                 self.mode, self.path = done, None
@@ -510,7 +526,21 @@ class Compensator:
         T_head_start = invert(self.T_base_cam @ self.latest.T_cam_head) @ T_base_coil
         s = self.settings
         try:
-            if self.mode == "approach":
+            if self.mode == "approach" and self._rejoining is not None:
+                self.path, direct = approach.plan_rejoin(
+                    T_head_start, self.T_head_coil, self.head, s.approach_margin_m,
+                    s.approach_standoff_m, self.limits, s.rejoin_max_dip_m,
+                )  # fmt: skip
+                start_m = float(np.linalg.norm(T_head_start[:3, 3] - self.T_head_coil[:3, 3]))
+                self.latch.active = None  # this event is the resume; the path's goals say none
+                self._event(
+                    "resume", "resume",
+                    f"re-approach after a step hold ({self._rejoining}): "
+                    f"{'straight' if direct else 'round by the standoff'}, "
+                    f"{start_m * 1e3:.1f} mm from the target, {self.path.duration_s:.2f} s",
+                    t_now_ns,
+                )  # fmt: skip
+            elif self.mode == "approach":
                 self.path = approach.plan_approach(
                     T_head_start, self.T_head_coil, self.head, s.approach_margin_m,
                     s.approach_standoff_m, self.limits,
@@ -522,7 +552,7 @@ class Compensator:
                 )  # fmt: skip
         except ValueError as error:
             self._announce(Verdict("proximity", f"no path: {error}"[:200]), t_now_ns)
-            self.mode = "hold"
+            self.mode, self._rejoining = "hold", None
             return False
         self.path_t_s = 0.0
         self.last_goal, self._goal_dz_m = (t_now_ns, T_base_coil), self.force.dz_m
@@ -624,8 +654,11 @@ class Compensator:
             elapsed_s = (t_now_ns - self.last_goal[0]) * 1e-9
             if elapsed_s <= s.step_reference_max_age_ms * 1e-3:
                 reference = self.last_goal[1]
+        self._step_after_pause_ms = None
         if reference is None:
             reference, elapsed_s = self._coil_pose(t_now_ns), 0.0
+            if reference is not None and self.last_goal is not None:
+                self._step_after_pause_ms = (t_now_ns - self.last_goal[0]) * 1e-6
         if reference is None:
             return None  # nothing to compare with; the ik-solver's joint-step gate still holds
         shift_m = self.force.dz_m - self._goal_dz_m
@@ -651,6 +684,11 @@ class Compensator:
                 (new and self._retracts(verdict)) or self._closing_in(t_now_ns)
             ):
                 self._retract_from(verdict, t_now_ns)
+            elif mode == "track" and self._rejoins(verdict):
+                self._rejoining = (
+                    f"{verdict.detail} after {self._step_after_pause_ms:.0f} ms without a goal"
+                )
+                self.mode, self.path = "approach", None
             return False
         pose = self.latest
         self._out.goals.append(
@@ -686,6 +724,7 @@ class Compensator:
         stamp = self.latest.stamp_ns if self.latest is not None else t_now_ns
         self._out.goals.append(Goal(T, "retract", max(stamp, t_now_ns - 1)))
         self.mode, self.last_goal, self._goal_dz_m = "hold", (t_now_ns, T), self.force.dz_m
+        self._rejoining = None
 
     def _closing_in(self, t_now_ns: int) -> bool:
         """While holding: is the measured head closer to the coil than the target allows?
@@ -722,6 +761,17 @@ class Compensator:
         return (
             safety.gate_proximity(T_head_coil_now, self.head, reference, s.retract_margin_m)
             is not None
+        )
+
+    def _rejoins(self, verdict: Verdict) -> bool:
+        """Whether a refusal while tracking starts a re-approach: a step from the held coil
+        after a pause, with ``resume=auto``. A jump between two goals in quick succession
+        (a calibration that moved, a glitch) stays a hold: only a pause lets the head move
+        on while the coil stood still."""
+        return (
+            verdict.kind == "step"
+            and self.settings.resume == "auto"
+            and self._step_after_pause_ms is not None
         )
 
     def _retracts(self, verdict: Verdict) -> bool:

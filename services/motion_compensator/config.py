@@ -88,6 +88,16 @@ class MotionCompensatorSettings(BaseSettings):
     max_step_deg: float = Field(default=3.0, gt=0)
     #: The last goal is the step reference while younger than this; then the coil pose is.
     step_reference_max_age_ms: float = Field(default=500.0, gt=0)
+    #: After a pause (no goal for ``step_reference_max_age_ms``) the head may have moved more
+    #: than a step from the held coil. ``auto``: the compensator plans a paced path from the
+    #: held coil back to the target (the approach planner, its speed and gates) and tracks
+    #: again at its end, announced as a ``resume`` event with the reason. ``operator``: it
+    #: holds until the operator's next request.
+    resume: Literal["auto", "operator"] = "auto"
+    #: A re-approach goes straight from the held coil to the target when that chord comes no
+    #: closer to the head model than its nearer end less this (m); else it goes round by the
+    #: standoff pose as the first approach does.
+    rejoin_max_dip_m: float = Field(default=0.001, ge=0)
     #: On a hold while tracking, send one goal backed off along the coil axis.
     retract_on_hold: bool = False
     #: Refusals that always back the coil off (e.g. ["speed"]); by default the arm holds, and

@@ -165,3 +165,16 @@ def test_turn_and_nod_reach_their_angle_within_a_second(name, axis, angle_deg):
     assert angle.max() == pytest.approx(angle_deg, abs=1e-9)
     _, w = peak_speeds(p, t_end_s=6.0, dt_s=2e-3)
     assert w <= MAX_W * 1.001
+
+
+def test_shift_moves_the_head_by_its_displacement_then_stays():
+    profile = make_profile("shift", dx_m=0.04, dy_m=-0.01, duration_s=4.0)
+    np.testing.assert_allclose(profile.pose(0.0), np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(profile.pose(4.0)[:3, 3], [0.04, -0.01, 0.0], atol=1e-12)
+    np.testing.assert_allclose(profile.pose(30.0), profile.pose(4.0), atol=1e-12)
+    v, w = peak_speeds(profile, 5.0)
+    assert v <= 0.030 + 1e-6 and w == pytest.approx(0.0, abs=1e-9)
+    slow = make_profile("shift", dx_m=0.04, duration_s=0.1, max_speed_m_s=0.01)
+    assert peak_speeds(slow, 10.0)[0] <= 0.01 + 1e-6  # stretched to the limit
+    with pytest.raises(ValueError, match="duration_s"):
+        make_profile("shift", duration_s=0.0)

@@ -92,3 +92,31 @@ def test_rejections():
         approach.plan_approach(np.eye(3), TARGET, HEAD)
     with pytest.raises(ValueError, match="speed_m_s must be finite and > 0"):
         approach.Limits(speed_m_s=0.0)
+
+
+def test_rejoin_goes_straight_when_the_chord_keeps_clear():
+    """A held coil 8 mm beside the target, as far out: one paced chord to the target."""
+    start = coil_facing_head(C3, 0.100)
+    start[:3, 3] += 0.008 * start[:3, 0]  # along the coil's x: tangent to the scalp
+    path, direct = approach.plan_rejoin(start, TARGET, HEAD, MARGIN)
+    assert direct and len(path.waypoints) == 2
+    np.testing.assert_allclose(path.pose_at(path.duration_s), TARGET, atol=1e-12)
+    d = approach.path_clearance_m(path, HEAD, 0.005)
+    ends = HEAD.distance_m(np.stack([start[:3, 3], TARGET[:3, 3]]))
+    assert d.min() >= ends.min() - 0.001
+    speeds = np.linalg.norm(np.diff(path.sample(0.005)[:, :3, 3], axis=0), axis=1) / 0.005
+    assert speeds.max() <= approach.Limits().speed_m_s * 1.001
+
+
+def test_rejoin_goes_round_when_the_chord_would_dip_into_the_head():
+    """Held 90 deg round the head from the target: the chord cuts 50 mm into the model, so
+    the route is the first approach's (out, round, in)."""
+    start = coil_facing_head((0.0, np.cos(np.radians(140)), np.sin(np.radians(140))), 0.100)
+    path, direct = approach.plan_rejoin(start, TARGET, HEAD, MARGIN)
+    assert not direct and len(path.waypoints) > 2
+    check_path(path, start, TARGET)
+
+
+def test_rejoin_refuses_a_negative_allowance():
+    with pytest.raises(ValueError, match="max_dip_m must be >= 0"):
+        approach.plan_rejoin(TARGET, TARGET, HEAD, MARGIN, max_dip_m=-1.0)

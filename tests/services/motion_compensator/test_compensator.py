@@ -276,3 +276,92 @@ def test_estop_holds_everything_and_its_release_waits_for_a_request():
     c.on_request("track", t, t, None)
     t += FRAME_NS
     assert len(c.on_head_pose(sample(t), t, coil_at_target(t)).goals) == 1
+
+
+def _pause_then_reappear(c: Compensator, t: int, pause_s: float, moved_m: float):
+    """Track a still head, pause ``pause_s`` (no pose; the coil held at the target), then the
+    head reappears ``moved_m`` along x. Returns (clock, the held coil (4, 4), the output)."""
+    for _ in range(5):
+        t += FRAME_NS
+        c.on_head_pose(sample(t), t, coil_at_target(t))
+    held = coil_at_target(t).T_base_coil
+    t += int(pause_s * 1e9)
+    out = c.on_head_pose(sample(t, dx_m=moved_m), t, CoilPose(t, held))
+    return t, held, out
+
+
+def _follow(c: Compensator, t: int, coil: np.ndarray, moved_m: float, ticks: int = 2000):
+    """A perfect arm following the compensator's goals at 50 Hz, the head still at
+    ``moved_m``. Returns (goals, events, clock)."""
+    goals, events = [], []
+    for _ in range(ticks):
+        t += 20_000_000
+        out = c.on_head_pose(sample(t, dx_m=moved_m), t, CoilPose(t, coil))
+        out_tick = c.on_tick(0.02, t, CoilPose(t, coil))
+        for o in (out, out_tick):
+            goals += o.goals
+            events += o.events
+            if o.goals:
+                coil = o.goals[-1].T_base_coil
+        if c.mode == "track" and goals and goals[-1].mode == "track":
+            break
+    return goals, events, t
+
+
+@pytest.mark.parametrize(("pause_s", "moved_m"), [(3.0, 0.008), (10.0, 0.04)])
+def test_a_step_hold_after_a_pause_reapproaches_by_itself_paced(pause_s, moved_m):
+    """After a pause the head is more than a step from the held coil: the step gate still
+    refuses the jump, then a paced re-approach brings the coil to the target and tracking
+    resumes, every goal within the step limit of the one before. Before ``resume=auto`` the
+    compensator held for good here (the fault suite's camera SIGSTOP failed 1 run in 3-5)."""
+    c = tracking()
+    t, held, out = _pause_then_reappear(c, T0_NS, pause_s, moved_m)
+    assert out.goals == [] and [(e.kind, e.action) for e in out.events] == [("step", "hold")]
+    assert c.mode == "approach"
+    goals, events, t = _follow(c, t, held, moved_m)
+    resumes = [e for e in events if e.kind == "resume"]
+    assert len(resumes) == 1 and "re-approach after a step hold" in resumes[0].detail, events
+    assert f"after {pause_s * 1e3:.0f} ms" in resumes[0].detail
+    assert [g.mode for g in goals[:-1]] == ["approach"] * (len(goals) - 1)
+    assert goals[-1].mode == "track" and c.mode == "track"
+    s = c.settings
+    previous = held
+    for g in goals:
+        step_m = float(np.linalg.norm(g.T_base_coil[:3, 3] - previous[:3, 3]))
+        assert step_m <= s.max_step_m, step_m
+        previous = g.T_base_coil
+    np.testing.assert_allclose(
+        goals[-1].T_base_coil, T_BASE_CAM @ head_at(moved_m) @ T_HEAD_TARGET, atol=1e-4
+    )
+    # Paced at the approach speed: no faster than approach_speed_m_s over the path.
+    duration_s = (goals[-1].stamp_ns - goals[0].stamp_ns) * 1e-9
+    assert moved_m / duration_s <= s.approach_speed_m_s * 1.01
+
+
+def test_a_step_hold_after_a_pause_waits_for_the_operator_with_resume_operator():
+    c = tracking(resume="operator")
+    t, held, out = _pause_then_reappear(c, T0_NS, 3.0, 0.008)
+    assert [e.kind for e in out.events] == ["step"] and c.mode == "track"
+    goals, events, _ = _follow(c, t, held, 0.008, ticks=100)
+    assert goals == [] and events == []  # held, said once
+
+
+def test_a_jump_between_quick_goals_stays_a_hold():
+    """A step refused against a goal of a moment ago (no pause) is no reason to move on."""
+    c = tracking()
+    t = T0_NS + FRAME_NS
+    c.on_head_pose(sample(t), t, coil_at_target(t))
+    T_moved = T_BASE_CAM.copy()
+    T_moved[0, 3] += 0.02
+    c.on_calibration(T_moved, t)
+    t += FRAME_NS
+    out = c.on_head_pose(sample(t), t, None)
+    assert [e.kind for e in out.events] == ["step"] and c.mode == "track"
+
+
+def test_an_operator_request_cancels_a_reapproach():
+    c = tracking()
+    t, held, _ = _pause_then_reappear(c, T0_NS, 3.0, 0.02)
+    assert c.mode == "approach"
+    c.on_request("hold", t, t, CoilPose(t, held))
+    assert c.mode == "hold" and c._rejoining is None

@@ -136,9 +136,44 @@ def test_compensator_process_tracks_gates_and_stops(listen_settings, port, proce
             event = await events.get(timeout=2)
             assert (event.kind, event.action) == ("stale", "hold"), event
             _, leaked = await refused(steps=(0.04,))
-            assert leaked is None
+            assert leaked is None or leaked.mode == "approach", leaked
             event = await events.get(timeout=2)
             assert (event.kind, event.action) == ("step", "hold"), event
+            # ... and never taken as one step: it is approached, paced, then tracked again
+            # (resume=auto). A stand-in arm reports the coil where each goal put it.
+            coil = last.T_base_coil.to_matrix()
+            approached = [g for g in [leaked] if g is not None]
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline:
+                if approached:
+                    coil = approached[-1].T_base_coil.to_matrix()
+                coil_pub.put(
+                    Transform(
+                        header=coil_pub.header(time.time_ns(), "base"),
+                        parent_frame="base",
+                        child_frame="coil",
+                        pose=Pose.from_matrix(coil),
+                    )
+                )
+                head()
+                await asyncio.sleep(0.02)
+                approached += list(iter(goals.poll, None))
+                if approached and approached[-1].mode == "track":
+                    break
+            modes = [g.mode for g in approached]
+            assert modes and modes[-1] == "track" and set(modes[:-1]) == {"approach"}, modes
+            event = await events.get(timeout=2)
+            assert event.kind == "resume" and "re-approach" in event.detail, event
+            p = np.array([last.T_base_coil.position_m] + [g.T_base_coil.position_m
+                                                          for g in approached])  # fmt: skip
+            assert np.linalg.norm(np.diff(p, axis=0), axis=1).max() < 0.005
+            T_now = T_CAM_HEAD.copy()
+            T_now[0, 3] += offset[0]
+            np.testing.assert_allclose(
+                approached[-1].T_base_coil.to_matrix(),
+                T_BASE_CAM @ T_now @ pose_from_vector(TARGET),
+                atol=1e-4,
+            )
 
             # E-stop: nothing at all, then hold after release until asked.
             estop_pub.put(EStop(header=estop_pub.header(time.time_ns(), "none"), engaged=True))
