@@ -334,12 +334,20 @@ class DepthRenderer:
             face_t = np.nonzero(moving)[0]
             vertex_index, local = np.unique(triangles[face_t], return_inverse=True)
             local = local.reshape(-1, 3)
+            # A mesh whose every triangle moves (a skinned neck) has no rigid part.
+            rigid = (
+                [
+                    _Part(
+                        _raycasting_scene(vertices, triangles[rigid_t]),
+                        _box_corners(vertices[np.unique(triangles[rigid_t])]),
+                        rigid_t,
+                    )
+                ]
+                if len(rigid_t)
+                else []
+            )
             mesh.parts = [
-                _Part(
-                    _raycasting_scene(vertices, triangles[rigid_t]),
-                    _box_corners(vertices[np.unique(triangles[rigid_t])]),
-                    rigid_t,
-                ),
+                *rigid,
                 _Part(
                     _raycasting_scene(vertices[vertex_index], local),
                     _box_corners(vertices[vertex_index]),
@@ -380,7 +388,7 @@ class DepthRenderer:
         if vertices.shape != mesh.vertices.shape:
             raise ValueError(f"vertices must be {mesh.vertices.shape}, got {vertices.shape}")
         mesh.vertices[mesh.deformable] = vertices[mesh.deformable]
-        face = mesh.parts[1]
+        face = mesh.parts[-1]
         moved = mesh.vertices[face.vertex_index]
         face.scene = _raycasting_scene(moved, face.triangles)
         face.corners = _box_corners(moved)
