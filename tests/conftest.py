@@ -10,6 +10,9 @@ from tmsbot.services.bus import BusSettings
 
 from support import Processes, connect_bus, free_port, listen_bus
 
+# Where a skip is a failure (CI, root): tests/skip_policy.py.
+pytest_plugins = ["skip_policy"]
+
 
 @pytest.fixture
 def port() -> int:

@@ -26,7 +26,7 @@ from tmsbot.services.security.lab import new_passwords, write_json5, write_secre
 
 from support import REPO, tmsbot_command
 
-pytestmark = [pytest.mark.slow, pytest.mark.e2e]
+pytestmark = [pytest.mark.slow, pytest.mark.e2e, pytest.mark.privileged]
 
 ROBOT_IP, CAMERA_IP = "10.199.0.1", "10.199.0.2"
 

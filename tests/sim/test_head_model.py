@@ -19,7 +19,8 @@ def test_head_mesh_shapes_and_adult_dimensions():
 
 
 def test_head_mesh_is_closed_and_outward():
-    o3d = pytest.importorskip("open3d")
+    import open3d as o3d
+
     v, f = head_mesh()
     m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f))
     assert m.is_watertight()
@@ -57,7 +58,8 @@ def test_scalp_target_c3_on_surface_left_top_inward():
     # z points inward: stepping along it from the target goes towards the centre
     assert np.linalg.norm(p + 0.01 * R[:, 2]) < np.linalg.norm(p)
     # the point is on the mesh surface within the facet error
-    o3d = pytest.importorskip("open3d")
+    import open3d as o3d
+
     v, f = head_mesh()
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))

@@ -11,19 +11,17 @@ import math
 
 import numpy as np
 import pytest
+import rosbags  # noqa: F401 - the ros extra, in .[dev]: a missing one fails
+from rosbags.rosbag1 import Writer as Ros1Writer
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Ros2Writer
+from rosbags.typesys import Stores, get_typestore
 
 from tmsbot.schemas import CameraIntrinsics, DepthFrame, Header, Pose, Transform
 from tmsbot.services.camera.sources import RosbagSource, read_ros_messages, ros_topics
 from tmsbot.services.head_tracker.tracker import HeadTracker
 from tmsbot.sim.head_model import head_mesh
 from tmsbot.sim.kinect import DepthRenderer, Intrinsics, KinectNoise
-
-pytest.importorskip("rosbags", reason="needs the ros extra (pip install tmsbot[ros])")
-
-from rosbags.rosbag1 import Writer as Ros1Writer  # noqa: E402
-from rosbags.rosbag2 import StoragePlugin  # noqa: E402
-from rosbags.rosbag2 import Writer as Ros2Writer  # noqa: E402
-from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 K = Intrinsics()
 R_CAM_FACING = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])

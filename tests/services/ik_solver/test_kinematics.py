@@ -2,7 +2,6 @@
 
 import math
 import pathlib
-import sysconfig
 
 import numpy as np
 import pytest
@@ -429,16 +428,18 @@ def test_nearest_batch_matches_nearest():
 
 
 def _ur5_urdf() -> pathlib.Path:
-    purelib = pathlib.Path(sysconfig.get_paths()["purelib"])
-    path = purelib / "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf"
-    path = path / "ur5_robot.urdf"
-    if not path.exists():
-        pytest.skip(f"example-robot-data UR5 URDF not found at {path}")
+    """The UR5 URDF of example-robot-data, found as the simulator finds it (a hard dependency:
+    a missing file is a failure, not a skip)."""
+    from tmsbot.sim.robot import ur_description_dir
+
+    path = ur_description_dir() / "urdf" / "ur5_robot.urdf"
+    assert path.exists(), f"example-robot-data UR5 URDF not found at {path}"
     return path
 
 
 def test_urdf_frames_match_the_documented_constants():
-    pb = pytest.importorskip("pybullet")
+    import pybullet as pb
+
     cid = pb.connect(pb.DIRECT)
     try:
         flags = pb.URDF_IGNORE_VISUAL_SHAPES | pb.URDF_IGNORE_COLLISION_SHAPES

@@ -6,6 +6,7 @@ protobuf decoder (the schema's FileDescriptorSet, nothing of ours), as Foxglove 
 
 from __future__ import annotations
 
+import mcap_protobuf  # noqa: F401 - the dev extra; a missing one is a failure
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -33,7 +34,6 @@ from tmsbot.services.recorder.reader import read_messages
 from tmsbot.services.recorder.urdf import UrdfArm
 from tmsbot.services.recorder.writer import McapRecordWriter
 
-pytest.importorskip("mcap_protobuf")
 MS = 1_000_000
 T0 = 1_700_000_000_000_000_000
 INTRINSICS = CameraIntrinsics(width=64, height=48, fx=60.0, fy=60.0, cx=32.0, cy=24.0)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pytest
 
 from tmsbot.schemas import (
     CoilGoal,
@@ -263,7 +262,6 @@ def test_safety_events_counted_by_kind():
 
 
 def test_plots_are_written(tmp_path):
-    pytest.importorskip("matplotlib")
     from tmsbot.services.recorder.plots import write_plots
 
     messages, _, _ = chain_messages(np.random.default_rng(5), n=30)

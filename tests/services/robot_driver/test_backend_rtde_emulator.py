@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 import pytest
+import rtde_control  # noqa: F401 - the ur extra, in .[dev]: a missing one fails
 
 from tmsbot.schemas import JointState, SafetyEvent
 from tmsbot.services.bus import Bus
@@ -30,8 +31,6 @@ from tmsbot.services.robot_driver.backend_rtde import (
 from tmsbot.sim.ur_controller import free_loopback_host
 
 from support import endpoints, free_port, wait_until
-
-pytest.importorskip("rtde_control", reason="needs the ur extra (pip install tmsbot[ur])")
 
 pytestmark = pytest.mark.slow
 
@@ -205,7 +204,8 @@ def test_a_lost_link_ends_the_driver_which_a_fresh_process_replaces(
                 while states.poll() is not None:  # what the old process published
                     pass
                 assert wait_until(lambda: _reachable(host), 10.0)  # the controller stays up
-            assert all(stopped_by_link), stopped_by_link
+            # all() of nothing passes: at least one drop must have said why it stopped.
+            assert stopped_by_link and all(stopped_by_link), stopped_by_link
             assert len(crashes) < 3, crashes  # not every time: the exit is what normally ends it
 
     asyncio.run(main())

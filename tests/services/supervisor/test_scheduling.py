@@ -37,6 +37,7 @@ def test_nice_is_applied_and_described(child):
     assert scheduling.describe(child.pid) == "nice:7" == applied.wanted
 
 
+@pytest.mark.privileged
 @pytest.mark.skipif(not _realtime_allowed(), reason="needs root or CAP_SYS_NICE")
 @pytest.mark.parametrize("sched", ["fifo", "rr"])
 def test_realtime_class_is_applied_and_threads_started_later_inherit_it(sched):
