@@ -22,6 +22,7 @@ from tmsbot.schemas.geometry import (
     rotation_from_vector,
     rotation_vector,
 )
+from tmsbot.services.motion_compensator.config import MotionCompensatorSettings
 from tmsbot.services.motion_compensator.safety import HeadModel
 
 __all__ = [
@@ -42,12 +43,26 @@ MAX_STANDOFF_M = 0.40
 
 @dataclass(frozen=True)
 class Limits:
-    """Speed and acceleration limits of the coil: m/s, rad/s, m/s^2, rad/s^2 (all > 0)."""
+    """Speed and acceleration limits of the coil: m/s, rad/s, m/s^2, rad/s^2 (all > 0).
 
-    speed_m_s: float = 0.05
-    speed_rad_s: float = np.radians(30.0)
-    acc_m_s2: float = 0.10
-    acc_rad_s2: float = np.radians(60.0)
+    No defaults of its own: :meth:`from_settings` (the compensator's ``approach_*``).
+    """
+
+    speed_m_s: float
+    speed_rad_s: float
+    acc_m_s2: float
+    acc_rad_s2: float
+
+    @classmethod
+    def from_settings(cls, s: MotionCompensatorSettings | None = None) -> Limits:
+        """The approach limits of settings ``s`` (the service's defaults when None)."""
+        s = s if s is not None else MotionCompensatorSettings()
+        return cls(
+            s.approach_speed_m_s,
+            float(np.radians(s.approach_speed_deg_s)),
+            s.approach_acc_m_s2,
+            float(np.radians(s.approach_acc_deg_s2)),
+        )
 
     def __post_init__(self) -> None:
         for name in ("speed_m_s", "speed_rad_s", "acc_m_s2", "acc_rad_s2"):
@@ -220,7 +235,7 @@ def plan_approach(
         Distance of the pre-target pose out along the target's coil axis (grown if that is
         not clear of the inflated model).
     limits : Limits, optional
-        Speed and acceleration limits; ``Limits()`` by default.
+        Speed and acceleration limits; the service's default settings' when None.
     max_detours : int
         Recursion depth of via points around the head.
 
@@ -239,7 +254,7 @@ def plan_approach(
     T_target = check_transform(T_head_target, "T_head_target")
     if margin_m < 0 or standoff_m <= 0:
         raise ValueError(f"margin_m must be >= 0 and standoff_m > 0, got {margin_m}, {standoff_m}")
-    limits = limits or Limits()
+    limits = limits or Limits.from_settings()
     inflated = head.inflated(margin_m)
     detour_m = max(0.25 * standoff_m, 0.01)
 
@@ -296,7 +311,7 @@ def plan_rejoin(
     T_target = check_transform(T_head_target, "T_head_target")
     if not max_dip_m >= 0:
         raise ValueError(f"max_dip_m must be >= 0, got {max_dip_m}")
-    limits = limits or Limits()
+    limits = limits or Limits.from_settings()
     d = head.distance_m(_segment_points(T_start, T_target))
     if d.min() >= min(d[0], d[-1]) - max_dip_m:
         return _timed([T_start, T_target], limits), True
@@ -318,7 +333,7 @@ def plan_retreat(
         As :func:`plan_approach`.
     """
     T_start = check_transform(T_head_start, "T_head_start")
-    limits = limits or Limits()
+    limits = limits or Limits.from_settings()
     inflated = head.inflated(margin_m)
     out_m = _clear_out_along_axis(T_start, inflated, 0.0) + standoff_m
     end = _along_axis(T_start, out_m)

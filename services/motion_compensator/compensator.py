@@ -166,12 +166,7 @@ class Compensator:
         self._closing_bar: tuple[int, float] | None = None
         self.T_base_cam: np.ndarray | None = None
         self.head = safety.HeadModel(np.array(s.head_semi_axes_m), np.array(s.head_centre_m))
-        self.limits = approach.Limits(
-            s.approach_speed_m_s,
-            np.radians(s.approach_speed_deg_s),
-            s.approach_acc_m_s2,
-            np.radians(s.approach_acc_deg_s2),
-        )
+        self.limits = approach.Limits.from_settings(s)
         self.lower = np.array(s.workspace_lower_m)
         self.upper = np.array(s.workspace_upper_m)
         self.history = PoseHistory(int(s.history_s * 1e9))
@@ -193,23 +188,7 @@ class Compensator:
         self._step_after_pause_ms: float | None = None
         self.latch = SafetyLatch()
         self.goals = 0
-        self.force = ForceLoop(
-            ForceLimits(
-                set_n=s.contact_force_n,
-                limit_n=s.force_limit_n,
-                gain_m_s_per_n=s.force_gain_m_s_per_n,
-                max_in_speed_m_s=s.force_max_in_speed_m_s,
-                max_out_speed_m_s=s.force_max_out_speed_m_s,
-                max_offset_m=s.force_max_offset_m,
-                max_age_ms=s.max_wrench_age_ms,
-                max_jump_n=s.force_max_jump_n,
-                jump_window=s.force_jump_window,
-                frozen_samples=s.force_frozen_samples,
-                zero_window_s=s.force_zero_window_s,
-                zero_max_std_n=s.force_zero_max_std_n,
-            ),
-            self.T_flange_coil,
-        )
+        self.force = ForceLoop(ForceLimits.from_settings(s), self.T_flange_coil)
         #: The force loop's own latch: its events are separate from the pose gates'.
         self.force_latch = SafetyLatch()
         self._over_limit = False

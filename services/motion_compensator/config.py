@@ -136,6 +136,10 @@ class MotionCompensatorSettings(BaseSettings):
     #: Inward speed limit of the axial offset (the seek from the hover gap to the scalp).
     force_max_in_speed_m_s: float = Field(default=0.015, gt=0, le=0.05)
     force_max_out_speed_m_s: float = Field(default=0.04, gt=0, le=0.1)
+    #: Speed at which the offset returns to hover when the loop is released (m/s).
+    force_release_speed_m_s: float = Field(default=0.04, gt=0, le=0.1)
+    #: The loop may back the coil off at most this far out of the taught target (m, < 0).
+    force_min_offset_m: float = Field(default=-0.02, lt=0, ge=-0.05)
     #: Beyond the taught target the coil goes at most this deep (m): gap + indentation.
     force_max_offset_m: float = Field(default=0.015, gt=0, le=0.03)
     #: No wrench younger than this (ms), or a frozen or jumping one: the force loop stops and
@@ -157,4 +161,6 @@ class MotionCompensatorSettings(BaseSettings):
     force_rearm_window_s: float = Field(default=60.0, gt=0)
     #: Free-air window the bias is zeroed on before contact (s), and how quiet it must be (N).
     force_zero_window_s: float = Field(default=0.3, gt=0, le=5)
+    #: ... and how many fresh readings it needs at least.
+    force_zero_min_samples: int = Field(default=10, ge=3)
     force_zero_max_std_n: float = Field(default=0.3, gt=0)

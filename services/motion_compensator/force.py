@@ -43,28 +43,54 @@ from dataclasses import dataclass
 import numpy as np
 
 from tmsbot.schemas.force import wrench_in_frame
+from tmsbot.services.motion_compensator.config import MotionCompensatorSettings
 from tmsbot.services.safety_types import Verdict
 
 
 @dataclass(frozen=True)
 class ForceLimits:
-    """The loop's set point, gains and limits (N, m, m/s, ms); see the module docstring."""
+    """The loop's set point, gains and limits (N, m, m/s, ms); see the module docstring.
 
-    set_n: float = 3.0
-    limit_n: float = 10.0
-    gain_m_s_per_n: float = 0.005
-    max_in_speed_m_s: float = 0.015
-    max_out_speed_m_s: float = 0.04
-    release_speed_m_s: float = 0.04
-    min_offset_m: float = -0.02
-    max_offset_m: float = 0.015
-    max_age_ms: float = 50.0
-    max_jump_n: float = 1.5
-    jump_window: int = 4
-    frozen_samples: int = 20
-    zero_window_s: float = 0.3
-    zero_min_samples: int = 10
-    zero_max_std_n: float = 0.3
+    No defaults: the one source of every value is the service's settings
+    (:meth:`from_settings`), so a test of the loop tests the thresholds the product uses.
+    """
+
+    set_n: float
+    limit_n: float
+    gain_m_s_per_n: float
+    max_in_speed_m_s: float
+    max_out_speed_m_s: float
+    release_speed_m_s: float
+    min_offset_m: float
+    max_offset_m: float
+    max_age_ms: float
+    max_jump_n: float
+    jump_window: int
+    frozen_samples: int
+    zero_window_s: float
+    zero_min_samples: int
+    zero_max_std_n: float
+
+    @classmethod
+    def from_settings(cls, s: MotionCompensatorSettings) -> ForceLimits:
+        """The limits of a compensator with settings ``s`` (its ``force_*`` fields)."""
+        return cls(
+            set_n=s.contact_force_n,
+            limit_n=s.force_limit_n,
+            gain_m_s_per_n=s.force_gain_m_s_per_n,
+            max_in_speed_m_s=s.force_max_in_speed_m_s,
+            max_out_speed_m_s=s.force_max_out_speed_m_s,
+            release_speed_m_s=s.force_release_speed_m_s,
+            min_offset_m=s.force_min_offset_m,
+            max_offset_m=s.force_max_offset_m,
+            max_age_ms=s.max_wrench_age_ms,
+            max_jump_n=s.force_max_jump_n,
+            jump_window=s.force_jump_window,
+            frozen_samples=s.force_frozen_samples,
+            zero_window_s=s.force_zero_window_s,
+            zero_min_samples=s.force_zero_min_samples,
+            zero_max_std_n=s.force_zero_max_std_n,
+        )
 
 
 class ForceLoop:

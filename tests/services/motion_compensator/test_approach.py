@@ -40,7 +40,7 @@ def check_path(path, T_start, T_target):
     assert np.all(d_head[inside] >= min(d_target, d_start) - 1e-9)
     # Speeds within the limits (finite differences of the samples, 1 % slack).
     v = np.linalg.norm(np.diff(samples[:, :3, 3], axis=0), axis=1) / 0.005
-    assert v.max() <= approach.Limits().speed_m_s * 1.01
+    assert v.max() <= approach.Limits.from_settings().speed_m_s * 1.01
     return d_inflated
 
 
@@ -91,7 +91,7 @@ def test_rejections():
     with pytest.raises(ValueError, match=r"T_head_start must be \(4, 4\)"):
         approach.plan_approach(np.eye(3), TARGET, HEAD)
     with pytest.raises(ValueError, match="speed_m_s must be finite and > 0"):
-        approach.Limits(speed_m_s=0.0)
+        approach.Limits(0.0, 1.0, 1.0, 1.0)
 
 
 def test_rejoin_goes_straight_when_the_chord_keeps_clear():
@@ -105,7 +105,7 @@ def test_rejoin_goes_straight_when_the_chord_keeps_clear():
     ends = HEAD.distance_m(np.stack([start[:3, 3], TARGET[:3, 3]]))
     assert d.min() >= ends.min() - 0.001
     speeds = np.linalg.norm(np.diff(path.sample(0.005)[:, :3, 3], axis=0), axis=1) / 0.005
-    assert speeds.max() <= approach.Limits().speed_m_s * 1.001
+    assert speeds.max() <= approach.Limits.from_settings().speed_m_s * 1.001
 
 
 def test_rejoin_goes_round_when_the_chord_would_dip_into_the_head():
@@ -120,3 +120,15 @@ def test_rejoin_goes_round_when_the_chord_would_dip_into_the_head():
 def test_rejoin_refuses_a_negative_allowance():
     with pytest.raises(ValueError, match="max_dip_m must be >= 0"):
         approach.plan_rejoin(TARGET, TARGET, HEAD, MARGIN, max_dip_m=-1.0)
+
+
+def test_limits_come_from_the_settings_the_compensator_runs_with():
+    from tmsbot.services.motion_compensator.compensator import Compensator
+    from tmsbot.services.motion_compensator.config import MotionCompensatorSettings
+
+    s = MotionCompensatorSettings(approach_speed_m_s=0.02, approach_acc_deg_s2=30.0)
+    limits = approach.Limits.from_settings(s)
+    assert limits.speed_m_s == 0.02 and limits.acc_rad_s2 == pytest.approx(np.radians(30.0))
+    assert Compensator(s, 0).limits == limits
+    with pytest.raises(TypeError):
+        approach.Limits()  # no defaults of its own

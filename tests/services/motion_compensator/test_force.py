@@ -30,6 +30,8 @@ STIFFNESS_N_M = 1000.0
 DAMPING_N_S_M = 20.0
 BIAS = np.array([0.8, -1.2, 1.5, 0.02, -0.05, 0.01])
 NOISE = np.array([0.05] * 3 + [0.002] * 3)
+#: The force loop's limits as the product builds them (the compensator's default settings).
+PRODUCT_LIMITS = ForceLimits.from_settings(MotionCompensatorSettings())
 
 
 class Rig:
@@ -113,7 +115,7 @@ class Rig:
 
 def test_zeroing_removes_the_bias_and_refuses_without_free_air():
     rng = np.random.default_rng(2)
-    loop = ForceLoop(ForceLimits(), np.eye(4))
+    loop = ForceLoop(PRODUCT_LIMITS, np.eye(4))
     t = T0_NS
     assert loop.engage(t) is not None  # no reading at all: stale
     for _ in range(5):
@@ -132,7 +134,7 @@ def test_zeroing_removes_the_bias_and_refuses_without_free_air():
 def test_a_repeated_reading_is_no_free_air():
     """A frozen sensor repeats the reading it froze at (maybe 3 N in contact): zeroed on it,
     the loop would take that push for free air."""
-    loop = ForceLoop(ForceLimits(), np.eye(4))
+    loop = ForceLoop(PRODUCT_LIMITS, np.eye(4))
     t = T0_NS
     pressed = BIAS + [0.0, 0.0, -3.0, 0.0, 0.0, 0.0]
     for _ in range(15):
@@ -152,7 +154,7 @@ def test_a_damped_ripple_is_no_jump_and_a_bias_step_is():
     that swing 1.8 N from one to the next (sudden_turns' worst) are no sensor fault; a
     2 N step of the level is, within three readings."""
     rng = np.random.default_rng(5)
-    loop = ForceLoop(ForceLimits(), np.eye(4))
+    loop = ForceLoop(PRODUCT_LIMITS, np.eye(4))
     t = T0_NS
     for _ in range(40):
         t += SENSOR_NS
@@ -327,3 +329,15 @@ def test_a_head_too_fast_to_follow_in_contact_backs_the_coil_off_then_contact_ag
     assert any("approaching" in d for d in resumes), resumes
     assert rig.c.mode == "contact" and rig.c.force.state == "engaged"
     assert abs(rig.forces(9.0).mean() - 3.0) < 0.1
+
+
+def test_the_loop_takes_every_limit_from_the_settings():
+    """One source: each ForceLimits field is a compensator setting (the wrench age once
+    disagreed, 50 ms here against 100 ms in the settings the product ran with)."""
+    s = MotionCompensatorSettings(max_wrench_age_ms=70.0, force_limit_n=6.0, contact_force_n=2.0)
+    limits = ForceLimits.from_settings(s)
+    assert (limits.max_age_ms, limits.limit_n, limits.set_n) == (70.0, 6.0, 2.0)
+    c = Compensator(s, T0_NS)
+    assert c.force.limits == limits
+    with pytest.raises(TypeError):
+        ForceLimits()  # no defaults of its own
