@@ -424,7 +424,14 @@ class ClinicScene:
                 # Skinned in the world frame: its vertices are world points, its pose identity.
                 deformable = np.ones(len(v), dtype=bool)
                 v = self.neck_vertices(0.0, self.T_world_seat)
-            renderer.add_mesh(PREFIX + name, v, f, albedo=albedo, deformable=deformable)
+            renderer.add_mesh(
+                PREFIX + name,
+                v,
+                f,
+                albedo=albedo,
+                deformable=deformable,
+                static=name not in MOVING,
+            )
             T = np.eye(4) if name == "neck" else self.T_world_seat @ T_seat_obj
             renderer.set_pose(PREFIX + name, T)
 

@@ -166,6 +166,8 @@ class _Mesh:
     visible: bool = True
     #: Cast only where it can hide a primary object (see ``DepthRenderer.add_mesh``).
     occluder_only: bool = False
+    #: Part of the cached static background (see ``DepthRenderer.add_mesh``).
+    static: bool = False
     #: (F,) bool: triangles that absorb the IR (hair), or None.
     absorbing: np.ndarray | None = None
     #: Rigid part (``scene``) and, for a mesh with deformable vertices, the deformable part.
@@ -280,6 +282,7 @@ class DepthRenderer:
         occluder_only: bool = False,
         ir_absorbing: np.ndarray | None = None,
         deformable: np.ndarray | None = None,
+        static: bool = False,
     ) -> None:
         """Add a triangle mesh in its own frame (vertices (V, 3) m, triangles (F, 3)).
 
@@ -292,6 +295,12 @@ class DepthRenderer:
         model makes holes there and the IR image shows them dark. ``deformable``: (V,) bool,
         vertices that ``set_vertices`` may move (a jaw, cheeks); the triangles touching them
         are kept in their own small scene, rebuilt on each ``set_vertices``.
+
+        ``static``: the mesh belongs to the background (a room's walls, a chair): the static
+        meshes are cast together once per camera pose (and their own poses and visibility) and
+        their hits cached; each frame starts from that cache and casts only the other objects.
+        A room filling the image cost ~60 ms a frame to cast; from the cache it is a copy.
+        A static mesh does not widen the rectangle the occluder-only meshes are cast in.
         """
         vertices = np.asarray(vertices, dtype=np.float64)
         triangles = np.asarray(triangles)
@@ -320,6 +329,9 @@ class DepthRenderer:
             occluder_only=bool(occluder_only),
             absorbing=ir_absorbing,
         )
+        if static and deformable is not None:
+            raise ValueError("a static mesh cannot have deformable vertices")
+        mesh.static = bool(static)
         if deformable is not None:
             deformable = np.asarray(deformable, dtype=bool)
             if deformable.shape != (len(vertices),):
@@ -488,16 +500,18 @@ class DepthRenderer:
         T_world_cam = check_transform(T_world_cam, "T_world_cam")
         k = self.intrinsics
         H, W = k.height, k.width
-        depth, normal_cam, albedo, ids, absorbing = self._scratch(H, W)
-        any_absorbing = False
         T_cam_world = np.linalg.inv(T_world_cam)
-        union = [W, 0, H, 0]  # pixel rectangle holding every hit
+        background = self._background(o3d, T_world_cam, T_cam_world)
+        depth, normal_cam, albedo, ids, absorbing = self._scratch(H, W, background)
+        any_absorbing = background is not None and background[1]
+        # pixel rectangle holding every hit
+        union = [W, 0, H, 0] if background is None else list(background[0])
 
         boards: list[tuple[int, _Board, np.ndarray, tuple[int, int, int, int]]] = []
         placed = []
         primary = [W, 0, H, 0]  # pixel rectangle of every primary (not occluder-only) object
         for index, obj in enumerate(self._objects.values()):
-            if not obj.visible:
+            if not obj.visible or getattr(obj, "static", False):
                 continue
             T_cam_obj = T_cam_world @ obj.T_world_obj
             if isinstance(obj, _Board):
@@ -583,9 +597,50 @@ class DepthRenderer:
             return Frame(depth_mm, ir)
         return Frame(depth_mm, ir, truth.astype(np.float32), ids.copy(), absorbing.copy())
 
-    def _scratch(self, H: int, W: int):
+    def _background(self, o3d, T_world_cam: np.ndarray, T_cam_world: np.ndarray):
+        """The static meshes' hits from this camera, cast once and cached: ``(rectangle,
+        any_absorbing, (depth, normal_cam, albedo, ids, absorbing))`` or None without any
+        visible static mesh."""
+        static = [
+            (i, o) for i, o in enumerate(self._objects.values()) if getattr(o, "static", False)
+        ]
+        if not any(o.visible for _, o in static):
+            return None
+        key = (T_world_cam.tobytes(), *((o.T_world_obj.tobytes(), o.visible) for _, o in static))
+        cached = getattr(self, "_background_cache", None)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        H, W = self.intrinsics.height, self.intrinsics.width
+        buffers = (
+            np.full((H, W), np.inf),
+            np.zeros((H, W, 3)),
+            np.zeros((H, W)),
+            np.full((H, W), -1, dtype=np.int16),
+            np.zeros((H, W), dtype=bool),
+        )
+        union = [W, 0, H, 0]
+        any_absorbing = False
+        for index, obj in static:
+            if not obj.visible:
+                continue
+            T_cam_obj = T_cam_world @ obj.T_world_obj
+            box = self._corners_bbox(obj.corners, T_cam_obj)
+            if box == "sphere":
+                centre_cam = T_cam_obj[:3, :3] @ obj.centre + T_cam_obj[:3, 3]
+                box = self._bbox(centre_cam, obj.radius)
+            if box is None or not self._cast_mesh(o3d, index, obj, T_cam_obj, box, buffers):
+                continue
+            any_absorbing |= obj.absorbing is not None
+            u0, u1, v0, v1 = box
+            union = [min(union[0], u0), max(union[1], u1), min(union[2], v0), max(union[3], v1)]
+        result = (tuple(union), any_absorbing, buffers) if union[0] < union[1] else None
+        self._background_cache = (key, result)
+        return result
+
+    def _scratch(self, H: int, W: int, background=None):
         """Per-frame buffers, reused: only the rectangle the last frame wrote is reset (clearing
-        ~10 MB of full-size buffers cost more than casting the head's rays)."""
+        ~10 MB of full-size buffers cost more than casting the head's rays), then the static
+        background's rectangle is copied in from its cache."""
         if getattr(self, "_buffers", None) is None:
             self._buffers = (
                 np.full((H, W), np.inf),
@@ -598,11 +653,19 @@ class DepthRenderer:
         depth, normal_cam, albedo, ids, absorbing = self._buffers
         if self._dirty is not None:
             u0, u1, v0, v1 = self._dirty
+            if background is not None:
+                b0, b1, c0, c1 = background[0]
+                if b0 <= u0 and u1 <= b1 and c0 <= v0 and v1 <= c1:
+                    u0 = u1  # the copy below overwrites it all
             depth[v0:v1, u0:u1] = np.inf
             normal_cam[v0:v1, u0:u1] = 0.0
             albedo[v0:v1, u0:u1] = 0.0
             ids[v0:v1, u0:u1] = -1
             absorbing[v0:v1, u0:u1] = False
+        if background is not None:
+            u0, u1, v0, v1 = background[0]
+            for buf, cached in zip(self._buffers, background[2], strict=True):
+                buf[v0:v1, u0:u1] = cached[v0:v1, u0:u1]
         return self._buffers
 
     def _cast_mesh(self, o3d, index, mesh: _Mesh, T_cam_obj, box, buffers) -> bool:

@@ -57,6 +57,21 @@ corner):
   alone, fixed in the image, moved the tracked head 0.6-1.0 mm RMS (tests/bench/
   head_tracking.py, every method alike), more than any source supports. The field's length
   (24 px) and time constants (2 s, 5 s) remain assumptions.
+* **Short-range spatial correlation**: a real Kinect v2 frame's per-pixel noise is not
+  independent from pixel to pixel. On a flat wall at 1.43 m of a public Kinect v2 recording (a
+  seated person; residuals of a 2nd-order surface fit): std 1.32-1.43 mm, correlation
+  0.70-0.72 at 1 px, 0.42-0.47 at 2 px, 0.18-0.24 at 3 px, alike along rows and columns, and
+  an 8 x 8 block mean with std 0.68-0.74 mm where independent pixels would give 0.16-0.18
+  (measured by the project, not from a paper; one frame cannot tell temporal noise from a
+  fixed pattern). Modelled on the per-frame part of the axial noise (the ``1 -
+  correlated_fraction`` not in the slow field): a share ``short_fraction`` is white noise
+  filtered by a normalised ``short_kernel_px``-wide box (its autocorrelation falls linearly to
+  0 at that lag), a share ``mid_fraction`` white noise filtered by a normalised Gaussian of
+  ``mid_length_px`` (the block means' spread), the rest stays white; every share is new each
+  frame, so it averages out over frames as white noise does and leaves the temporal bound
+  below untouched. The shares (nominal: box of 3 px, 74 % short, 26 % mid of 8 px) were
+  fitted to the figures above by the measurement of ``tests/sim/test_kinect_noise.py``
+  (1.36 mm, 0.71 / 0.45 / 0.20, block 0.71 mm on the nominal profile).
 * **IR absorption (dark hair)**: pixels on IR-absorbing triangles return little light; they are
   missing with probability ``hair_hole_prob`` (in clumps: a second smooth field decides) and
   the rest have ``hair_sigma_gain`` times the noise. Values assumed; Sarbolandi et al. 2015 and
@@ -100,6 +115,17 @@ class SensorProfile:
         Fraction (0..1) of the axial variance in the slowly varying field.
     field_length_px : float
         Correlation length (pixels) of that field.
+    short_fraction : float
+        Share (0..1) of the per-frame (not slowly correlated) variance filtered by a box of
+        ``short_kernel_px`` pixels: correlation ``1 - lag / short_kernel_px`` along rows and
+        columns.
+    short_kernel_px : int
+        Width (pixels) of that box.
+    mid_fraction : float
+        Share (0..1, with ``short_fraction`` at most 1) of the per-frame variance filtered by
+        a Gaussian of standard deviation ``mid_length_px``; the rest of it is white.
+    mid_length_px : float
+        That Gaussian's standard deviation (pixels).
     field_time_constant_s : float
         Its correlation in time is ``exp(-dt / field_time_constant_s)``.
     frame_period_s : float
@@ -142,6 +168,10 @@ class SensorProfile:
     lateral_px: float = 0.5
     correlated_fraction: float = 0.05
     field_length_px: float = 24.0
+    short_fraction: float = 0.74
+    short_kernel_px: int = 3
+    mid_fraction: float = 0.26
+    mid_length_px: float = 8.0
     field_time_constant_s: float = 2.0
     frame_period_s: float = 1.0 / 30.0
     wiggle_amplitude_m: float = 0.002
@@ -165,6 +195,8 @@ class SensorProfile:
     def __post_init__(self) -> None:
         for name in (
             "correlated_fraction",
+            "short_fraction",
+            "mid_fraction",
             "flying_pixel_prob",
             "edge_drop_prob",
             "dropout_prob",
@@ -173,6 +205,15 @@ class SensorProfile:
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {value}")
+        if self.short_fraction + self.mid_fraction > 1.0 + 1e-9:
+            raise ValueError(
+                "short_fraction + mid_fraction must be at most 1, got "
+                f"{self.short_fraction} + {self.mid_fraction}"
+            )
+        if int(self.short_kernel_px) != self.short_kernel_px or self.short_kernel_px < 1:
+            raise ValueError(f"short_kernel_px must be an integer >= 1, got {self.short_kernel_px}")
+        if not self.mid_length_px > 0.0:
+            raise ValueError(f"mid_length_px must be > 0, got {self.mid_length_px}")
         if len(self.axial_mm) != 3:
             raise ValueError(f"axial_mm must have 3 coefficients, got {self.axial_mm}")
         for name in ("field_length_px", "field_time_constant_s", "frame_period_s"):
@@ -214,6 +255,8 @@ _IDEAL = SensorProfile(
     radial_gain=0.0,
     lateral_px=0.0,
     correlated_fraction=0.0,
+    short_fraction=0.0,
+    mid_fraction=0.0,
     wiggle_amplitude_m=0.0,
     flying_pixel_prob=0.0,
     edge_drop_prob=0.0,
@@ -226,7 +269,8 @@ _IDEAL = SensorProfile(
     hair=False,
 )
 
-#: The literature's Kinect v2 at 0.7-1.2 m: Fankhauser's fit, 2 mm wiggling, 5 % correlated.
+#: The literature's Kinect v2 at 0.7-1.2 m: Fankhauser's fit, 2 mm wiggling, 5 % correlated,
+#: the short-range spatial correlation of a real frame (the dataclass's defaults).
 _NOMINAL = SensorProfile(name="nominal", head_distance_m=1.0, head_yaw_deg=0.0, hair=True)
 
 #: The worse end: noisier unit and border (x1.5 sigma, radial gain 0.6), 15 % of the variance
@@ -237,6 +281,9 @@ _HARSH = SensorProfile(
     radial_gain=0.6,
     lateral_px=0.8,
     correlated_fraction=0.15,
+    # The same spatial structure with the larger slow share: 0.74 / 0.49 / 0.24 at 1-3 px.
+    short_fraction=0.76,
+    mid_fraction=0.24,
     field_time_constant_s=5.0,
     wiggle_amplitude_m=0.004,
     flying_pixel_prob=0.8,
@@ -394,6 +441,15 @@ class KinectV2Model:
         )
         # Hair holes come in clumps of a few pixels that change over about half a second.
         self._hair_field = _SmoothField(rng, 4.0, 0.5, k=64)
+        # Kernels of the per-frame spatial noise, each normalised to unit output variance
+        # (sum of squares 1 along each axis of the separable 2-D filter).
+        box = np.ones(int(profile.short_kernel_px), dtype=np.float32)
+        if len(box) % 2 == 0:  # an even box as an odd kernel with half taps at its ends
+            box = np.concatenate([[0.5], box[1:], [0.5]]).astype(np.float32)
+        self._short_kernel = box / np.float32(np.sqrt((box**2).sum()))
+        reach = int(np.ceil(3.0 * profile.mid_length_px))
+        g = np.exp(-0.5 * (np.arange(-reach, reach + 1) / profile.mid_length_px) ** 2)
+        self._mid_kernel = (g / np.sqrt((g**2).sum())).astype(np.float32)
         u, v = np.meshgrid(np.arange(width), np.arange(height))
         corner2 = cx**2 + cy**2
         self._r2 = (((u - cx) ** 2 + (v - cy) ** 2) / corner2).astype(np.float64)
@@ -487,7 +543,7 @@ class KinectV2Model:
             sigma = np.where(ab, sigma * p.hair_sigma_gain, sigma)
         if p.axial_scale > 0.0 and np.any(sigma > 0.0):
             c = p.correlated_fraction
-            noise = np.sqrt(1.0 - c) * rng.standard_normal(n)
+            noise = np.sqrt(1.0 - c) * self._frame_noise(truth_m.shape, vv, uu, rng)
             if c > 0.0:
                 noise += np.sqrt(c) * self._depth_field.at(uu + u0, vv + v0)
             z = z + sigma * noise
@@ -505,6 +561,29 @@ class KinectV2Model:
         valid &= (z >= p.min_range_m) & (z <= p.max_range_m)
         out[vv[valid], uu[valid]] = np.rint(z[valid] * 1000.0).astype(np.uint16)
         return out
+
+    def _frame_noise(self, shape, vv, uu, rng: np.random.Generator) -> np.ndarray:
+        """Unit-variance per-frame noise (n,) at pixels ``vv``, ``uu`` of a (h, w) rectangle:
+        the profile's short-range (box) and mid-range (Gaussian) filtered shares plus white.
+        Fields are drawn on the rectangle padded by the kernels' reach, so every pixel's
+        variance is exactly 1 (no border effect)."""
+        import cv2
+
+        p = self.profile
+        s, m = p.short_fraction, p.mid_fraction
+        white = 1.0 - s - m
+        noise = np.zeros(len(vv))
+        if white > 1e-12:
+            noise += np.sqrt(white) * rng.standard_normal(len(vv))
+        h, w = shape
+        for share, kernel in ((s, self._short_kernel), (m, self._mid_kernel)):
+            if share <= 0.0:
+                continue
+            pad = len(kernel) // 2
+            field = rng.standard_normal((h + 2 * pad, w + 2 * pad), dtype=np.float32)
+            field = cv2.sepFilter2D(field, -1, kernel, kernel, borderType=cv2.BORDER_CONSTANT)
+            noise += np.sqrt(share) * field[vv + pad, uu + pad]
+        return noise
 
     def ir(
         self,

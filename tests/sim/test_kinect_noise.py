@@ -322,3 +322,63 @@ def test_same_seed_same_frames_and_seeds_differ():
     for fa, fb, fc in zip(a, b, c, strict=True):
         np.testing.assert_array_equal(fa.depth_mm, fb.depth_mm)
         assert np.any(fa.depth_mm != fc.depth_mm)
+
+
+#: A real Kinect v2 frame's wall at 1.43 m (2nd-order fit residuals): the figures to reproduce.
+REAL_WALL = {"std_mm": 1.375, "lag1": 0.71, "lag2": 0.445, "lag3": 0.21, "block8_mm": 0.71}
+
+
+def wall_statistics(frame, half_px: int = 64) -> dict:
+    """Residual statistics of a frontal wall's central (2 half_px)^2 patch after a 2nd-order
+    surface fit, as measured on the real frame: std (mm), correlation at 1-3 px lags along rows
+    and columns (valid pixel pairs only), std of 8 x 8 block means (mm)."""
+    cv, cu = int(KINECT_V2.cy), int(KINECT_V2.cx)
+    z = frame.depth_mm[cv - half_px : cv + half_px, cu - half_px : cu + half_px].astype(float)
+    valid = z > 0
+    v, u = np.nonzero(valid)
+    A = np.stack([np.ones_like(u), u, v, u * u, v * v, u * v], 1).astype(float)
+    coef, *_ = np.linalg.lstsq(A, z[valid], rcond=None)
+    r = np.zeros_like(z)
+    r[valid] = z[valid] - A @ coef
+    out = {"std_mm": float(r[valid].std())}
+    for lag in (1, 2, 3):
+        for axis, name in ((1, "row"), (0, "col")):
+            a = r[:, :-lag] if axis == 1 else r[:-lag]
+            b = r[:, lag:] if axis == 1 else r[lag:]
+            ok = (valid[:, :-lag] & valid[:, lag:]) if axis == 1 else (valid[:-lag] & valid[lag:])
+            out[f"lag{lag}_{name}"] = float(np.corrcoef(a[ok], b[ok])[0, 1])
+    n = 2 * half_px // 8
+    blocks = r.reshape(n, 8, n, 8).sum(axis=(1, 3)) / valid.reshape(n, 8, n, 8).sum(axis=(1, 3))
+    out["block8_mm"] = float(blocks.std())
+    return out
+
+
+@pytest.mark.parametrize("profile", [NOMINAL, HARSH], ids=["nominal", "harsh"])
+def test_noise_has_the_short_range_spatial_correlation_of_a_real_frame(profile):
+    frames = plane_frames(profile, 1.43, n=6, seed=11)
+    stats = [wall_statistics(f) for f in frames]
+    mean = {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
+    # Correlations within 20 % of the real frame's, alike along rows and columns.
+    for lag in (1, 2, 3):
+        for name in ("row", "col"):
+            assert mean[f"lag{lag}_{name}"] == pytest.approx(REAL_WALL[f"lag{lag}"], rel=0.2)
+    # The std and the block-mean std scale with the profile's axial noise (harsh is x1.5).
+    scale = profile.axial_scale
+    assert mean["std_mm"] == pytest.approx(scale * REAL_WALL["std_mm"], rel=0.2)
+    assert mean["block8_mm"] == pytest.approx(scale * REAL_WALL["block8_mm"], rel=0.2)
+    # Independent pixels would have given std / 8 for the block mean: the real frame's is 4x.
+    assert mean["block8_mm"] > 3.0 * mean["std_mm"] / 8.0
+    print(profile.name, {k: round(v, 3) for k, v in mean.items()})
+
+
+def test_ideal_profile_has_no_spatial_noise_and_shares_are_validated():
+    assert IDEAL.short_fraction == 0.0 and IDEAL.mid_fraction == 0.0
+    f = plane_frames(IDEAL, 1.43)[0]
+    err = errors_m(f, centre_mask())
+    assert np.abs(err).max() <= 0.0005 + 1e-9  # quantisation only
+    with pytest.raises(ValueError, match="short_fraction \\+ mid_fraction"):
+        SensorProfile(short_fraction=0.8, mid_fraction=0.3)
+    with pytest.raises(ValueError, match="short_kernel_px"):
+        SensorProfile(short_kernel_px=0)
+    with pytest.raises(ValueError, match="mid_length_px"):
+        SensorProfile(mid_length_px=0.0)
