@@ -16,6 +16,7 @@ from tmsbot.schemas.force import Wrench
 from tmsbot.schemas.geometry import Transform
 from tmsbot.schemas.robot import JointCommand, JointState, ServoCommand
 from tmsbot.schemas.sensors import CameraIntrinsics, DepthFrame, InfraredFrame
+from tmsbot.schemas.stimulation import Pulse, StimulationRequest, StimulatorState
 from tmsbot.schemas.system import EStop, Health, OperatorRequest, SafetyEvent
 from tmsbot.schemas.tracking import CalibrationResult, CoilGoal, HeadPose, SimTruth, Target
 
@@ -82,6 +83,7 @@ SERVICES = (
     "robot_driver",
     "recorder",
     "supervisor",
+    "stimulator",
 )
 
 _SPECS = [
@@ -110,6 +112,9 @@ _SPECS = [
     KeySpec("robot_driver/wrench", Wrench, "stream", "flange force/torque (N, N m)"),
     KeySpec("operator/estop", EStop, "command", "emergency stop: engage / release"),
     KeySpec("operator/request", OperatorRequest, "command", "teach, approach, track, hold"),
+    KeySpec("stimulator/pulse", Pulse, "command", "every TMS pulse: time, intensity, coil pose"),
+    KeySpec("stimulator/state", StimulatorState, "stream", "the stimulation session's state"),
+    KeySpec("operator/stimulation", StimulationRequest, "command", "start/pause/resume/abort"),
 ] + [
     KeySpec(f"{service}/health", Health, "stream", f"heartbeat of {service}")
     for service in SERVICES
@@ -146,6 +151,10 @@ _LIMITS: dict[str, dict[str, object]] = {
     "sim/truth/wrench": _SLOW,
     "operator/estop": _SLOW,
     "operator/request": _SLOW,
+    # A pulse's record waits for the poses after it (<= 0.2 s); the state is a slow stream.
+    "stimulator/pulse": _SLOW,
+    "stimulator/state": _SLOW,
+    "operator/stimulation": _SLOW,
     **{f"{service}/health": _SLOW for service in SERVICES},
     **{f"{service}/safety": _SLOW for service in SERVICES},
 }

@@ -448,6 +448,9 @@ def _mount_subcommands() -> None:
     register_view(app)
     register_supervisor(app)
     register_security(app)
+    from tmsbot.services.stimulator.cli import register as register_stimulator
+
+    register_stimulator(app)
 
 
 _mount_subcommands()

@@ -38,6 +38,7 @@ SOURCES = {
     "motion-compensator": "services/motion_compensator",
     "robot-driver": "services/robot_driver",
     "supervisor": "services/supervisor",
+    "stimulator": "services/stimulator",
     "ur-emulator": "sim/ur_controller.py",
 }
 

@@ -1,0 +1,161 @@
+"""The report's "pulses" section: from the recorded ``stimulator/pulse`` messages (and the
+simulator's truth, when recorded, for scoring only), how many pulses, how many on target,
+where they landed, which were held back and why, and how well the trains kept time. Pure
+apart from :func:`pulses_from_recording`, which reads an MCAP.
+
+Timing figures (ms): ``lateness`` is each pulse's stamp minus the time its (hold-shifted)
+schedule wanted it; ``interval_error`` is, for two consecutive pulses of the same train with
+no hold or pause between them, the time between their stamps minus the planned time between
+them (the protocol's own jitter: what p99 <= 1 ms is about).
+"""
+
+from __future__ import annotations
+
+import collections
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from tmsbot.schemas.stimulation import Pulse, StimulatorState
+from tmsbot.schemas.tracking import SimTruth
+
+PULSE_TOPIC = "stimulator/pulse"
+STATE_TOPIC = "stimulator/state"
+TRUTH_TOPIC = "sim/truth/state"
+
+
+def _stats(values: np.ndarray, digits: int = 4) -> dict[str, Any]:
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return {"n": 0}
+    a = np.abs(v)
+    return {
+        "n": int(v.size),
+        "rms": round(float(np.sqrt(np.mean(v * v))), digits),
+        "p50": round(float(np.percentile(a, 50)), digits),
+        "p99": round(float(np.percentile(a, 99)), digits),
+        "max": round(float(a.max()), digits),
+    }
+
+
+def split_messages(
+    messages: Iterable[tuple[str, bytes]],
+) -> tuple[list[Pulse], list[StimulatorState], list[SimTruth], int]:
+    """Pulses, states and truth samples from ``(key, payload)`` pairs, and how many of those
+    keys' payloads failed validation (counted, skipped)."""
+    pulses, states, truth, invalid = [], [], [], 0
+    for key, payload in messages:
+        try:
+            if key.endswith("/" + PULSE_TOPIC):
+                pulses.append(Pulse.from_json(payload))
+            elif key.endswith("/" + STATE_TOPIC):
+                states.append(StimulatorState.from_json(payload))
+            elif key.endswith("/" + TRUTH_TOPIC):
+                truth.append(SimTruth.from_json(payload))
+        except ValidationError:
+            invalid += 1
+    return pulses, states, truth, invalid
+
+
+def pulses_from_recording(path: str | Path) -> list[Pulse]:
+    """Every valid recorded pulse of an MCAP file, in file order."""
+    from tmsbot.services.recorder.reader import RecordingReader
+
+    reader = RecordingReader(path)
+    pulses, _, _, _ = split_messages((m.key, m.payload) for m in reader.messages())
+    return pulses
+
+
+def truth_at_pulses(pulses: list[Pulse], truth: list[SimTruth]) -> tuple[np.ndarray, np.ndarray]:
+    """The simulator's own coil error (mm, deg) at each pulse: the truth sample nearest in
+    time (NaN where it has none). Scoring only: the stimulator never reads the truth."""
+    samples = sorted(
+        (t.header.stamp_ns, t.coil_error_mm, t.coil_error_deg)
+        for t in truth
+        if t.coil_error_mm is not None
+    )
+    mm = np.full(len(pulses), np.nan)
+    deg = np.full(len(pulses), np.nan)
+    if not samples:
+        return mm, deg
+    stamps = np.array([s[0] for s in samples])
+    for i, p in enumerate(pulses):
+        j = int(np.searchsorted(stamps, p.header.stamp_ns))
+        j = min(
+            range(max(0, j - 1), min(len(samples), j + 1)),
+            key=lambda k: abs(stamps[k] - p.header.stamp_ns),
+        )
+        mm[i], deg[i] = samples[j][1], samples[j][2]
+    return mm, deg
+
+
+def interval_errors_ms(pulses: list[Pulse]) -> np.ndarray:
+    """Stamp interval minus planned interval (ms) of consecutive scheduled pulses of one
+    train with nothing held between them."""
+    out = []
+    for a, b in zip(pulses, pulses[1:], strict=False):
+        if a.planned_index < 0 or b.planned_index != a.planned_index + 1 or a.train != b.train:
+            continue
+        if b.held_ms > 0:
+            continue
+        planned = b.due_ns - a.due_ns
+        out.append((b.header.stamp_ns - a.header.stamp_ns - planned) / 1e6)
+    return np.array(out)
+
+
+def pulse_summary(
+    pulses: list[Pulse],
+    states: list[StimulatorState] | None = None,
+    truth: list[SimTruth] | None = None,
+) -> dict[str, Any]:
+    """The "pulses" section (JSON-serialisable); ``{"count": 0}`` when there are none."""
+    pulses = sorted(pulses, key=lambda p: p.header.stamp_ns)
+    if not pulses:
+        return {"count": 0}
+    errors = [p.error for p in pulses if p.error is not None]
+    dist = np.array([e.distance_mm for e in errors])
+    rot = np.array([e.rotation_deg for e in errors])
+    scheduled = [p for p in pulses if p.planned_index >= 0]
+    lateness = np.array([(p.header.stamp_ns - p.due_ns) / 1e6 for p in scheduled])
+    held = collections.Counter(p.hold_reason for p in pulses if p.held_ms > 0)
+    last = states[-1] if states else None
+    out: dict[str, Any] = {
+        "count": len(pulses),
+        "protocol": pulses[-1].protocol,
+        "backend": pulses[-1].backend,
+        "on_target_fraction": round(sum(p.on_target for p in pulses) / len(pulses), 5),
+        "fired_while_disabled": sum(not p.enabled for p in pulses),
+        "while_lost": sum(p.tracking_state != "TRACKING" for p in pulses),
+        "without_error": len(pulses) - len(errors),
+        "error_mm": _stats(dist),
+        "error_deg": _stats(rot),
+        "target_error_mm": _stats(np.array([e.target_error_mm for e in errors])),
+        "angular_error_deg": _stats(np.array([e.angular_error_deg for e in errors])),
+        "twist_error_deg": _stats(np.array([e.twist_error_deg for e in errors])),
+        "held_back_pulses": dict(held),
+        "held_ms": _stats(np.array([p.held_ms for p in pulses if p.held_ms > 0])),
+        "lateness_ms": _stats(lateness),
+        "interval_error_ms": _stats(interval_errors_ms(pulses)),
+        "coil_pose_gap_ms": _stats(np.array([p.coil_pose_gap_ms for p in pulses])),
+        "head_pose_gap_ms": _stats(np.array([p.head_pose_gap_ms for p in pulses])),
+        "record_latency_ms": _stats(np.array([p.record_latency_ms for p in pulses])),
+    }
+    if last is not None:
+        out["session"] = {
+            "state": last.state,
+            "planned": last.pulses_planned,
+            "fired": last.pulses_fired,
+            "held_back": last.held_back,
+            "skipped": last.skipped,
+            "refused_triggers": last.refused_triggers,
+            "detail": last.detail,
+        }
+    if truth:
+        mm, deg = truth_at_pulses(pulses, truth)
+        ok = np.isfinite(mm)
+        out["truth_error_mm"] = _stats(mm[ok])
+        out["truth_error_deg"] = _stats(deg[ok])
+    return out

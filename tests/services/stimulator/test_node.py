@@ -1,0 +1,225 @@
+"""Tests of services/stimulator/node.py: a real stimulator process on a loopback bus, fed by
+fake upstream publishers (poses on target, then off, then on again), its pulses recorded by a
+real recorder process and read back."""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from tmsbot.schemas import (
+    CalibrationResult,
+    Header,
+    HeadPose,
+    Pose,
+    ResidualStats,
+    SafetyEvent,
+    Target,
+    Transform,
+)
+from tmsbot.schemas.stimulation import Pulse, StimulationRequest, StimulatorState
+from tmsbot.services.bus import Bus
+from tmsbot.services.recorder.pulse_report import pulse_summary, split_messages
+
+from support import endpoints, ready
+
+T_BASE_CAM = np.array([[0, 0, 1, -0.3], [-1, 0, 0, 0.6], [0, -1, 0, 0.4], [0, 0, 0, 1.0]])
+T_CAM_HEAD = np.array([[1, 0, 0, 0.0], [0, 1, 0, 0.0], [0, 0, 1, 0.8], [0, 0, 0, 1.0]])
+T_HEAD_TARGET = np.array([[1, 0, 0, 0.0], [0, -1, 0, 0.0], [0, 0, -1, 0.125], [0, 0, 0, 1.0]])
+
+PROTOCOL = """
+name = "test10hz"
+intensity_pct_mso = 40
+bursts_per_train = 30
+burst_rate_hz = 10
+"""
+
+
+def calibration(stamp_ns: int) -> CalibrationResult:
+    stats = ResidualStats(n=1, rms_mm=0, max_mm=0, rms_deg=0, max_deg=0)
+    return CalibrationResult(
+        header=Header(stamp_ns=stamp_ns, seq=0, frame_id="base"),
+        created_iso="2026-01-01T00:00:00",
+        robot_id="sim",
+        camera_id="sim",
+        T_base_cam=Pose.from_matrix(T_BASE_CAM),
+        T_flange_marker=Pose.from_matrix(np.eye(4)),
+        sigma_T_base_cam=(0,) * 6,
+        sigma_T_flange_marker=(0,) * 6,
+        train=stats,
+        test=stats,
+        rss=0.0,
+        n_poses=1,
+    )
+
+
+class Rig:
+    """Fake upstream: head poses at 30 Hz, the arm's coil pose at 125 Hz, the target and the
+    calibration once a second; ``offset_m`` moves the coil off its target along x."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.head = bus.publisher("head_tracker/pose")
+        self.coil = bus.publisher("robot_driver/coil_pose")
+        self.target = bus.publisher("motion_compensator/target")
+        self.calib = bus.publisher("calibrator/result")
+        self.offset_m = 0.0
+
+    async def run(self) -> None:
+        tick = 0
+        while True:
+            t = time.time_ns()
+            if tick % 125 == 0:
+                self.calib.put(calibration(t))
+                self.target.put(
+                    Target(
+                        header=self.target.header(t, "head"),
+                        T_head_coil=Pose.from_matrix(T_HEAD_TARGET),
+                    )
+                )
+            if tick % 4 == 0:
+                self.head.put(
+                    HeadPose(
+                        header=self.head.header(t, "cam"),
+                        state="TRACKING",
+                        T_cam_head=Pose.from_matrix(T_CAM_HEAD),
+                    )
+                )
+            T = T_BASE_CAM @ T_CAM_HEAD @ T_HEAD_TARGET
+            T[0, 3] += self.offset_m
+            self.coil.put(
+                Transform(
+                    header=self.coil.header(t, "base"),
+                    parent_frame="base",
+                    child_frame="coil",
+                    pose=Pose.from_matrix(T),
+                )
+            )
+            tick += 1
+            await asyncio.sleep(0.008)
+
+
+@pytest.mark.slow
+def test_pulses_fire_on_target_are_held_back_off_target_and_are_recorded(
+    listen_settings, port, processes, tmp_path
+):
+    protocol = tmp_path / "p.toml"
+    protocol.write_text(PROTOCOL)
+    mcap = tmp_path / "session.mcap"
+
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            pulses = bus.subscribe("stimulator/pulse", Pulse, latest=False)
+            states = bus.subscribe("stimulator/state", StimulatorState)
+            health = bus.subscribe("stimulator/health")
+            recorder_health = bus.subscribe("recorder/health")
+            request = bus.publisher("operator/stimulation")
+            safety = bus.publisher("robot_driver/safety")
+            rig = Rig(bus)
+            feeder = asyncio.create_task(rig.run())
+            processes.tmsbot("stimulator", "run", *endpoints(port), "--set", f"protocol={protocol}")
+            recorder = processes.tmsbot(
+                "run",
+                "recorder",
+                "--set",
+                f"path={mcap}",
+                "--set",
+                "flush_period_s=0.2",
+                *endpoints(port),
+            )
+            await ready(health)
+            await ready(recorder_health)
+            await request.wait_matched(10)
+
+            # Refused before anything fires: above the device's intensity.
+            request.put(
+                StimulationRequest(
+                    header=request.header(time.time_ns(), "none"),
+                    action="start",
+                    protocol="itbs",
+                    intensity_pct_mso=95,
+                )
+            )
+            state = await wait_state(states, lambda s: s.state == "error")
+            assert "recharges in 22.6 ms" in state.detail and state.pulses_fired == 0
+
+            request.put(
+                StimulationRequest(header=request.header(time.time_ns(), "none"), action="start")
+            )
+            got: list[Pulse] = []
+            await take(pulses, got, 8)
+            rig.offset_m = 0.003  # 3 mm off: the gate closes (off above 1.5 mm)
+            await asyncio.sleep(0.6)
+            while (late := pulses.poll()) is not None:  # fired before the coil moved, if any
+                got.append(late)
+            n_off = len(got)
+            rig.offset_m = 0.0
+            await take(pulses, got, 16)
+            # A safety hold from the driver holds pulses back until its latch resumes.
+            now = time.time_ns()
+            safety.put(
+                SafetyEvent(
+                    header=safety.header(now, "base"),
+                    source="robot_driver",
+                    kind="stale",
+                    action="hold",
+                    detail="test",
+                )
+            )
+            await asyncio.sleep(0.5)
+            safety.put(
+                SafetyEvent(
+                    header=safety.header(time.time_ns(), "base"),
+                    source="robot_driver",
+                    kind="resume",
+                    action="resume",
+                )
+            )
+            await take(pulses, got, 30)
+            state = await wait_state(states, lambda s: s.state == "done")
+            feeder.cancel()
+            recorder.send_signal(signal.SIGINT)  # a clean finish: the last chunk written
+            recorder.wait(timeout=10)
+            return got, state, n_off
+
+    got, state, n_off = asyncio.run(main())
+    assert 8 <= n_off <= 9  # none fired in the 0.6 s off target (one record in flight at most)
+    assert len(got) == 30 and [p.index for p in got] == list(range(30))
+    assert all(p.on_target and p.enabled and p.tracking_state == "TRACKING" for p in got)
+    assert max(p.error.distance_mm for p in got) < 1e-6
+    reasons = {p.hold_reason for p in got if p.held_ms > 0}
+    assert reasons == {"off_target", "safety_hold"}, reasons
+    assert state.held_back == {"off_target": 1, "safety_hold": 1} and state.pulses_fired == 30
+    # Each pulse's poses are interpolated between arm samples around its stamp.
+    assert all(p.coil_pose_gap_ms == 0 for p in got)
+    np.testing.assert_allclose(got[0].T_head_coil.to_matrix(), T_HEAD_TARGET, atol=1e-9)
+
+    # The recorder kept every pulse; the report's section reads them back.
+    from tmsbot.services.recorder.reader import RecordingReader
+
+    recorded, states, _, invalid = split_messages(
+        (m.key, m.payload) for m in RecordingReader(mcap).messages()
+    )
+    assert invalid == 0 and [p.index for p in recorded] == list(range(30))
+    summary = pulse_summary(recorded, states)
+    assert summary["count"] == 30 and summary["on_target_fraction"] == 1.0
+    assert summary["held_back_pulses"] == {"off_target": 1, "safety_hold": 1}
+    # The measured timing of this run (not asserted as timing): printed for the record.
+    print("sim backend timing:", summary["lateness_ms"], summary["interval_error_ms"])
+
+
+async def take(sub, got: list, n: int, timeout: float = 20.0) -> None:
+    async with asyncio.timeout(timeout):
+        while len(got) < n:
+            got.append(await sub.get())
+
+
+async def wait_state(sub, predicate, timeout: float = 20.0) -> StimulatorState:
+    async with asyncio.timeout(timeout):
+        while True:
+            state = await sub.get()
+            if predicate(state):
+                return state
