@@ -6,6 +6,10 @@ stream key (frames, poses, joint state) and queues command keys (safety events, 
 requests), and a pump converts and sends what arrived, ``rate_hz`` times a second. So a slow
 viewer or a burst never queues more than one message per stream key, and clouds and images are
 throttled by the converter (``cloud_hz``, ``image_hz``).
+
+Every channel goes to foxglove-sdk's server (``foxglove.sdk.v1``) and, given a ``mirror``
+(:class:`~tmsbot.services.view.ws_server.FoxgloveV1Server`), to the ``foxglove.websocket.v1``
+clients too: the same bytes, schemas and log times on both.
 """
 
 from __future__ import annotations
@@ -41,12 +45,16 @@ class ViewBridge:
         Turns samples into Foxglove messages (its ``rig`` picks the rig shown).
     context
         A ``foxglove.Context`` the server was started with (None: the SDK's default).
+    mirror
+        A second server fed the same channels (``add_channel`` and ``log``, as
+        :class:`~tmsbot.services.view.ws_server.FoxgloveV1Server`), or None.
     """
 
-    def __init__(self, converter: FoxgloveConverter, context=None) -> None:
-        import foxglove
-
+    def __init__(self, converter: FoxgloveConverter, context=None, mirror=None) -> None:
         self.converter = converter
+        self.mirror = mirror
+        #: Channel id on the mirror of each SDK channel's topic.
+        self._mirror_ids: dict[str, int] = {}
         self.counts = ViewCounts()
         self._newest: dict[str, tuple[bytes, int]] = {}
         self._queued: list[tuple[str, bytes, int]] = []
@@ -54,10 +62,7 @@ class ViewBridge:
         #: Our own JSON channels (as recorded), so a layout's plots of them work live too.
         self.own_channels: dict[str, object] = {}
         self.channels = {
-            topic: foxglove.Channel(
-                topic, schema=schema, message_encoding="protobuf", context=context
-            )
-            for topic, schema in schemas().items()
+            topic: self._channel(topic, schema, "protobuf") for topic, schema in schemas().items()
         }
 
     def on_sample(self, key_expr: str, payload: bytes, recv_ns: int) -> None:
@@ -79,10 +84,10 @@ class ViewBridge:
         for key_expr, payload, recv_ns in sorted(items, key=lambda item: item[2]):
             channel = self._own_channel(key_expr)
             if channel is not None:
-                channel.log(payload, log_time=recv_ns)
+                self._log(channel, payload, recv_ns)
                 sent += 1
             for message in self.converter.convert(key_expr, payload, recv_ns):
-                self.channels[message.topic].log(message.data, log_time=message.log_time_ns)
+                self._log(self.channels[message.topic], message.data, message.log_time_ns)
                 sent += 1
         self.counts.sent += sent
         return sent
@@ -104,11 +109,27 @@ class ViewBridge:
                 encoding="jsonschema",
                 data=json.dumps(json_schema(spec.model)).encode(),
             )
-            channel = foxglove.Channel(
-                key_expr, schema=schema, message_encoding="json", context=self._context
-            )
+            channel = self._channel(key_expr, schema, "json")
         self.own_channels[key_expr] = channel
         return channel
+
+    def _channel(self, topic: str, schema, message_encoding: str):
+        """An SDK channel, advertised on the mirror too."""
+        import foxglove
+
+        channel = foxglove.Channel(
+            topic, schema=schema, message_encoding=message_encoding, context=self._context
+        )
+        if self.mirror is not None:
+            self._mirror_ids[topic] = self.mirror.add_channel(
+                topic, message_encoding, schema.name, schema.encoding, schema.data
+            )
+        return channel
+
+    def _log(self, channel, data: bytes, log_time_ns: int) -> None:
+        channel.log(data, log_time=log_time_ns)
+        if self.mirror is not None:
+            self.mirror.log(self._mirror_ids[channel.topic()], data, log_time_ns)
 
     async def run(self, rate_hz: float, stop: asyncio.Event) -> None:
         """Pump ``rate_hz`` times a second until ``stop`` is set."""

@@ -1,4 +1,5 @@
-"""``tmsbot view``: the live loop in Foxglove (ws://localhost:8765)."""
+"""``tmsbot view``: the live loop in Foxglove or Lichtblick (ws://localhost:8765, either
+Foxglove WebSocket subprotocol)."""
 
 import asyncio
 import json
@@ -35,19 +36,24 @@ def register(app: typer.Typer) -> None:
         config: ConfigOpt = None,
     ) -> None:
         """Bridge the bus to Foxglove: 3D scene (frames, arm, head, coil, depth cloud), depth
-        and IR images, safety log. Open Foxglove, connect to ws://HOST:PORT, load
-        deploy/foxglove/tmsbot.json as the layout."""
+        and IR images, safety log. Open Foxglove (or Lichtblick), connect to ws://HOST:PORT,
+        load deploy/foxglove/tmsbot.json as the layout. The port serves both Foxglove
+        WebSocket subprotocols: foxglove.sdk.v1 (foxglove-sdk's server) and
+        foxglove.websocket.v1 (Foxglove Studio 1.x, Lichtblick, @foxglove/ws-protocol)."""
         import foxglove
 
         from tmsbot.services.bus import Bus
         from tmsbot.services.recorder.foxglove import FoxgloveConverter
         from tmsbot.services.service import configure_logging
         from tmsbot.services.view.bridge import ViewBridge
+        from tmsbot.services.view.front import SubprotocolFront
+        from tmsbot.services.view.ws_server import FoxgloveV1Server
 
         configure_logging("INFO")
         settings = bus_settings(rig, mode, connect, listen, config)
         context = foxglove.Context()
-        server = foxglove.start_server(name="tmsbot", host=host, port=port, context=context)
+        # Both servers listen on loopback only; the front alone binds the address asked for.
+        sdk_server = foxglove.start_server(name="tmsbot", host="127.0.0.1", port=0, context=context)
 
         async def main() -> dict:
             stop = asyncio.Event()
@@ -56,24 +62,40 @@ def register(app: typer.Typer) -> None:
                 loop.add_signal_handler(sig, stop.set)
             if seconds is not None:
                 loop.call_later(seconds, stop.set)
+            v1_server = FoxgloveV1Server(name="tmsbot")
+            front = SubprotocolFront(
+                {"sdk": sdk_server.port, "websocket_v1": await v1_server.start("127.0.0.1", 0)}
+            )
+            bound_port = await front.start(host, port)
             converter = FoxgloveConverter(
                 cloud_hz=cloud_hz, image_hz=image_hz, robot_model=robot, rig=settings.rig
             )
-            bridge = ViewBridge(converter, context)
-            async with Bus(settings, service="view") as bus:
-                bus.subscribe_raw(f"tmsbot/{settings.rig}/**", bridge.on_sample)
-                typer.echo(
-                    f"event=view_up url=ws://{host}:{server.port} rig={settings.rig}", err=True
-                )
-                await bridge.run(rate, stop)
+            bridge = ViewBridge(converter, context, mirror=v1_server)
+            try:
+                async with Bus(settings, service="view") as bus:
+                    bus.subscribe_raw(f"tmsbot/{settings.rig}/**", bridge.on_sample)
+                    typer.echo(
+                        f"event=view_up url=ws://{host}:{bound_port} rig={settings.rig} "
+                        "subprotocols=foxglove.sdk.v1,foxglove.websocket.v1",
+                        err=True,
+                    )
+                    await bridge.run(rate, stop)
+            finally:
+                await front.stop()
+                await v1_server.stop()
             return {
                 "received": bridge.counts.received,
                 "sent": bridge.counts.sent,
                 "convert_errors": converter.errors,
+                "connections": dict(front.connections),
+                "websocket_v1": {
+                    "sent": v1_server.counts.sent,
+                    "dropped": v1_server.counts.dropped,
+                },
             }
 
         try:
             counts = asyncio.run(main())
         finally:
-            server.stop()
+            sdk_server.stop()
         typer.echo(json.dumps(counts))

@@ -1,36 +1,68 @@
-"""``tmsbot view`` with the simulator: a WebSocket client speaking Foxglove's protocol subscribes
-and decodes transforms and depth images with the schemas the server advertised."""
+"""``tmsbot view`` with the simulator and the camera on a loopback bus: two Foxglove clients on
+one port, one offering ``foxglove.sdk.v1`` (foxglove-sdk's server answers), one offering
+``foxglove.websocket.v1`` (our server answers), each subscribing to every channel advertised
+and decoding its messages with the schema it was advertised with (protobuf from the
+FileDescriptorSet, JSON with our registry's model)."""
 
 from __future__ import annotations
 
 import asyncio
 import base64
+import contextlib
 import json
-import struct
+import shutil
+import signal
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
+import websockets
 
-from support import Processes, free_port, tmsbot_command
+from tmsbot.schemas.keys import spec_for_key
+from tmsbot.services.view import ws_protocol as wsp
+
+from support import Processes, connect_bus, free_port, tmsbot_command
 
 pytestmark = [pytest.mark.slow, pytest.mark.e2e]
-websockets = pytest.importorskip("websockets")
 pytest.importorskip("mcap_protobuf")
 
-#: Foxglove WebSocket protocol: binary server message "message data" (opcode 1, then
-#: subscription id uint32 LE, log time uint64 LE, payload).
-MESSAGE_DATA = 0x01
+RIG = "bench"
+VIZ_TOPICS = {
+    "/viz/depth",
+    "/viz/ir",
+    "/viz/camera_calibration",
+    "/viz/cloud",
+    "/viz/tf",
+    "/viz/scene",
+    "/viz/log",
+}
+#: Our own JSON channels the simulator, the camera and the test's safety events must bring.
+OWN_TOPICS = {
+    f"tmsbot/{RIG}/{name}"
+    for name in (
+        "sim/truth/state",
+        "sim/joint_state",
+        "sim/health",
+        "camera/intrinsics",
+        "camera/health",
+        "supervisor/safety",
+    )
+}
+TIMEOUT_S = 120.0
 
 
 def decoder_for(channel: dict):
-    """A protobuf decoder built from the channel's advertised FileDescriptorSet (base64), or
-    JSON for our own channels (their schema is a JSON schema)."""
+    """A decoder of the channel's payloads from what was advertised: protobuf from its
+    FileDescriptorSet (base64), JSON by the registry's model of the key (its advertised
+    JSON schema must parse too)."""
     from mcap.records import Schema
     from mcap_protobuf.decoder import DecoderFactory
 
     if channel["encoding"] == "json":
         assert channel["schemaEncoding"] == "jsonschema" and json.loads(channel["schema"])
-        return json.loads
+        model = spec_for_key(channel["topic"]).model
+        return lambda payload: model.from_json(payload)
     assert channel["encoding"] == "protobuf" and channel["schemaEncoding"] == "protobuf"
     schema = Schema(
         id=1,
@@ -41,56 +73,106 @@ def decoder_for(channel: dict):
     return DecoderFactory().decoder_for("protobuf", schema)
 
 
-async def receive_decoded(url: str, topics: set[str], timeout_s: float) -> dict[str, list]:
-    """Connect, subscribe to ``topics`` as they are advertised, decode what arrives until every
-    topic has at least three messages (or ``timeout_s``)."""
-    decoded: dict[str, list] = {}
-    for _ in range(300):  # the view process takes a few seconds to import and listen
-        try:
-            ws = await websockets.connect(
-                url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], max_size=None
-            )
-            break
-        except OSError:
-            await asyncio.sleep(0.1)
-    else:
-        raise AssertionError(f"no Foxglove server at {url}")
-    assert ws.subprotocol in ("foxglove.sdk.v1", "foxglove.websocket.v1")
-    async with ws:
-        subscriptions: dict[int, tuple[str, object]] = {}
+class ViewClient:
+    """The client side of the Foxglove WebSocket protocol on the websockets library: subscribes
+    to every channel as it is advertised, decodes every message it receives."""
+
+    def __init__(self, subprotocol: str) -> None:
+        self.offered = subprotocol
+        self.accepted: str | None = None
+        self.server_info: dict = {}
+        self.channels: dict[int, dict] = {}
+        self.decoded: dict[str, list] = {}
+        self._subscriptions: dict[int, tuple[str, object]] = {}
+
+    def complete(self) -> bool:
+        """Every topic expected is advertised, and every topic advertised has a message."""
+        topics = {c["topic"] for c in self.channels.values()}
+        return topics >= VIZ_TOPICS | OWN_TOPICS and all(self.decoded.get(t) for t in topics)
+
+    async def run(self, url: str, done, deadline: float) -> None:
+        """Receive until ``done()`` or ``deadline`` (loop time)."""
         loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
-        while loop.time() < deadline:
-            if subscriptions and all(len(decoded.get(t, [])) >= 3 for t in topics):
-                break
+        while True:  # the view takes a few seconds to import and listen
             try:
-                frame = await asyncio.wait_for(ws.recv(), max(0.1, deadline - loop.time()))
-            except TimeoutError:
+                ws = await websockets.connect(url, subprotocols=[self.offered], max_size=None)
                 break
-            if isinstance(frame, str):
-                message = json.loads(frame)
-                if message.get("op") == "advertise":
-                    wanted = [c for c in message["channels"] if c["topic"] in topics]
-                    for channel in wanted:
-                        sub_id = len(subscriptions) + 1
-                        subscriptions[sub_id] = (channel["topic"], decoder_for(channel))
-                        await ws.send(
-                            json.dumps(
-                                {
-                                    "op": "subscribe",
-                                    "subscriptions": [{"id": sub_id, "channelId": channel["id"]}],
-                                }
-                            )
-                        )
-                continue
-            assert frame[0] == MESSAGE_DATA
-            sub_id, _log_time = struct.unpack_from("<IQ", frame, 1)
-            topic, decode = subscriptions[sub_id]
-            decoded.setdefault(topic, []).append(decode(frame[13:]))
-    return decoded
+            except OSError:
+                if loop.time() > deadline:
+                    raise AssertionError(f"no Foxglove server at {url}") from None
+                await asyncio.sleep(0.1)
+        self.accepted = ws.subprotocol
+        async with ws:
+            while not done() and loop.time() < deadline:
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), 0.5)
+                except TimeoutError:
+                    continue
+                if isinstance(frame, str):
+                    await self._on_text(ws, json.loads(frame))
+                elif frame[0] == wsp.MESSAGE_DATA:
+                    subscription_id, _log_time_ns, payload = wsp.parse_message_data(frame)
+                    topic, decode = self._subscriptions[subscription_id]
+                    self.decoded.setdefault(topic, []).append(decode(payload))
+
+    async def _on_text(self, ws, message: dict) -> None:
+        if message["op"] == "serverInfo":
+            self.server_info = message
+        elif message["op"] == "advertise":
+            subscriptions = []
+            for channel in message["channels"]:
+                self.channels[channel["id"]] = channel
+                subscription_id = len(self._subscriptions)
+                self._subscriptions[subscription_id] = (channel["topic"], decoder_for(channel))
+                subscriptions.append({"id": subscription_id, "channelId": channel["id"]})
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
+        elif message["op"] == "status":
+            raise AssertionError(f"{self.offered}: server status {message}")
 
 
-def test_view_sends_the_simulator_as_foxglove_messages():
+async def safety_events(port: int, stop: asyncio.Event) -> None:
+    """A real SafetyEvent on the bus every 0.5 s (nothing in sim + camera raises one), so the
+    view's ``/viz/log`` and its ``supervisor/safety`` channel carry messages."""
+    from tmsbot.schemas.keys import key
+    from tmsbot.schemas.system import SafetyEvent
+    from tmsbot.services.bus import Bus
+
+    async with Bus(connect_bus(port), service="supervisor") as bus:
+        publisher = bus.publisher("supervisor/safety")
+        while not stop.is_set():
+            header = publisher.header(time.time_ns(), "base")
+            publisher.put(
+                SafetyEvent(
+                    header=header,
+                    source="supervisor",
+                    kind="invalid",
+                    action="refuse",
+                    detail="a test's event",
+                )
+            )
+            assert publisher.key_expr == key("supervisor/safety", RIG)
+            await asyncio.sleep(0.5)
+
+
+async def both_clients(url: str, bus_port: int) -> list[ViewClient]:
+    clients = [ViewClient("foxglove.sdk.v1"), ViewClient(wsp.SUBPROTOCOL)]
+    stop = asyncio.Event()
+    events = asyncio.create_task(safety_events(bus_port, stop))
+    deadline = asyncio.get_running_loop().time() + TIMEOUT_S
+    try:
+        # Both run until both are complete, so neither stops before a channel the other sees.
+        done = lambda: all(c.complete() for c in clients)  # noqa: E731
+        await asyncio.gather(*(c.run(url, done, deadline) for c in clients))
+    finally:
+        stop.set()
+        await events
+    return clients
+
+
+@contextlib.contextmanager
+def running_view():
+    """``tmsbot view``, the simulator and the camera on a fresh loopback bus; yields the view's
+    URL, the bus port and the view's process; every process is reaped on leaving."""
     bus_port, ws_port = free_port(), free_port()
     bus_env = {
         "TMSBOT_BUS_CONNECT": json.dumps([f"tcp/127.0.0.1:{bus_port}"]),
@@ -104,12 +186,100 @@ def test_view_sends_the_simulator_as_foxglove_messages():
         )
         processes.start([*tmsbot_command(), "run", "sim"], env=bus_env)
         processes.start([*tmsbot_command(), "run", "camera"], env=bus_env)
-        topics = {"/viz/tf", "/viz/depth", "/viz/scene", "tmsbot/bench/sim/truth/state"}
-        decoded = asyncio.run(receive_decoded(f"ws://127.0.0.1:{ws_port}", topics, 90.0))
-        assert view.poll() is None, view.stdout.read().decode(errors="replace")[-3000:]
+        yield f"ws://127.0.0.1:{ws_port}", bus_port, view
     finally:
         processes.reap()
-    assert set(decoded) == topics, {t: len(v) for t, v in decoded.items()}
+
+
+def stop_view(view) -> dict:
+    """SIGTERM the view (it must still be running) and return the summary it prints last."""
+    assert view.poll() is None, view.stdout.read().decode(errors="replace")[-3000:]
+    view.send_signal(signal.SIGTERM)
+    out = view.communicate(timeout=30)[0].decode(errors="replace")
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def test_both_subprotocols_receive_and_decode_every_channel():
+    with running_view() as (url, bus_port, view):
+        clients = asyncio.run(both_clients(url, bus_port))
+        summary = stop_view(view)
+    sdk, v1 = clients
+    for client in clients:
+        counts = {t: len(v) for t, v in client.decoded.items()}
+        assert client.complete(), f"{client.offered}: decoded {counts}"
+    assert (sdk.accepted, v1.accepted) == ("foxglove.sdk.v1", "foxglove.websocket.v1")
+    assert sdk.server_info["metadata"]["fg-library"].startswith("foxglove-sdk-python/")
+    assert v1.server_info["metadata"]["fg-library"] == "tmsbot-view"
+    topics = [{c["topic"] for c in client.channels.values()} for client in clients]
+    assert topics[0] == topics[1], topics[0] ^ topics[1]
+    for client in clients:
+        check_content(client.decoded)
+    assert summary["connections"] == {"sdk": 1, "websocket_v1": 1}, summary
+    assert summary["websocket_v1"]["sent"] >= sum(len(v) for v in v1.decoded.values())
+
+
+JS_DIR = Path(__file__).parent / "js"
+
+
+@pytest.mark.skipif(
+    shutil.which("node") is None or not (JS_DIR / "node_modules/@foxglove/ws-protocol").is_dir(),
+    reason="needs node and the official client: npm install --prefix tests/services/view/js "
+    "--no-package-lock",
+)
+def test_the_official_ws_protocol_client_decodes_every_channel():
+    """@foxglove/ws-protocol's FoxgloveClient (js/ws_protocol_client.cjs), as Foxglove Studio
+    1.x and Lichtblick use it: it offers foxglove.websocket.v1 only."""
+
+    async def run_node(url: str, bus_port: int) -> dict:
+        host, port = url.removeprefix("ws://").split(":")
+        deadline = time.monotonic() + TIMEOUT_S
+        while True:  # node gives up at once on a refused connection: wait for the view first
+            try:
+                _, writer = await asyncio.open_connection(host, int(port))
+                writer.close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline, f"no view at {url}"
+                await asyncio.sleep(0.1)
+        stop = asyncio.Event()
+        events = asyncio.create_task(safety_events(bus_port, stop))
+        try:
+            node = await asyncio.create_subprocess_exec(
+                "node",
+                str(JS_DIR / "ws_protocol_client.cjs"),
+                url,
+                str(TIMEOUT_S),
+                *sorted(VIZ_TOPICS | OWN_TOPICS),
+                stdout=asyncio.subprocess.PIPE,
+                stderr=asyncio.subprocess.PIPE,
+            )
+            out, err = await asyncio.wait_for(node.communicate(), TIMEOUT_S + 30)
+        finally:
+            stop.set()
+            await events
+        assert node.returncode == 0, (node.returncode, out[-2000:], err[-2000:])
+        return json.loads(out)
+
+    with running_view() as (url, bus_port, view):
+        result = asyncio.run(run_node(url, bus_port))
+        summary = stop_view(view)
+    assert result["subprotocol"] == "foxglove.websocket.v1"
+    assert result["serverInfo"]["metadata"]["fg-library"] == "tmsbot-view"
+    topics = result["topics"]
+    assert set(topics) >= VIZ_TOPICS | OWN_TOPICS, sorted(topics)
+    assert all(t["count"] > 0 for t in topics.values()), topics
+    depth = topics["/viz/depth"]["sample"]
+    assert (depth["width"], depth["height"], depth["encoding"]) == (512, 424, "16UC1")
+    assert "transforms" in topics["/viz/tf"]["fields"]
+    assert "entities" in topics["/viz/scene"]["fields"]
+    assert topics[f"tmsbot/{RIG}/supervisor/safety"]["sample"]["detail"] == "a test's event"
+    assert "T_base_head" in topics[f"tmsbot/{RIG}/sim/truth/state"]["fields"]
+    # "dropped": the probe that waited for the port, which sent no request.
+    assert summary["connections"] == {"websocket_v1": 1, "dropped": 1}, summary
+
+
+def check_content(decoded: dict[str, list]) -> None:
+    """What the scene of sim + camera holds, read from decoded messages."""
     children = {t.child_frame_id for m in decoded["/viz/tf"] for t in m.transforms}
     assert {"truth/head", "truth/camera", "truth/coil"} <= children
     head = next(
@@ -122,4 +292,9 @@ def test_view_sends_the_simulator_as_foxglove_messages():
     measured = pixels[pixels > 0]
     assert measured.size > 1000 and 500 < np.median(measured) < 2000  # the head, ~1.15 m away
     assert {"head", "coil", "target"} <= {e.id for e in decoded["/viz/scene"][0].entities}
-    assert "T_base_head" in decoded["tmsbot/bench/sim/truth/state"][0]  # our own JSON, as sent
+    assert decoded["/viz/cloud"][-1].point_stride > 0 and decoded["/viz/cloud"][-1].data
+    assert decoded["/viz/camera_calibration"][-1].width == 512
+    assert any("a test's event" in m.message for m in decoded["/viz/log"])
+    truth = decoded[f"tmsbot/{RIG}/sim/truth/state"][-1]
+    assert np.isfinite(truth.T_base_head.position_m).all()
+    assert decoded[f"tmsbot/{RIG}/supervisor/safety"][-1].detail == "a test's event"
