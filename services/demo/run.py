@@ -244,6 +244,7 @@ def run_demo(options: DemoOptions) -> int:
         if main:
             signal.signal(signal.SIGTERM, previous_term)
     peak_rss_mb = supervisor.peak_total_rss / 1e6
+    peak_pss_mb = supervisor.peak_total_pss / 1e6
     recording = out / "run.mcap"
     if not recording.exists():
         print(
@@ -260,6 +261,7 @@ def run_demo(options: DemoOptions) -> int:
         "secured": options.secured,
         "contact_force_n": options.contact_force_n,
         "peak_stack_rss_mb": round(peak_rss_mb, 1),
+        "peak_stack_pss_mb": round(peak_pss_mb, 1),
         "failure": failure,
     }
     (out / "report.json").write_text(report_json(report) + "\n")
@@ -268,7 +270,11 @@ def run_demo(options: DemoOptions) -> int:
         f"recording: {recording} (opens in Foxglove as a 3D scene)"
     )
     missed = print_summary(report)
-    print(f"whole stack peak resident memory: {peak_rss_mb:.0f} MB (target < 2000 MB)")
+    print(
+        f"whole stack peak memory: {peak_pss_mb:.0f} MB PSS, shared pages counted once "
+        f"(target <= {TARGETS['stack_pss_mb']:.0f} MB; the RSS of every process summed, "
+        f"shared libraries in each: {peak_rss_mb:.0f} MB)"
+    )
     if failure is not None:
         print(f"demo failed: {failure}", file=sys.stderr)
         return EXIT_STAGE_FAILED

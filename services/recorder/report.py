@@ -608,6 +608,9 @@ TARGETS = {
     "head_rms_deg": 0.25,
     "latency_p50_ms": TARGET_P50_MS,
     "latency_p99_ms": TARGET_P99_MS,
+    #: The whole stack's memory as PSS (shared pages once), MB; judged when the report has a
+    #: demo section (a demo measured it), never from a recording alone.
+    "stack_pss_mb": 1500.0,
 }
 #: Safety kinds that fail a run whenever they happen (contact with the head, the arm's
 #: controller refusing a command).
@@ -679,6 +682,10 @@ def check_targets(report: dict[str, Any]) -> list[TargetCheck]:
         TargetCheck(kind.replace("_", " "), float(kinds.get(kind, 0)), 0.0, "events")
         for kind in FAILING_SAFETY_KINDS
     ]
+    pss_mb = (report.get("demo") or {}).get("peak_stack_pss_mb")
+    if pss_mb is not None:
+        checks.append(TargetCheck("stack memory (PSS)", float(pss_mb) or None,
+                                  TARGETS["stack_pss_mb"], "MB"))  # fmt: skip
     if report.get("force"):
         # In contact the coil sits below the taught (hover) target on purpose: its error
         # along the axis is the force loop's; the tangential error replaces the coil checks.
@@ -733,4 +740,15 @@ def summary_rows(report: dict[str, Any]) -> list[tuple[str, str, str]]:
         ("safety events", ", ".join(f"{k} {v}" for k, v in kinds.items()) or "none", ""),
         ("tracking states", ", ".join(f"{k} {v}" for k, v in states.items()), ""),
         *force_report.force_rows(report),
+        *(
+            [
+                (
+                    "stack memory (PSS)",
+                    f"{demo['peak_stack_pss_mb']:.0f} MB",
+                    f"<= {TARGETS['stack_pss_mb']:.0f} MB",
+                )
+            ]  # fmt: skip
+            if (demo := report.get("demo") or {}).get("peak_stack_pss_mb") is not None
+            else []
+        ),
     ]

@@ -92,6 +92,23 @@ def tree_rss_bytes(pid: int) -> int:
     return total
 
 
+def tree_pss_bytes(pid: int) -> int:
+    """Proportional set size of a process and all its descendants (0 if it is gone): each
+    shared page counted once over the processes that share it, so a sum over a stack counts
+    a shared library once, where the RSS sum counts it in every process. Reads
+    ``/proc/PID/smaps_rollup`` (~5-15 ms a process on the 2-core demo machine)."""
+    try:
+        root = psutil.Process(pid)
+        procs = [root, *root.children(recursive=True)]
+    except psutil.Error:
+        return 0
+    total = 0
+    for proc in procs:
+        with contextlib.suppress(psutil.Error, AttributeError):
+            total += proc.memory_full_info().pss
+    return total
+
+
 @dataclass
 class Row:
     """What the status shows for one process."""

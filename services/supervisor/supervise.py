@@ -30,6 +30,7 @@ import psutil
 from tmsbot.services.supervisor import scheduling
 from tmsbot.services.supervisor.stack import ProcessSpec, Stack
 from tmsbot.services.supervisor.status import HeartbeatMonitor, Row, render_table, status_line
+from tmsbot.services.supervisor.status import tree_pss_bytes as _tree_pss
 from tmsbot.services.supervisor.status import tree_rss_bytes as _tree_rss
 
 log = logging.getLogger("tmsbot.supervisor")
@@ -114,6 +115,7 @@ class Supervisor:
         status_period_s: float = 1.0,
         heartbeat_timeout_s: float = 3.0,
         rss_target_bytes: int = 2 * 1024**3,
+        pss_period_s: float = 5.0,
     ) -> None:
         self.stack = stack
         self.order = [Managed(spec) for spec in stack.start_order(only)]
@@ -129,6 +131,12 @@ class Supervisor:
         self._shown: dict[str, tuple] = {}
         self.peak_total_rss = 0
         self.last_total_rss = 0
+        #: The stack's memory as PSS (shared pages once): what the memory target judges.
+        #: Sampled every ``pss_period_s`` (reading smaps costs ~10 ms a process), and at stop.
+        self.pss_period_s = pss_period_s
+        self.peak_total_pss = 0
+        self.last_total_pss = 0
+        self._next_pss = 0.0
         self.on_tick: Callable[[Supervisor], None] | None = None
         if monitor is True:
             wants = any(m.spec.heartbeat for m in self.order)
@@ -364,12 +372,26 @@ class Supervisor:
             rows.append(row)
         return rows
 
+    def sample_pss(self) -> int:
+        """The stack's PSS now (bytes: this process and every managed process tree); kept as
+        ``last_total_pss`` and in ``peak_total_pss``."""
+        total = 0
+        with contextlib.suppress(psutil.Error, AttributeError):
+            total = psutil.Process().memory_full_info().pss
+        total += sum(_tree_pss(m.pid) for m in self.order if m.pid)
+        self.last_total_pss = total
+        self.peak_total_pss = max(self.peak_total_pss, total)
+        return total
+
     def _show(self, uptime_s: float, final: bool = False) -> None:
         rows = self.rows()
         own = psutil.Process().memory_info().rss
         total = own + sum(r.rss_bytes for r in rows)
         self.last_total_rss = total
         self.peak_total_rss = max(self.peak_total_rss, total)
+        if time.monotonic() >= self._next_pss and not final:
+            self._next_pss = time.monotonic() + self.pss_period_s
+            self.sample_pss()
         if self.tty and not final:
             text = render_table(rows, total, self.rss_target_bytes, uptime_s)
             self.out.write("\x1b[H\x1b[2J" + text + "\n")
@@ -384,6 +406,7 @@ class Supervisor:
                 self.out.write(
                     f"event={'stack_stopped' if final else 'stack_rss'} "
                     f"total_rss_mb={total / 1e6:.1f} peak_rss_mb={self.peak_total_rss / 1e6:.1f} "
+                    f"peak_pss_mb={self.peak_total_pss / 1e6:.1f} "
                     f"target_mb={self.rss_target_bytes / 1e6:.0f}\n"
                 )
         self.out.flush()

@@ -418,3 +418,15 @@ def test_camera_relay_hop_and_its_own_share_from_heartbeats():
     plain = build_report(chain_messages(rng, n=5)[0])["latency"]
     assert "sim/depth -> camera/depth" not in plain["stages"]
     assert plain["camera_relay_own"]["p50_ms"] is None
+
+
+def test_a_demo_report_is_judged_by_its_stack_memory_as_pss():
+    """The verdict and the printed memory target are one figure: PSS (shared pages once)."""
+    report = {"demo": {"peak_stack_pss_mb": 1600.0, "peak_stack_rss_mb": 2100.0}}
+    memory = [c for c in check_targets(report) if c.name == "stack memory (PSS)"]
+    assert len(memory) == 1 and not memory[0].met and memory[0].limit == 1500.0
+    report["demo"]["peak_stack_pss_mb"] = 1100.0
+    assert [c.met for c in check_targets(report) if c.name == "stack memory (PSS)"] == [True]
+    report["demo"]["peak_stack_pss_mb"] = 0.0  # never sampled: no figure, not met
+    assert [c.met for c in check_targets(report) if c.name == "stack memory (PSS)"] == [False]
+    assert not [c for c in check_targets({}) if c.name == "stack memory (PSS)"]  # no demo

@@ -226,3 +226,33 @@ def _pgid(pid: int) -> int | None:
         return os.getpgid(pid)
     except OSError:
         return None
+
+
+def test_the_stack_memory_is_sampled_as_pss_shared_pages_once(tmp_path):
+    """Two processes that share numpy's pages: their PSS sum stays below their RSS sum (the
+    RSS of each counts the shared libraries again), and the supervisor's peak holds it."""
+    from tmsbot.services.supervisor.status import tree_pss_bytes, tree_rss_bytes
+
+    code = """
+        import numpy, time
+        block = numpy.ones(20_000_000 // 8)  # 20 MB of its own
+        print("ready", flush=True)
+        time.sleep(60)
+    """
+    stack = _stack(_process("a", code), _process("b", code))
+    supervisor = Supervisor(stack, out=io.StringIO(), tty=False, monitor=False, pss_period_s=0.2)
+    seen: dict[str, int] = {}
+
+    def measured(sup: Supervisor) -> bool:
+        pids = [m.pid for m in sup.order]
+        if None in pids or time.monotonic() - sup.order[0].started_s < 3.0:
+            return False
+        seen["pss"] = sum(tree_pss_bytes(pid) for pid in pids)
+        seen["rss"] = sum(tree_rss_bytes(pid) for pid in pids)
+        sup.sample_pss()
+        return True
+
+    _run(supervisor, measured, timeout_s=30)
+    assert seen["pss"] > 40e6, seen  # both blocks, at least
+    assert seen["pss"] < seen["rss"] - 10e6, seen  # numpy's shared pages counted once
+    assert supervisor.peak_total_pss >= seen["pss"]
