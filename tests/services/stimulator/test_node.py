@@ -39,10 +39,10 @@ burst_rate_hz = 10
 """
 
 
-def calibration(stamp_ns: int) -> CalibrationResult:
+def calibration(header: Header) -> CalibrationResult:
     stats = ResidualStats(n=1, rms_mm=0, max_mm=0, rms_deg=0, max_deg=0)
     return CalibrationResult(
-        header=Header(stamp_ns=stamp_ns, seq=0, frame_id="base"),
+        header=header,
         created_iso="2026-01-01T00:00:00",
         robot_id="sim",
         camera_id="sim",
@@ -73,7 +73,7 @@ class Rig:
         while True:
             t = time.time_ns()
             if tick % 125 == 0:
-                self.calib.put(calibration(t))
+                self.calib.put(calibration(self.calib.header(t, "base")))
                 self.target.put(
                     Target(
                         header=self.target.header(t, "head"),
