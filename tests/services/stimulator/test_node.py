@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import signal
+import subprocess
 import time
 
 import numpy as np
@@ -24,8 +25,9 @@ from tmsbot.schemas import (
 from tmsbot.schemas.stimulation import Pulse, StimulationRequest, StimulatorState
 from tmsbot.services.bus import Bus
 from tmsbot.services.recorder.pulse_report import pulse_summary, split_messages
+from tmsbot.services.stimulator import export
 
-from support import endpoints, ready
+from support import endpoints, ready, tmsbot_command
 
 T_BASE_CAM = np.array([[0, 0, 1, -0.3], [-1, 0, 0, 0.6], [0, -1, 0, 0.4], [0, 0, 0, 1.0]])
 T_CAM_HEAD = np.array([[1, 0, 0, 0.0], [0, 1, 0, 0.0], [0, 0, 1, 0.8], [0, 0, 0, 1.0]])
@@ -207,6 +209,15 @@ def test_pulses_fire_on_target_are_held_back_off_target_and_are_recorded(
     summary = pulse_summary(recorded, states)
     assert summary["count"] == 30 and summary["on_target_fraction"] == 1.0
     assert summary["held_back_pulses"] == {"off_target": 1, "safety_hold": 1}
+    # The session's export (CLI), read back at the recorded coil poses.
+    out = tmp_path / "export"
+    subprocess.run([*tmsbot_command(), "stimulator", "export", str(mcap), "-o", str(out)],
+                   check=True, capture_output=True, timeout=60)  # fmt: skip
+    markers = export.read_localite(next(out.glob("TriggerMarkers_Coil0_*.xml")))
+    assert len(markers) == 30
+    M_mm = T_HEAD_TARGET.copy()
+    M_mm[:3, 3] *= 1e3
+    np.testing.assert_allclose(markers[-1].matsimnibs, M_mm, atol=1e-9)
     # The measured timing of this run (not asserted as timing): printed for the record.
     print("sim backend timing:", summary["lateness_ms"], summary["interval_error_ms"])
 
