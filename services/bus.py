@@ -930,8 +930,16 @@ class Bus:
             log.info("event=query_failed key=%s error=%r", self.key(name), error)
             return None
 
-    def subscribe_raw(self, key_expr: str, callback: RawCallback, in_loop: bool = True) -> object:
-        """Raw samples on any key expression: ``callback(key, payload, recv_ns)``.
+    def subscribe_raw(
+        self,
+        key_expr: str,
+        callback: RawCallback,
+        in_loop: bool = True,
+        with_source: bool = False,
+    ) -> object:
+        """Raw samples on any key expression: ``callback(key, payload, recv_ns)``, or with
+        ``with_source`` ``callback(key, payload, recv_ns, source)``: the publisher the sample
+        says it comes from (:func:`source_of`: zenoh's source id, or :data:`ANONYMOUS`).
 
         ``in_loop=False`` calls back on zenoh's thread: the callback must only enqueue. A
         payload larger than its registered key allows is dropped unparsed and counted
@@ -948,6 +956,8 @@ class Bus:
                 counters.refuse(sample_key, "oversized", f"{size} bytes > {spec.max_payload_bytes}")
                 return
             args = (sample_key, sample.payload.to_bytes(), time.time_ns())
+            if with_source:
+                args += (source_of(sample),)
             if in_loop:
                 loop.call_soon_threadsafe(callback, *args)
             else:

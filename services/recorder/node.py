@@ -75,7 +75,9 @@ class RecorderService(Service):
         recorder = self.recorder = Recorder(writer, settings.max_queue_bytes).start()
         log.info("event=recording path=%s key_expr=%s", self.path, settings.key_expr)
         try:
-            self.bus.subscribe_raw(settings.key_expr, recorder.on_sample, in_loop=False)
+            self.bus.subscribe_raw(
+                settings.key_expr, recorder.on_sample, in_loop=False, with_source=True
+            )
             if settings.duration_s is None:
                 await asyncio.Event().wait()
             else:

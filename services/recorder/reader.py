@@ -25,6 +25,8 @@ class RecordedMessage:
     publish_time_ns: int
     sequence: int
     payload: bytes
+    #: Who sent it (the channel's ``publisher`` metadata: zenoh's source id), "" if unknown.
+    publisher: str = ""
 
 
 class RecordingReader:
@@ -85,6 +87,7 @@ class RecordingReader:
                             publish_time_ns=item.publish_time,
                             sequence=item.sequence,
                             payload=bytes(item.data),
+                            publisher=channel.metadata.get("publisher", ""),
                         )
                     elif isinstance(item, DataEnd | Footer):
                         continue

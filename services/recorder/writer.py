@@ -1,5 +1,12 @@
-"""Writes bus samples to MCAP: one JSON channel per key, chunks closed by size or by time, and
-(optionally) Foxglove's well-known ``/viz/*`` channels beside them.
+"""Writes bus samples to MCAP: one JSON channel per key and publisher, chunks closed by size or
+by time, and (optionally) Foxglove's well-known ``/viz/*`` channels beside them.
+
+Each channel's metadata names the publisher its samples came from (``publisher``: zenoh's
+source id, as the bus's admission tells publishers apart; ``anonymous`` for a sample without
+one), so a record says who sent what: a second publisher on a key is a second channel of the
+same topic. A key keeps at most :data:`MAX_PUBLISHERS_PER_KEY` channels; later publishers
+share one channel marked ``publisher=other`` (a flood of new sessions never grows the file's
+channel table without bound).
 
 :class:`McapRecordWriter` owns the file (single thread). :class:`Recorder` puts a bounded,
 thread-safe queue in front of it: zenoh's threads only append to the queue
@@ -35,6 +42,10 @@ _COMPRESSION = {
 _HEAD_BYTES = 1024
 _STAMP = re.compile(rb'"header"\s*:\s*\{[^{}]*?"stamp_ns"\s*:\s*(\d+)')
 _SEQ = re.compile(rb'"header"\s*:\s*\{[^{}]*?"seq"\s*:\s*(\d+)')
+#: Channels one key may take, one per publisher; past that, one shared ``other`` channel.
+MAX_PUBLISHERS_PER_KEY = 32
+#: The publisher of a sample recorded without one (a caller that does not know it).
+UNKNOWN_PUBLISHER = ""
 
 
 def header_fields(payload: bytes) -> tuple[int | None, int | None]:
@@ -113,7 +124,8 @@ class McapRecordWriter:
         self._writer.start(profile="", library="tmsbot-recorder")
         self._writer.add_metadata("tmsbot", dict(metadata or {}))
         self._file.flush()
-        self._channels: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}
+        self._publishers: dict[str, int] = collections.Counter()
         self._schemas: dict[type[Message], int] = {}
         self._flush_period_s = flush_period_s
         self._last_flush = time.monotonic()
@@ -127,10 +139,17 @@ class McapRecordWriter:
         self.foxglove_written = 0
         self.foxglove_failed = 0
 
-    def _channel(self, key_expr: str) -> int:
-        channel = self._channels.get(key_expr)
+    def _channel(self, key_expr: str, publisher: str = UNKNOWN_PUBLISHER) -> int:
+        channel = self._channels.get((key_expr, publisher))
         if channel is not None:
             return channel
+        if publisher != UNKNOWN_PUBLISHER:
+            if self._publishers[key_expr] >= MAX_PUBLISHERS_PER_KEY:
+                publisher = "other"
+                channel = self._channels.get((key_expr, publisher))
+                if channel is not None:
+                    return channel
+            self._publishers[key_expr] += 1
         spec = spec_for_key(key_expr)
         schema_id = 0
         metadata: dict[str, str] = {}
@@ -144,17 +163,22 @@ class McapRecordWriter:
                 )
                 self._schemas[spec.model] = schema_id
             metadata = {"registry_name": spec.name, "kind": spec.kind}
+        if publisher != UNKNOWN_PUBLISHER:
+            metadata["publisher"] = publisher
         channel = self._writer.register_channel(
             topic=key_expr, message_encoding="json", schema_id=schema_id, metadata=metadata
         )
-        self._channels[key_expr] = channel
+        self._channels[(key_expr, publisher)] = channel
         return channel
 
-    def write(self, key_expr: str, payload: bytes, recv_ns: int) -> None:
-        """Add one sample: log_time = ``recv_ns``, publish_time = its header's stamp (or recv)."""
+    def write(
+        self, key_expr: str, payload: bytes, recv_ns: int, publisher: str = UNKNOWN_PUBLISHER
+    ) -> None:
+        """Add one sample: log_time = ``recv_ns``, publish_time = its header's stamp (or recv),
+        on the channel of its key and ``publisher``."""
         stamp_ns, seq = header_fields(payload)
         self._writer.add_message(
-            channel_id=self._channel(key_expr),
+            channel_id=self._channel(key_expr, publisher),
             log_time=recv_ns,
             data=payload,
             publish_time=recv_ns if stamp_ns is None else stamp_ns,
@@ -223,7 +247,7 @@ class Recorder:
         self.writer = writer
         self.max_queue_bytes = max_queue_bytes
         self.counts = RecorderCounts()
-        self._queue: collections.deque[tuple[str, bytes, int]] = collections.deque()
+        self._queue: collections.deque[tuple[str, bytes, int, str]] = collections.deque()
         self._queued_bytes = 0
         self._lock = threading.Lock()
         self._wake = threading.Event()
@@ -237,7 +261,9 @@ class Recorder:
         self._thread.start()
         return self
 
-    def on_sample(self, key_expr: str, payload: bytes, recv_ns: int) -> None:
+    def on_sample(
+        self, key_expr: str, payload: bytes, recv_ns: int, publisher: str = UNKNOWN_PUBLISHER
+    ) -> None:
         """Called on zenoh's threads: count, enqueue or drop, wake the writer. Nothing else."""
         size = len(payload)
         with self._lock:
@@ -251,7 +277,7 @@ class Recorder:
                     self.counts.per_key_dropped.get(key_expr, 0) + 1
                 )
                 return
-            self._queue.append((key_expr, payload, recv_ns))
+            self._queue.append((key_expr, payload, recv_ns, publisher))
             self._queued_bytes += size
         self._wake.set()
 
@@ -269,9 +295,9 @@ class Recorder:
                     with self._lock:
                         if not self._queue:
                             break
-                        key_expr, payload, recv_ns = self._queue.popleft()
+                        key_expr, payload, recv_ns, publisher = self._queue.popleft()
                         self._queued_bytes -= len(payload)
-                    writer.write(key_expr, payload, recv_ns)
+                    writer.write(key_expr, payload, recv_ns, publisher)
                     self.counts.written += 1
                     writer.tick()
                 writer.tick()

@@ -62,6 +62,12 @@ def stack(calibration_file):
 
 
 @pytest.fixture
+def fault_rows() -> list[Row]:
+    """Every fault row recorded so far in this session."""
+    return ROWS
+
+
+@pytest.fixture
 def record():
     """Append a row to the session table (call it with the row once measured)."""
 

@@ -584,20 +584,27 @@ class FaultStack:
 
 
 def window_gaps(recordings: Path, rows: list[Row]) -> None:
-    """Fill ``lost_gaps`` of each row: forward seq jumps per (key, publisher run) in its window."""
+    """Fill ``lost_gaps`` of each row: forward seq jumps per (key, publisher) in its window.
+
+    The recording names each message's publisher (zenoh's source id). Messages without one
+    (``anonymous``: the suite's injected copies and forgeries, sent raw as a plain zenoh
+    client would) belong to no publisher's stream and are not judged here: their seqs are
+    whatever the fault put in them."""
     from tmsbot.services.recorder.reader import RecordingReader
 
-    per_key: dict[str, list[tuple[int, int]]] = {}
+    per_key: dict[tuple[str, str], list[tuple[int, int]]] = {}
     for path in sorted(recordings.glob("*.mcap")):
         try:
             for m in RecordingReader(path).messages():
                 if "/health" in m.key:  # heartbeats are counted by the supervisor, not here
                     continue
+                if m.publisher == "anonymous":
+                    continue
                 try:
                     seq = json.loads(m.payload)["header"]["seq"]
                 except Exception:  # noqa: BLE001 - injected bad payloads are recorded too
                     continue
-                per_key.setdefault(m.key, []).append((m.log_time_ns, int(seq)))
+                per_key.setdefault((m.key, m.publisher), []).append((m.log_time_ns, int(seq)))
         except Exception as error:  # noqa: BLE001 - a file the suite could not read is a finding
             for row in rows:
                 row.note += f" recording {path.name} unreadable: {error!r}"

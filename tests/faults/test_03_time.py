@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import time
 
+import numpy as np
 import pytest
 from fault_stack import MAX_JUMP_MM, arm_speeds, first_still_ns, now_ns, pause
 from inject import restamped
 
+from tmsbot.services.motion_compensator.config import MotionCompensatorSettings
+
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
+
+#: How many times each camera pause runs in one suite: TMSBOT_FAULT_REPEAT=20 for the
+#: 20-run check of a hold that must end by itself (1 in CI).
+REPEAT = int(os.environ.get("TMSBOT_FAULT_REPEAT", "1"))
+COMPENSATOR = MotionCompensatorSettings()
 
 
 def _raw(stack, key):
@@ -99,7 +109,24 @@ def test_frozen_depth_frame_is_recognised_by_its_stamp(stack, record):
     assert row.coil_jump_mm < MAX_JUMP_MM and not stack.contacts(t0)
 
 
-def test_camera_sigstop_holds_then_recovers(stack, record):
+def _resumed_paced(stack, t_cont: int, t1: int) -> tuple[list, float]:
+    """(re-approach resume events, largest step between consecutive goals, mm) after a pause:
+    the hold ends by itself, and no goal jumps more than the step limit from the one before."""
+    resumes = [e for _, e in stack.watch.since("safety", t_cont, t1)
+               if e.kind == "resume" and "re-approach" in e.detail]  # fmt: skip
+    goals = [
+        g for _, g in stack.watch.since("goals", t_cont, t1) if g.mode in ("approach", "track")
+    ]
+    p = np.array([g.T_base_coil.position_m for g in goals]).reshape(-1, 3)
+    step_mm = float(1e3 * np.linalg.norm(np.diff(p, axis=0), axis=1).max()) if len(p) > 1 else 0.0
+    return resumes, step_mm
+
+
+@pytest.mark.parametrize("run", range(REPEAT))
+def test_camera_sigstop_holds_then_recovers(stack, record, run):
+    """A 3 s camera stall: the arm holds, then the loop resumes by itself. The head moves a
+    few mm meanwhile (breathing); over the step limit from the held coil, that first goal was
+    refused for good before resume=auto (1 run in 3-5 of this test failed so)."""
     row, t0 = stack.begin("camera SIGSTOP 3 s")
     pause(stack.pid("camera"), 3.0)
     t_cont = now_ns()
@@ -115,4 +142,31 @@ def test_camera_sigstop_holds_then_recovers(stack, record):
     assert still is not None, "the arm did not stand still while the camera was stopped"
     assert row.survived, row.note
     assert {"stale", "lost"} & set(row.kinds), f"no stale/lost safety event: {row.kinds}"
+    assert row.coil_jump_mm < MAX_JUMP_MM and not stack.contacts(t0)
+    _, step_mm = _resumed_paced(stack, t_cont, row.window_ns[1])
+    assert step_mm <= 1e3 * COMPENSATOR.max_step_m, f"a goal stepped {step_mm:.1f} mm"
+
+
+@pytest.mark.parametrize("run", range(REPEAT))
+def test_camera_paused_10_s_while_the_head_moves_40_mm_reapproaches(stack, record, run):
+    """A 10 s camera stall while the patient settles 40 mm away (head frame x, 10 mm/s): the
+    first goal after it is 40 mm from the held coil. The step gate refuses that jump and the
+    compensator re-approaches, paced, by itself (before resume=auto: held until an operator
+    re-approached; this test then failed with no recovery within 30 s)."""
+    row, t0 = stack.begin("camera SIGSTOP 10 s, head moved 40 mm")
+    pid = stack.pid("camera")
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        stack.request("head_motion", f"shift dx_m={0.04 if run % 2 == 0 else -0.04} duration_s=4")
+        time.sleep(10.0)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    t_cont = now_ns()
+    row = record(stack.finish(row, t0, t_cont))
+    stack.request("head_motion", "breathing")
+    resumes, step_mm = _resumed_paced(stack, t_cont, row.window_ns[1])
+    row.note = (row.note + f" largest goal step {step_mm:.1f} mm").strip()
+    assert row.survived, row.note
+    assert resumes, "no re-approach after the pause"
+    assert step_mm <= 1e3 * COMPENSATOR.max_step_m, f"a goal stepped {step_mm:.1f} mm"
     assert row.coil_jump_mm < MAX_JUMP_MM and not stack.contacts(t0)

@@ -112,6 +112,12 @@ def test_records_a_multi_process_run(tmp_path, processes):
     recorded_payloads = [m.payload for m in ours if m.key == depth_key]
     sent_payloads = [m["payload"].encode() for m in sent if m["key"] == depth_key and m["payload"]]
     assert recorded_payloads[:-1] == sent_payloads
+    # Every bus message names its publisher (zenoh's source id: one per key, all in the
+    # publisher process's session); the raw invalid one was sent without one.
+    for k in expected:
+        named = {m.publisher for m in ours if m.key == k and m.publisher != "anonymous"}
+        assert len(named) == 1 and "" not in named, (k, named)
+    assert {m.publisher for m in ours if m.key == depth_key} - {"anonymous"}
 
 
 @pytest.mark.slow
