@@ -158,8 +158,8 @@ def clinic_layout(seed: int = 0) -> ClinicLayout:
         torso_lean_rad=float(np.radians(u(-3.0, 8.0))),
         breath_hz=float(u(0.2, 0.3)),
         breath_phase_rad=float(u(0.0, 2.0 * np.pi)),
-        breath_chest_m=float(u(0.002, 0.004)),
-        breath_shoulder_m=float(u(0.001, 0.0025)),
+        breath_chest_m=float(u(0.0015, 0.003)),
+        breath_shoulder_m=float(u(0.0008, 0.002)),
         drift_m=t((0.001, 0.003), (0.001, 0.003), (0.0005, 0.0015)),
         drift_rad=tuple(np.radians(t((0.1, 0.4), (0.1, 0.4), (0.2, 0.6))).tolist()),
         drift_hz=t((1 / 60.0, 1 / 30.0), (1 / 25.0, 1 / 15.0)),
@@ -364,11 +364,21 @@ class ClinicScene:
 
         # Room: walls (thin boxes) and floor, big enough to fill the view.
         f = -L.floor_m
+        # Cabinet: its front face's centre on a ray near the image's side border at the drawn
+        # depth, so the border cuts it and its front sits at the depth band's far edge.
+        cab_lo, cab_hi = boxes["cabinet"] = self._cabinet_box(T_world_cam, intrinsics, f)
+        # The walls stand behind the cabinet, not through it.
+        #: x of the back wall's face and y of the side wall's face (seat frame, m).
+        self.back_wall_x_m = min(-L.back_wall_m, cab_lo[0] - 0.01)
+        self.side_wall_y_m = -L.side_wall_m
+        if cab_hi[1] < 0.0:
+            self.side_wall_y_m = min(self.side_wall_y_m, cab_lo[1] - 0.01)
+        bx, sy = self.back_wall_x_m, self.side_wall_y_m
         boxes["floor"] = ((-6.0, -6.0, f - 0.05), (6.0, 6.0, f))
-        boxes["wall_back"] = ((-L.back_wall_m - 0.1, -6.0, f), (-L.back_wall_m, 6.0, f + 2.8))
-        boxes["wall_side"] = ((-6.0, -L.side_wall_m - 0.1, f), (6.0, -L.side_wall_m, f + 2.8))
+        boxes["wall_back"] = ((bx - 0.1, -6.0, f), (bx, 6.0, f + 2.8))
+        boxes["wall_side"] = ((-6.0, sy - 0.1, f), (6.0, sy, f + 2.8))
         # Door frame in the back wall: two posts and a lintel proud of it by 4 cm.
-        dx = -L.back_wall_m
+        dx = bx
         dy, dw = L.door_y_m, L.door_width_m
         boxes["door_post_left"] = (
             (dx, dy + 0.5 * dw, f),
@@ -387,9 +397,6 @@ class ClinicScene:
         ct = f + L.cart_height_m
         boxes["cart_top"] = ((cx - 0.2, cy - 0.15, ct - 0.03), (cx + 0.2, cy + 0.15, ct))
         boxes["cart_box"] = ((cx - 0.08, cy - 0.1, ct), (cx + 0.1, cy + 0.02, ct + 0.12))
-        # Cabinet: its front face's centre on a ray near the image's side border at the drawn
-        # depth, so the border cuts it and its front sits at the depth band's far edge.
-        boxes["cabinet"] = self._cabinet_box(T_world_cam, intrinsics, f)
         albedo = {"floor": 0.3, "wall_back": 0.7, "wall_side": 0.7, "cabinet": 0.5}
         for name, (lo, hi) in boxes.items():
             v, tri = box_mesh(np.array(lo), np.array(hi))
@@ -403,7 +410,7 @@ class ClinicScene:
     def _cabinet_box(self, T_world_cam, k, floor_z):
         L = self.layout
         T_seat_cam = invert(self.T_world_seat) @ T_world_cam
-        u = k.width - 25.0 if L.cabinet_side > 0 else 25.0
+        u = k.width - 15.0 if L.cabinet_side > 0 else 15.0
         v = 0.5 * k.height
         ray = np.array([(u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0])
         p = T_seat_cam[:3, :3] @ (ray * L.cabinet_depth_m) + T_seat_cam[:3, 3]

@@ -59,6 +59,11 @@ class SimSettings(BaseSettings):
     head_mesh_recentre: bool = False
     #: Hair (IR-absorbing) coverage 0..1 on a mesh file's head.
     head_mesh_hair: float = Field(default=0.0, ge=0, le=1)
+    #: What surrounds the head: empty (nothing), or clinic (sim/clinic.py: a seated torso that
+    #: breathes, a neck, a chair whose headrest touches the head, walls, a door frame, a
+    #: cabinet at the depth band's far edge, a cart), laid out by scene_seed.
+    scene: Literal["empty", "clinic"] = "empty"
+    scene_seed: int = 0
     #: Non-rigid face motion of a library head: none, talk, yawn, twitch.
     face_motion: str = "none"
     seed: int = 0

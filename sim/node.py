@@ -88,7 +88,7 @@ class SimService(Service):
             log.info("event=head name=%s extent_m=%s", self._head.name, self._head.extent_m)
         return self._head
 
-    def _build_world(self, tool: str, q0=None, T_base_head0=None):
+    def _build_world(self, tool: str, q0=None, T_base_head0=None, T_base_seat=None):
         from tmsbot.sim.kinect import KinectNoise
         from tmsbot.sim.world import SimWorld
 
@@ -111,6 +111,9 @@ class SimService(Service):
             q0=q0,
             head=None if plain else self._head_shape(),
             face_motion=s.face_motion,
+            scene=s.scene,
+            scene_seed=s.scene_seed,
+            T_base_seat=T_base_seat,
             control_period_s=s.control_period_s,
             delay_cycles=s.delay_cycles,
             max_joint_speed_rad_s=(s.max_joint_speed_rad_s,) * 6,
@@ -154,9 +157,12 @@ class SimService(Service):
     def _mount(self, tool: str) -> None:
         q = self.world.robot.q()
         T_base_head = self.world.T_base_head.copy()
+        T_base_seat = self.world.T_base_seat  # the room stays where it was
         self.world.close()
         self._origin = time.monotonic()
-        self.world = self._build_world(tool, q0=q, T_base_head0=T_base_head)
+        self.world = self._build_world(
+            tool, q0=q, T_base_head0=T_base_head, T_base_seat=T_base_seat
+        )
         self._emulate_controller()
         log.info("event=tool_mounted tool=%s", tool)
 

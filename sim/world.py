@@ -153,6 +153,15 @@ class SimWorld:
     face_motion : str
         Non-rigid face motion (``head_library.FACE_MOTIONS``) played on the head's jaw and
         cheeks at world time; the truth head pose stays the skull's.
+    scene : str
+        What surrounds the head: ``"empty"`` (nothing) or ``"clinic"`` (``sim.clinic``: a
+        seated torso that breathes, a neck, a chair with a headrest, walls, a door frame, a
+        cabinet, a cart), laid out by ``scene_seed`` around ``T_base_seat``.
+    scene_seed : int
+        The clinic's layout seed (``sim.clinic.clinic_layout``).
+    T_base_seat : (4, 4), optional
+        Where the patient sits: the head at rest the clinic is laid out around (default
+        ``T_base_head0``; a rebuilt world passes the first world's, so the room stays put).
     q0 : (6,), optional
         Initial joints (default ``Q_HOME``).
     **robot_kw :
@@ -179,12 +188,17 @@ class SimWorld:
         head: HeadShape | str | None = None,
         head_seed: int = 0,
         face_motion: str = "none",
+        scene: str = "empty",
+        scene_seed: int = 0,
+        T_base_seat: np.ndarray | None = None,
         **robot_kw,
     ) -> None:
+        from tmsbot.sim.clinic import check_scene
 
         if tool not in ("coil", "board", "none"):
             raise ValueError(f"tool must be 'coil', 'board' or 'none', got {tool!r}")
         self.tool = tool
+        self.scene = check_scene(scene)
         self.profile = Still() if profile is None else profile
         self.T_base_head0 = check_transform(
             T_BASE_HEAD0 if T_base_head0 is None else T_base_head0, "T_base_head0"
@@ -232,6 +246,22 @@ class SimWorld:
             self.renderer.add_mesh("coil", *coil_mesh(), albedo=0.3)
         elif tool == "board":
             self.renderer.add_plane_board("board", *board)
+        #: The clinic around the head (``sim.clinic.ClinicScene``), or None in the empty scene.
+        self.clinic = None
+        self.T_base_seat = check_transform(
+            self.T_base_head0 if T_base_seat is None else T_base_seat, "T_base_seat"
+        )
+        if self.scene == "clinic":
+            from tmsbot.sim.clinic import ClinicScene, clinic_layout
+
+            self.clinic = ClinicScene(
+                clinic_layout(scene_seed),
+                self.head_vertices,
+                self.T_base_seat,
+                self.T_base_cam,
+                intrinsics,
+            )
+            self.clinic.add_to(self.renderer)
         self._link_names: list[str] = []
         if render_robot:
             for name, (v, f) in _link_collision_meshes(model).items():
@@ -278,6 +308,8 @@ class SimWorld:
         """
         r = self.renderer
         r.set_pose("head", self.T_base_head)
+        if self.clinic is not None:
+            self.clinic.place(r, self.t_s, self.T_base_head)
         if self.face_motion != "none":
             r.set_vertices("head", self.head.face_vertices(self.face_motion, self.t_s))
         T_base_flange = self.robot.T_base_tool0()

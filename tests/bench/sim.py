@@ -42,13 +42,16 @@ def arm_target(t_s: float) -> np.ndarray:
     return Q_HOME + q_amp * np.sin(2.0 * np.pi * 0.2 * t_s)
 
 
-def sustained(duration_s: float, rate_hz: float) -> dict:
-    """Run ``SimWorld`` at ``rate_hz`` for ``duration_s`` of wall time as the sim service does."""
+def sustained(
+    duration_s: float, rate_hz: float, scene: str = "empty", noise: str | None = None
+) -> dict:
+    """Run ``SimWorld`` at ``rate_hz`` for ``duration_s`` of wall time as the sim service does
+    (``scene``: empty or clinic; ``noise``: a Kinect v2 profile name, None the simple model)."""
     from tmsbot.sim.motion import make_profile
     from tmsbot.sim.world import SimWorld
 
     proc = psutil.Process()
-    world = SimWorld(profile=make_profile("random_smooth", seed=0))
+    world = SimWorld(profile=make_profile("random_smooth", seed=0), scene=scene, noise=noise)
     try:
         world.render()  # warm-up
         period = 1.0 / rate_hz
@@ -83,7 +86,8 @@ def sustained(duration_s: float, rate_hz: float) -> dict:
         world.close()
     cpu_s = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)
     return {
-        "scene": "head (20k tris) + coil + UR5 links as occluders, depth + IR with noise",
+        "scene": f"{scene}: head (20k tris) + coil + UR5 links as occluders, depth + IR",
+        "noise": noise or "simple",
         "duration_s": round(wall, 2),
         "target_hz": rate_hz,
         "achieved_hz": round(frames / wall, 2),
@@ -211,14 +215,18 @@ def main() -> None:
     ap.add_argument("--duration-s", type=float, default=10.0)
     ap.add_argument("--rate-hz", type=float, default=30.0)
     ap.add_argument("--samples", type=int, default=60)
+    ap.add_argument("--scene", choices=("empty", "clinic"), default="empty")
+    ap.add_argument("--noise", default=None, help="Kinect v2 profile (default: simple model)")
+    ap.add_argument("--sustained-only", action="store_true", help="skip the TinyRenderer part")
     args = ap.parse_args()
     out = {
         "bench": "sim",
         "cores": os.cpu_count(),
         "open3d_nthreads": 1,
-        "sustained": sustained(args.duration_s, args.rate_hz),
-        "same_scene_depth": same_scene(args.samples),
+        "sustained": sustained(args.duration_s, args.rate_hz, args.scene, args.noise),
     }
+    if not args.sustained_only:
+        out["same_scene_depth"] = same_scene(args.samples)
     print(json.dumps(out))
 
 
