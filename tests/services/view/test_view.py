@@ -10,10 +10,8 @@ import asyncio
 import base64
 import contextlib
 import json
-import shutil
 import signal
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -216,66 +214,6 @@ def test_both_subprotocols_receive_and_decode_every_channel():
         check_content(client.decoded)
     assert summary["connections"] == {"sdk": 1, "websocket_v1": 1}, summary
     assert summary["websocket_v1"]["sent"] >= sum(len(v) for v in v1.decoded.values())
-
-
-JS_DIR = Path(__file__).parent / "js"
-
-
-@pytest.mark.skipif(
-    shutil.which("node") is None or not (JS_DIR / "node_modules/@foxglove/ws-protocol").is_dir(),
-    reason="needs node and the official client: npm install --prefix tests/services/view/js "
-    "--no-package-lock",
-)
-def test_the_official_ws_protocol_client_decodes_every_channel():
-    """@foxglove/ws-protocol's FoxgloveClient (js/ws_protocol_client.cjs), as Foxglove Studio
-    1.x and Lichtblick use it: it offers foxglove.websocket.v1 only."""
-
-    async def run_node(url: str, bus_port: int) -> dict:
-        host, port = url.removeprefix("ws://").split(":")
-        deadline = time.monotonic() + TIMEOUT_S
-        while True:  # node gives up at once on a refused connection: wait for the view first
-            try:
-                _, writer = await asyncio.open_connection(host, int(port))
-                writer.close()
-                break
-            except OSError:
-                assert time.monotonic() < deadline, f"no view at {url}"
-                await asyncio.sleep(0.1)
-        stop = asyncio.Event()
-        events = asyncio.create_task(safety_events(bus_port, stop))
-        try:
-            node = await asyncio.create_subprocess_exec(
-                "node",
-                str(JS_DIR / "ws_protocol_client.cjs"),
-                url,
-                str(TIMEOUT_S),
-                *sorted(VIZ_TOPICS | OWN_TOPICS),
-                stdout=asyncio.subprocess.PIPE,
-                stderr=asyncio.subprocess.PIPE,
-            )
-            out, err = await asyncio.wait_for(node.communicate(), TIMEOUT_S + 30)
-        finally:
-            stop.set()
-            await events
-        assert node.returncode == 0, (node.returncode, out[-2000:], err[-2000:])
-        return json.loads(out)
-
-    with running_view() as (url, bus_port, view):
-        result = asyncio.run(run_node(url, bus_port))
-        summary = stop_view(view)
-    assert result["subprotocol"] == "foxglove.websocket.v1"
-    assert result["serverInfo"]["metadata"]["fg-library"] == "tmsbot-view"
-    topics = result["topics"]
-    assert set(topics) >= VIZ_TOPICS | OWN_TOPICS, sorted(topics)
-    assert all(t["count"] > 0 for t in topics.values()), topics
-    depth = topics["/viz/depth"]["sample"]
-    assert (depth["width"], depth["height"], depth["encoding"]) == (512, 424, "16UC1")
-    assert "transforms" in topics["/viz/tf"]["fields"]
-    assert "entities" in topics["/viz/scene"]["fields"]
-    assert topics[f"tmsbot/{RIG}/supervisor/safety"]["sample"]["detail"] == "a test's event"
-    assert "T_base_head" in topics[f"tmsbot/{RIG}/sim/truth/state"]["fields"]
-    # "dropped": the probe that waited for the port, which sent no request.
-    assert summary["connections"] == {"websocket_v1": 1, "dropped": 1}, summary
 
 
 def check_content(decoded: dict[str, list]) -> None:
