@@ -171,6 +171,11 @@ def parse_message_data(frame: bytes) -> tuple[int, int, bytes]:
     return subscription_id, log_time_ns, bytes(frame[_MESSAGE_DATA_HEAD.size :])
 
 
+def subscription_of(frame: bytes) -> int:
+    """The subscription id of a binary ``messageData`` frame, its payload left uncopied."""
+    return struct.unpack_from("<I", frame, 1)[0]
+
+
 def parse_client_message(text: str) -> Subscribe | Unsubscribe:
     """A client's JSON text message as :class:`Subscribe` or :class:`Unsubscribe`.
 

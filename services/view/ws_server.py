@@ -207,10 +207,16 @@ class FoxgloveV1Server:
             self._queue_control(client, wsp.status(wsp.ERROR, str(error)))
             return
         if isinstance(request, wsp.Unsubscribe):
+            ended = set()
             for subscription_id in request.subscription_ids:
                 channel_id = client.subscriptions.pop(subscription_id, None)
                 if channel_id is not None:
                     client.by_channel.pop(channel_id, None)
+                    ended.add(subscription_id)
+            if ended:  # nothing more of an ended subscription, not even what was queued
+                kept = [f for f in client.data if wsp.subscription_of(f) not in ended]
+                client.data = deque(kept)
+                client.data_bytes = sum(len(f) for f in kept)
             return
         for subscription_id, channel_id in request.subscriptions:
             problem = None

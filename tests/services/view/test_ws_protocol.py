@@ -36,6 +36,7 @@ def test_message_data_is_opcode_subscription_time_payload_little_endian():
         + b"payload"
     )
     assert wsp.parse_message_data(frame) == (7, 1_798_000_000_123_456_789, b"payload")
+    assert wsp.subscription_of(frame) == 7
 
 
 def test_message_data_takes_numpy_integers_and_the_extremes():

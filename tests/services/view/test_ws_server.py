@@ -87,11 +87,13 @@ def test_advertises_sends_subscribed_channels_and_stops_on_unsubscribe():
                 await settle(server, tf, True)
                 server.log(tf, b"tf bytes", 5)
                 assert await recv_data(ws) == (11, 5, b"tf bytes")
-                await ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [10]}))
-                await settle(server, own, False)
-                server.log(own, b'{"gone": true}', 6)
-                server.log(tf, b"still", 7)
-                assert await recv_data(ws) == (11, 7, b"still")
+                # Queued, then unsubscribed before the sender ran: never sent.
+                server.log(own, b'{"queued": true}', 6)
+                (client,) = server._clients
+                server._on_client_message(client, '{"op": "unsubscribe", "subscriptionIds": [10]}')
+                server.log(own, b'{"gone": true}', 7)
+                server.log(tf, b"still", 8)
+                assert await recv_data(ws) == (11, 8, b"still")
             assert server.counts.sent == 3 and server.counts.clients == 1
         finally:
             await server.stop()
