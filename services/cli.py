@@ -451,6 +451,9 @@ def _mount_subcommands() -> None:
     from tmsbot.services.stimulator.cli import register as register_stimulator
 
     register_stimulator(app)
+    from tmsbot.services.navigator.cli import register as register_navigator
+
+    register_navigator(app)
 
 
 _mount_subcommands()

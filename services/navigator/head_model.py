@@ -20,6 +20,8 @@ _BAND_MM = 3.0
 _BESIDE_NOSE_MM = (15.0, 20.0)
 #: A nose tip stands at least this far (mm) ahead of the face 15-20 mm beside it.
 NOSE_MIN_PROTRUSION_MM = 7.5
+#: Coarsest surface (median edge, mm) the face check judges: a nose is ~30 mm wide.
+MAX_EDGE_MM = 8.0
 
 
 @dataclass
@@ -206,7 +208,8 @@ class FaceCheck:
     has_forehead : bool
         Anterior-facing surface above the eyes (the part defacing tools keep).
     defaced : bool
-        No nose: the face was removed (defacing) or is outside the field of view.
+        No nose on a surface fine enough to show one: the face was removed (defacing) or is
+        outside the field of view.
     usable : str
         What registration can still use, in words.
     """
@@ -231,6 +234,18 @@ def face_check(surface: ScalpSurface) -> FaceCheck:
     """
     v, n = surface.vertices_mm, surface.vertex_normals
     c = surface.centre_mm
+    f = surface.triangles
+    edge_mm = float(np.median(np.linalg.norm(v[f[:, 0]] - v[f[:, 1]], axis=1)))
+    if edge_mm > MAX_EDGE_MM:
+        return FaceCheck(
+            False,
+            np.nan,
+            np.full(3, np.nan),
+            False,
+            False,
+            f"the surface is too coarse to find a face (median edge {edge_mm:.1f} mm > "
+            f"{MAX_EDGE_MM:g}): give a finer head model for a markerless registration",
+        )
     mid = np.flatnonzero((v[:, 1] > c[1]) & (np.abs(v[:, 0] - c[0]) < _MIDLINE_MM))
     best, tip = np.nan, np.full(3, np.nan)
     if len(mid):
