@@ -21,6 +21,7 @@ import numpy as np
 
 from .cloud import _ray_grids, check_depth
 from .localise import HeadBox
+from .segment import SegmentSettings, initial_head_mask, static_background
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,10 @@ class ReferenceModel:
         Frames averaged.
     radius_m : float
         Largest distance of a reference point from the H_track origin.
+    background_grid_m : (h, w) float64 or None
+        Averaged depth of the crop's pixels that are not head (neck, shoulders, headrest,
+        wall: segment.initial_head_mask), metres, 0 where head or unknown; None when the
+        reference was not segmented.
     """
 
     points_head: np.ndarray
@@ -103,6 +108,7 @@ class ReferenceModel:
     intrinsics: tuple[float, float, float, float]
     n_frames: int
     radius_m: float
+    background_grid_m: np.ndarray | None = None
 
 
 def _estimate_normals(points: np.ndarray, radius_m: float, max_nn: int = 30) -> np.ndarray:
@@ -145,10 +151,18 @@ class ReferenceBuilder:
     """
 
     def __init__(
-        self, fx: float, fy: float, cx: float, cy: float, settings: ReferenceSettings | None = None
+        self,
+        fx: float,
+        fy: float,
+        cx: float,
+        cy: float,
+        settings: ReferenceSettings | None = None,
+        segment: SegmentSettings | None = None,
     ) -> None:
         self.fx, self.fy, self.cx, self.cy = float(fx), float(fy), float(cx), float(cy)
         self.s = settings or ReferenceSettings()
+        #: Head/body segmentation of the averaged crop (segment.py); None or disabled: none.
+        self.segment = segment
         self.reset()
 
     def reset(self) -> None:
@@ -179,6 +193,12 @@ class ReferenceBuilder:
         if self.n > 0:
             mean = self._sum / np.maximum(self._count, 1)
             both = valid & (self._count > 0)
+            if self.segment is not None and self.segment.enabled:
+                # Only the head's depth range judges stillness: a wall 0.5 m behind a head at
+                # 1.5 m, noisier than the head and most of the crop, restarted the reference on
+                # still frames (harsh profile, tests/bench/seated_head.py).
+                near_m = np.abs(mean * 1e-3 - self._box.depth_m) < self.s.head_radius_m
+                both &= near_m
             if both.sum() < 0.5 * max(1, (self._count > 0).sum()):
                 moved = True
             else:
@@ -226,6 +246,13 @@ class ReferenceBuilder:
         rx, ry = rx[v0:v1, u0:u1], ry[v0:v1, u0:u1]
         grid = np.stack([rx * z, ry * z, z], axis=-1)
         centre = box.centre_cam(self.fx, self.fy, self.cx, self.cy)
+        background = None
+        if self.segment is not None and self.segment.enabled:
+            # Neck, shoulders, headrest and wall out before the radius cut, so they are known
+            # as still background (segment.py) wherever the crop saw them.
+            head = initial_head_mask(grid, keep, centre, self.segment)
+            background = static_background(np.where(keep, z, 0.0), head)
+            keep &= head
         keep &= np.linalg.norm(grid - centre, axis=-1) < self.s.head_radius_m
         if self.s.erode_px > 0:
             from scipy.ndimage import binary_erosion
@@ -253,6 +280,7 @@ class ReferenceBuilder:
             intrinsics=(self.fx, self.fy, self.cx, self.cy),
             n_frames=self.n,
             radius_m=float(np.linalg.norm(p_head, axis=1).max()),
+            background_grid_m=background,
         )
 
 
@@ -402,6 +430,8 @@ class FusedReference:
         self.region_ms_m2 = np.zeros(2)
         self.talking = False
         self.rigid_weight = self.prior_weight.copy()
+        #: Pixels that are not head (dropped by :meth:`drop`); never surface again.
+        self.banned = np.zeros((h, w), dtype=bool)
         self.frames_fused = 0
         self.version = 0
 
@@ -409,6 +439,15 @@ class FusedReference:
     def valid(self) -> np.ndarray:
         """(h, w) bool: pixels that are model surface."""
         return self.depth_grid_m > 0
+
+    def drop(self, mask: np.ndarray) -> None:
+        """Remove the pixels ``mask`` (h, w) bool from the model for good (not head: the
+        segmentation's verdict, segment.MotionSegmenter); fusion never adds them again."""
+        self.banned |= mask
+        for a in (self.weight, self._sum, self.depth_grid_m, self.rigid_weight):
+            a[mask] = 0.0
+        self.normal_grid[mask] = 0.0
+        self.version += 1
 
     def points_head(self) -> tuple[np.ndarray, np.ndarray]:
         """Model surface points (n, 3) and unit normals (n, 3) in M, metres."""
@@ -457,9 +496,11 @@ class FusedReference:
         z_new = np.where(good, np.einsum("ij,ij->i", c, nf) / np.where(good, nr, -1.0), 0.0)
         wgt = np.where(good, self.rigid_weight.ravel()[pix] * np.clip(cos_inc, 0.0, 1.0), 0.0)
         # Pixels that are not surface yet take the point's own depth (no normal to use there).
-        new = ~have
+        banned = self.banned.ravel()[pix]
+        good &= ~banned
+        new = ~have & ~banned
         z_new = np.where(new, c[:, 2], z_new)
-        wgt = np.where(new, 1.0, wgt)
+        wgt = np.where(new, 1.0, np.where(banned, 0.0, wgt))
         n_cells = h * w
         self._sum.ravel()[:] += np.bincount(pix, wgt * z_new, n_cells)
         self.weight.ravel()[:] += np.bincount(pix, wgt, n_cells)
@@ -501,7 +542,7 @@ class FusedReference:
         """
         z = np.where(self.weight > 0, self._sum / np.maximum(self.weight, 1e-12), 0.0)
         had = self.depth_grid_m > 0
-        surface = had | (self.weight >= self.s.new_pixel_weight)
+        surface = (had | (self.weight >= self.s.new_pixel_weight)) & ~self.banned
         z = np.where(surface, z, 0.0)
         P = np.stack([self._rx * z, self._ry * z, z], axis=-1)
         s = 2

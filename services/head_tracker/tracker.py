@@ -40,6 +40,7 @@ from .reference import (
     ReferenceSettings,
 )
 from .register import HeadRegistrar, RegisterSettings, Registration, se3_exp
+from .segment import MotionSegmenter, SegmentSettings, on_background
 from .smooth import PoseFilter, SmoothingSettings
 
 INITIALISING = "INITIALISING"
@@ -58,6 +59,11 @@ class TrackerSettings:
     Attributes
     ----------
     localise, reference, register, fusion : settings of the stages.
+    segment : SegmentSettings
+        Head/body segmentation (segment.py): the reference keeps the skull and face only (no
+        neck, shoulders, headrest, wall), refined while tracking by which pixels stay still
+        while the head moves; live points on that still background or below the jaw are
+        dropped before registration.
     smoothing : SmoothingSettings
         The constant-velocity Kalman filter of the registered poses (smooth.py): the pose
         reported, predicted from and fused with is the filtered one.
@@ -99,6 +105,7 @@ class TrackerSettings:
     reference: ReferenceSettings = field(default_factory=ReferenceSettings)
     register: RegisterSettings = field(default_factory=RegisterSettings)
     fusion: FusionSettings = field(default_factory=FusionSettings)
+    segment: SegmentSettings = field(default_factory=SegmentSettings)
     smoothing: SmoothingSettings = field(default_factory=SmoothingSettings)
     stride: int = 1
     crop_margin_m: float = 0.015
@@ -286,17 +293,24 @@ class HeadTracker:
         self.s = settings or TrackerSettings()
         self.k = (float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx),
                   float(intrinsics.cy))  # fmt: skip
-        self._builder = ReferenceBuilder(*self.k, self.s.reference)
+        self._builder = ReferenceBuilder(*self.k, self.s.reference, self.s.segment)
         self.reference: ReferenceModel | None = None
         self.model: FusedReference | None = None
         self._registrar: HeadRegistrar | None = None
         self._anchor_points: np.ndarray | None = None  # initial reference points, H_track
+        self._anchor_px: np.ndarray | None = None  # their reference-grid pixels (flat index)
+        #: Still background depth on the reference grid (m, 0 unknown), see segment.py.
+        self._background: np.ndarray | None = None
+        self._segmenter: MotionSegmenter | None = None
+        #: Reference-grid pixels found not to be head while tracking (segment.MotionSegmenter).
+        self.not_head: np.ndarray | None = None
         #: Pose of H_track in the fused model's frame M (identity until the model moves).
         self.T_model_head = np.eye(4)
         self._T_head_model = np.eye(4)
         self._tracked = 0  # frames tracked since the reference
-        #: (points, T_cam_head) of the last accepted frame, fused by :meth:`fuse_pending`
-        self._pending_fusion: tuple[np.ndarray, np.ndarray] | None = None
+        #: (points, T_cam_head, depth_mm) of the last accepted frame, fused by
+        #: :meth:`fuse_pending` (the frame's image is read again there: segmentation)
+        self._pending_fusion: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.state = INITIALISING
         self._last: tuple[int, np.ndarray] | None = None  # (stamp_ns, T_cam_head)
         self._prev: tuple[int, np.ndarray] | None = None
@@ -402,13 +416,14 @@ class HeadTracker:
         if pending is not None:
             self._fuse(*pending)
 
-    def _fuse(self, p: np.ndarray, T_cam_head: np.ndarray) -> None:
+    def _fuse(self, p: np.ndarray, T_cam_head: np.ndarray, depth_mm: np.ndarray) -> None:
         """Fuse an accepted frame into the model; refresh the registrar and the anchor."""
         model, f = self.model, self.s.fusion
-        if model is None:
-            return
         self._tracked += 1
         if self._tracked % f.fuse_every:
+            return
+        self._segment(depth_mm, T_cam_head)
+        if model is None:
             return
         T_cam_model = T_cam_head @ self._T_head_model
         model.fuse(p, invert(T_cam_model))
@@ -417,16 +432,66 @@ class HeadTracker:
             self._registrar.set_surface(model.depth_grid_m, model.normal_grid, model.rigid_weight)
         if model.frames_fused % f.anchor_every == 0:
             # The initial reference's points (H_track) registered to the model give T_model_head.
-            reg = self._registrar.register(
-                self._anchor_points, self._T_head_model, max_iterations=5
-            )
+            anchor = self._anchor_points
+            if self.not_head is not None:
+                anchor = anchor[~self.not_head.ravel()[self._anchor_px]]
+            reg = self._registrar.register(anchor, self._T_head_model, max_iterations=5)
             self._T_head_model = reg.T_cam_head  # "camera" = H_track here: T_head_model
             self.T_model_head = invert(self._T_head_model)
 
-    def _accept(self, stamp_ns: int, T: np.ndarray, reg: Registration, p=None) -> TrackResult:
+    def _segment(self, depth_mm: np.ndarray, T_cam_head: np.ndarray) -> None:
+        """Weigh the frame's evidence of which model pixels stay still while the head moves;
+        drop those found still from the model, the registrar's surface and the anchor, and
+        make them background (segment.MotionSegmenter)."""
+        seg = self._segmenter
+        if seg is None:
+            return
+        ref = self.reference
+        model_z = ref.depth_grid_m if self.model is None else self.model.depth_grid_m
+        if self.not_head is not None and self.model is None:
+            model_z = np.where(self.not_head, 0.0, model_z)
+        T_model_cam0 = np.eye(4)
+        T_model_cam0[:3, 3] = -ref.T_cam_head0[:3, 3]
+        drop = seg.update(depth_mm, model_z, T_cam_head @ self._T_head_model, T_model_cam0)
+        if self.not_head is not None:
+            drop &= ~self.not_head
+        if not drop.any():
+            return
+        self.not_head = drop if self.not_head is None else self.not_head | drop
+        self._background[drop] = model_z[drop]  # still: its depth in the camera is the model's
+        if self.model is not None:
+            self.model.drop(drop)
+            m = self.model
+            self._registrar.set_surface(m.depth_grid_m, m.normal_grid, m.rigid_weight)
+        else:
+            keep = ~self.not_head
+            self._registrar.set_surface(
+                np.where(keep, ref.depth_grid_m, 0.0), ref.normal_grid * keep[..., None]
+            )
+
+    def _head_points(
+        self, p: np.ndarray, centre_cam: np.ndarray, T_cam_head: np.ndarray | None
+    ) -> np.ndarray:
+        """The live points ``p`` (n, 3) that may be head (segment.py): not on the still
+        background, not deeper than the head centre ``centre_cam`` (3,) by ``behind_origin_m``
+        and (given the predicted ``T_cam_head``) not below the jaw."""
+        if self._background is None:
+            return p
+        ref, s = self.reference, self.s.segment
+        keep = ~on_background(p, self._background, ref.origin_px, self.k, s.background_tol_m)
+        keep &= p[:, 2] <= np.float32(centre_cam[2] + s.behind_origin_m)
+        if T_cam_head is not None:
+            R, t = T_cam_head[:3, :3], T_cam_head[:3, 3]
+            below = (p - t.astype(np.float32)) @ R[:, 1].astype(np.float32)  # H_track's y: down
+            keep &= below <= s.jaw_below_m
+        return np.compress(keep, p, axis=0)
+
+    def _accept(
+        self, stamp_ns: int, T: np.ndarray, reg: Registration, p=None, depth_mm=None
+    ) -> TrackResult:
         T = self._filter.update(T, stamp_ns, reg.cov_head)
         if p is not None:
-            self._pending_fusion = (p, T)
+            self._pending_fusion = (p, T, depth_mm)
         self._prev = self._last
         self._last = (stamp_ns, T)
         self._good_R = T[:3, :3].copy()
@@ -453,10 +518,22 @@ class HeadTracker:
             self._builder.reset()
             return self._result(LOST, reason=f"reference failed: {exc}")
         self._registrar = HeadRegistrar(self.reference, self.s.register)
+        ref = self.reference
         if self.s.fusion.enabled:
-            self.model = FusedReference(self.reference, self.s.fusion)
+            self.model = FusedReference(ref, self.s.fusion)
             # Every other point is plenty to pin six degrees of freedom (~1 ms per anchor).
-            self._anchor_points = self.reference.points_head[::2].copy()
+            self._anchor_points = ref.points_head[::2].copy()
+            fx, fy, cx, cy = self.k
+            q = self._anchor_points + ref.T_cam_head0[:3, 3]
+            iu = np.rint(fx * q[:, 0] / q[:, 2] + cx).astype(np.intp) - ref.origin_px[0]
+            iv = np.rint(fy * q[:, 1] / q[:, 2] + cy).astype(np.intp) - ref.origin_px[1]
+            w = ref.depth_grid_m.shape[1]
+            self._anchor_px = np.clip(iv * w + iu, 0, ref.depth_grid_m.size - 1)
+        if ref.background_grid_m is not None:
+            self._background = ref.background_grid_m.copy()
+            self._segmenter = MotionSegmenter(
+                ref.origin_px, ref.depth_grid_m.shape, ref.intrinsics, self.s.segment
+            )
         res = self._track(depth_mm, stamp_ns, self.reference.T_cam_head0.copy(), check_jump=False)
         if res.state == TRACKING and self.s.first_pose_is_reference:
             # The frame that completes the reference shows the head where its still frames
@@ -482,6 +559,7 @@ class HeadTracker:
         ref = self.reference
         r = ref.radius_m + self.s.crop_margin_m
         p = self._cloud_near(depth_mm, T_pred[:3, 3], r, exclude)
+        p = self._head_points(p, T_pred[:3, 3], T_pred)
         if p.shape[0] < self.s.min_points:
             return self._lose("few points", n=p.shape[0])
         reg = self._register(p, T_pred)
@@ -497,7 +575,7 @@ class HeadTracker:
                 w = rotation_angle_rad(T[:3, :3] @ T1[:3, :3].T) / dt
                 if v > self.s.max_speed_m_s or w > self.s.max_angular_speed_rad_s:
                     return self._lose("impossible jump", reg)
-        return self._accept(stamp_ns, T, reg, p)
+        return self._accept(stamp_ns, T, reg, p, depth_mm)
 
     def _reacquire(self, depth_mm: np.ndarray, stamp_ns: int) -> TrackResult:
         box: HeadBox | None = localise_head(depth_mm, *self.k, self.s.localise)
@@ -505,7 +583,7 @@ class HeadTracker:
             return self._result(LOST, reason="no head")
         ref = self._registrar.ref
         centre = box.centre_cam(*self.k)
-        p = self._cloud_near(depth_mm, centre, ref.radius_m + 0.05)
+        p = self._head_points(self._cloud_near(depth_mm, centre, ref.radius_m + 0.05), centre, None)
         if p.shape[0] < self.s.min_points:
             return self._result(LOST, n=p.shape[0], reason="few points")
         p_mean = p.mean(axis=0).astype(np.float64)

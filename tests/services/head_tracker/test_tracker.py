@@ -166,7 +166,8 @@ def test_while_tracking_excluded_points_are_dropped_from_the_crop_as_if_masked()
         tracker.update(depth, stamp)
     assert tracker.state == TRACKING
     _, stamp, depth, _ = frames[-1]
-    centre = tracker._predict(stamp)[:3, 3]  # the crop's centre
+    T_pred = tracker._predict(stamp)
+    centre = T_pred[:3, 3]  # the crop's centre
     T_box = np.eye(4)
     T_box[:3, 3] = centre + [0.0, 0.0, -0.09]  # in front of the face, towards the camera
     coil = Exclusion(T_box, np.array([-0.04, -0.04, -0.03]), np.array([0.04, 0.04, 0.03]))
@@ -182,7 +183,9 @@ def test_while_tracking_excluded_points_are_dropped_from_the_crop_as_if_masked()
     assert 0 < by_points.shape[0] < whole.shape[0] - 200
     np.testing.assert_array_equal(by_points, by_mask)
     res = tracker.update(depth, stamp, exclude)
-    assert res.state == TRACKING and res.n_points == by_points.shape[0]
+    # The crop's head points (segment.py: the body and background dropped) are registered.
+    head = tracker._head_points(by_points, centre, T_pred)
+    assert res.state == TRACKING and res.n_points == head.shape[0] > 0.9 * by_points.shape[0]
 
 
 def test_prediction_does_not_extrapolate_across_a_camera_stall():

@@ -1,0 +1,261 @@
+"""Separate the rigid head from the body and the chair: which reference pixels are skull and face.
+
+A seated patient shows the camera a neck, shoulders, a chest and a headrest next to the head.
+They do not move with the head; a reference that holds them is pulled towards the still body
+whenever the head turns (a head turning 10 deg about the neck with still shoulders in view was
+tracked 3.2 mm / 7.1 deg RMS, the rotation all but lost: tests/bench/seated_head.py --legacy).
+Two stages keep the reference to the rigid head:
+
+- At initialisation (:func:`initial_head_mask`, on the averaged reference grid): the pixels
+  connected to the cranium (seed pixels above the H_track origin, near its vertical axis) by
+  steps smaller than ``max_step_m`` between neighbouring pixels, none farther below the origin
+  than ``jaw_below_m`` (the neck under the jaw). A headrest behind the skull, the shoulders and
+  the wall meet the head's silhouette across a depth step, so they are other components.
+- While tracking (:class:`MotionSegmenter`): each model pixel weighs two explanations of the
+  live depth, "moves with the head" (the model point carried by the tracked pose, compared with
+  the live depth where it lands) and "stays still in the camera" (the live depth at its own
+  pixel), as a running log-likelihood ratio with Gaussian noise. A pixel whose ratio passes
+  ``drop_llr`` is dropped from the model for good: a neck or a shoulder that stayed while the
+  head moved. Where the head does not move, both explanations agree and nothing is learnt.
+
+Live points are filtered the same way (:func:`static_background`): a live pixel within
+``background_tol_m`` of the still background known at that pixel (the reference frames'
+non-head pixels and every dropped pixel) is not head, and neither is a live point farther
+below the predicted origin than ``jaw_below_m`` or deeper than it by ``behind_origin_m``.
+
+Pure numpy (scipy.ndimage for the connected components); grids are the reference's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SegmentSettings:
+    """Head/body segmentation parameters (lengths metres).
+
+    Attributes
+    ----------
+    enabled : bool
+        False keeps every reference pixel within the head radius and every live point in the
+        crop (the tracker before segmentation).
+    max_step_m : float
+        Neighbouring reference pixels whose depths differ by more than this are not connected
+        (a surface seen at 75 deg incidence at 1 m steps ~10 mm a pixel on a Kinect v2; the
+        headrest and shoulders sit centimetres behind the head's silhouette).
+    max_step_per_m : float
+        ``max_step_m`` grows by this per metre of depth beyond 1 m (pixels grow with depth).
+    seed_above_m : float
+        Seed pixels lie at least this far above the H_track origin (the cranium, the forehead).
+    seed_half_width_m : float
+        ... and within this of its vertical axis, laterally.
+    jaw_below_m : float
+        Reference pixels and live points farther than this below the H_track origin (along the
+        reference camera's down axis, a seated patient upright at reference time) are neck, not
+        head. The localiser puts the origin about at the ear axis; an adult chin is 9-12 cm
+        below it, so the cut keeps the chin and loses the neck under it.
+    behind_origin_m : float
+        Live points deeper than the predicted H_track origin by more than this (camera z) are
+        not head: the visible head's silhouette is about at the origin's depth, a headrest
+        behind the skull 9 cm or more deeper. Points of the headrest the head hid when the
+        reference was built (no background known there) lowered the fitness of a turned head
+        at 1.5 m to LOST (harsh profile, tests/bench/seated_head.py).
+    noise_m : float
+        Depth noise sigma of the likelihoods (a Kinect v2 at 1 m: ~1.5 mm).
+    clip_m : float
+        Residuals are clipped here before they enter the likelihoods (an occlusion, a hole).
+    drop_llr : float
+        A model pixel whose log-likelihood ratio (still over head) exceeds this is dropped.
+    llr_halflife_frames : float
+        Half-life of the ratio's memory (frames of evidence): noise alone (either explanation
+        fits as well) keeps it within a few units instead of a random walk that grows.
+    background_tol_m : float
+        A live pixel within this of the still background at its pixel is dropped.
+    """
+
+    enabled: bool = True
+    max_step_m: float = 0.012
+    max_step_per_m: float = 0.01
+    seed_above_m: float = 0.02
+    seed_half_width_m: float = 0.04
+    jaw_below_m: float = 0.085
+    behind_origin_m: float = 0.04
+    noise_m: float = 0.0015
+    clip_m: float = 0.008
+    drop_llr: float = 20.0
+    llr_halflife_frames: float = 20.0
+    background_tol_m: float = 0.006
+
+    def __post_init__(self) -> None:
+        if min(self.max_step_m, self.noise_m, self.clip_m, self.background_tol_m) <= 0:
+            raise ValueError(
+                "max_step_m, noise_m, clip_m and background_tol_m must be > 0, got "
+                f"{self.max_step_m}, {self.noise_m}, {self.clip_m}, {self.background_tol_m}"
+            )
+        if self.drop_llr <= 0 or self.llr_halflife_frames <= 0:
+            raise ValueError(
+                f"drop_llr and llr_halflife_frames must be > 0, got {self.drop_llr}, "
+                f"{self.llr_halflife_frames}"
+            )
+
+
+def initial_head_mask(
+    grid_cam: np.ndarray, valid: np.ndarray, centre_cam: np.ndarray, settings: SegmentSettings
+) -> np.ndarray:
+    """(h, w) bool: the reference pixels that are head (see the module docstring).
+
+    Parameters
+    ----------
+    grid_cam : (h, w, 3) float
+        Reference points on the pixel grid, camera frame, metres.
+    valid : (h, w) bool
+        Pixels with a point.
+    centre_cam : (3,) float
+        H_track origin in the camera, metres.
+    settings : SegmentSettings
+    """
+    from scipy.ndimage import label
+
+    s = settings
+    z = np.where(valid, grid_cam[..., 2], 0.0)
+    rel = grid_cam - np.asarray(centre_cam, float)
+    below = rel[..., 1]  # camera y is down: > 0 below the origin
+    step = s.max_step_m + s.max_step_per_m * np.clip(z - 1.0, 0.0, None)
+    # A pixel is cut from its right / lower neighbour when the depth steps between them.
+    link_r = valid[:, :-1] & valid[:, 1:] & (np.abs(np.diff(z, axis=1)) < step[:, :-1])
+    link_d = valid[:-1, :] & valid[1:, :] & (np.abs(np.diff(z, axis=0)) < step[:-1, :])
+    # Interior pixels: linked to every valid 4-neighbour; components are grown over them, then
+    # the rim pixels (a step on some side) join the component they are linked to.
+    cut = np.zeros(z.shape, dtype=bool)
+    cut[:, :-1] |= valid[:, :-1] & valid[:, 1:] & ~link_r
+    cut[:, 1:] |= valid[:, :-1] & valid[:, 1:] & ~link_r
+    cut[:-1, :] |= valid[:-1, :] & valid[1:, :] & ~link_d
+    cut[1:, :] |= valid[:-1, :] & valid[1:, :] & ~link_d
+    ok = valid & (below <= s.jaw_below_m)
+    inner = ok & ~cut
+    labels, n = label(inner)
+    if n == 0:
+        return np.zeros_like(valid)
+    seeds = inner & (below <= -s.seed_above_m) & (np.abs(rel[..., 0]) <= s.seed_half_width_m)
+    keep_ids = np.unique(labels[seeds])
+    keep_ids = keep_ids[keep_ids > 0]
+    head = np.isin(labels, keep_ids)
+    # Rim pixels linked (no step) to a head pixel beside them.
+    rim = ok & cut & ~head
+    grow = np.zeros_like(head)
+    grow[:, :-1] |= link_r & head[:, 1:]
+    grow[:, 1:] |= link_r & head[:, :-1]
+    grow[:-1, :] |= link_d & head[1:, :]
+    grow[1:, :] |= link_d & head[:-1, :]
+    return head | (rim & grow)
+
+
+def static_background(depth_grid_m: np.ndarray, head: np.ndarray) -> np.ndarray:
+    """(h, w) float64: the still background's depth (m) on the reference grid, 0 where unknown:
+    the reference's valid pixels that are not head (``depth_grid_m`` > 0 and ~``head``)."""
+    return np.where((depth_grid_m > 0) & ~head, depth_grid_m, 0.0)
+
+
+def on_background(
+    points_cam: np.ndarray,
+    background_m: np.ndarray,
+    origin_px: tuple[int, int],
+    intrinsics: tuple[float, float, float, float],
+    tol_m: float,
+) -> np.ndarray:
+    """(n,) bool: which live points (n, 3, camera frame, m) lie within ``tol_m`` of the still
+    background ``background_m`` (h, w; grid pixel (i, j) is image pixel (v0 + i, u0 + j), 0
+    unknown) at their own pixel; points off the grid are not."""
+    fx, fy, cx, cy = intrinsics
+    u0, v0 = origin_px
+    h, w = background_m.shape
+    z = points_cam[:, 2]
+    inv_z = 1.0 / np.maximum(z, 1e-3)
+    iu = np.rint(fx * points_cam[:, 0] * inv_z + cx - u0).astype(np.intp)
+    iv = np.rint(fy * points_cam[:, 1] * inv_z + cy - v0).astype(np.intp)
+    on = (iu >= 0) & (iv >= 0) & (iu < w) & (iv < h)
+    b = np.zeros(z.shape)
+    b[on] = background_m[iv[on], iu[on]]
+    return (b > 0) & (np.abs(z - b) < tol_m)
+
+
+class MotionSegmenter:
+    """Per-pixel evidence on the reference grid that a model pixel stays still while the head
+    moves (see the module docstring).
+
+    Parameters
+    ----------
+    origin_px : (int, int)
+        ``(u0, v0)`` of the reference grid in the image.
+    shape : (int, int)
+        ``(h, w)`` of the grid.
+    intrinsics : (fx, fy, cx, cy)
+        Pixels.
+    settings : SegmentSettings
+    """
+
+    def __init__(self, origin_px, shape, intrinsics, settings: SegmentSettings) -> None:
+        self.s = settings
+        self.origin_px = (int(origin_px[0]), int(origin_px[1]))
+        self.k = tuple(float(x) for x in intrinsics)
+        h, w = shape
+        fx, fy, cx, cy = self.k
+        u0, v0 = self.origin_px
+        self._rx = ((np.arange(w) + u0 - cx) / fx)[None, :].repeat(h, axis=0)
+        self._ry = ((np.arange(h) + v0 - cy) / fy)[:, None].repeat(w, axis=1)
+        self.llr = np.zeros((h, w))
+        self.frames = 0
+
+    def update(
+        self, depth_mm: np.ndarray, model_depth_m: np.ndarray, T_cam_model: np.ndarray,
+        T_model_cam0: np.ndarray,
+    ) -> np.ndarray:  # fmt: skip
+        """Add one tracked frame's evidence; returns (h, w) bool, the pixels to drop now.
+
+        Parameters
+        ----------
+        depth_mm : (H, W) uint16
+            The live frame.
+        model_depth_m : (h, w) float
+            Model surface depth along the reference camera's rays, 0 where none.
+        T_cam_model : (4, 4)
+            The frame's registered pose of the model frame in the camera.
+        T_model_cam0 : (4, 4)
+            The reference camera in the model frame (its points ``ray * z`` map into M by it).
+        """
+        s = self.s
+        fx, fy, cx, cy = self.k
+        u0, v0 = self.origin_px
+        h, w = model_depth_m.shape
+        H, W = depth_mm.shape
+        have = model_depth_m > 0
+        ii, jj = np.nonzero(have)
+        z0 = model_depth_m[ii, jj]
+        p0 = np.stack([self._rx[ii, jj] * z0, self._ry[ii, jj] * z0, z0], axis=1)
+        # Still: the live depth at the pixel's own image pixel.
+        vs, us = ii + v0, jj + u0
+        inside = (vs >= 0) & (us >= 0) & (vs < H) & (us < W)
+        d_still = np.zeros(z0.size)
+        d_still[inside] = depth_mm[vs[inside], us[inside]] * 1e-3
+        # With the head: the model point carried into the live camera.
+        T = T_cam_model @ T_model_cam0
+        p1 = p0 @ T[:3, :3].T + T[:3, 3]
+        z1 = np.maximum(p1[:, 2], 1e-3)
+        u1 = np.rint(fx * p1[:, 0] / z1 + cx).astype(np.intp)
+        v1 = np.rint(fy * p1[:, 1] / z1 + cy).astype(np.intp)
+        in1 = (v1 >= 0) & (u1 >= 0) & (v1 < H) & (u1 < W)
+        d_head = np.zeros(z0.size)
+        d_head[in1] = depth_mm[v1[in1], u1[in1]] * 1e-3
+        ok = (d_still > 0) & (d_head > 0)
+        c2 = s.clip_m * s.clip_m
+        e_still = np.minimum((d_still - z0) ** 2, c2)
+        e_head = np.minimum((d_head - p1[:, 2]) ** 2, c2)
+        ev = np.where(ok, (e_head - e_still) / (2.0 * s.noise_m**2), 0.0)
+        a = 0.5 ** (1.0 / s.llr_halflife_frames)
+        self.llr *= a
+        self.llr[ii, jj] += ev
+        self.frames += 1
+        return have & (self.llr > s.drop_llr)

@@ -1,0 +1,268 @@
+"""Pseudo-real row: a head that turns about its neck while a seated body, a headrest and a wall
+stay still, rendered by the simulator's depth renderer, tracked by ``HeadTracker``.
+
+The scene (camera frame = world frame, the camera still): a library head (``head_library``)
+facing the camera at the noise profile's distance, a still torso with shoulders (a rounded
+superellipsoid below the head), a still neck (a cylinder from under the jaw into the torso), a
+still headrest touching the back of the head, and a wall behind. The head turns and nods about
+a neck pivot (below and behind the head centre) and drifts sideways: 10 deg yaw, 5 deg nod and
+8 mm, over 6 s, the motion measured on a real Kinect frame in issue 28. The truth is the
+skull's pose; errors are scored as ``head_tracking.py`` scores them (motion relative to the
+first tracked frame, ``recorder.evaluate.tracking_error``).
+
+Localisation of a head in front of a wall inside the depth band is another module's job
+(``localise.py``); the tracker here is given a band that ends before the wall
+(``LOCALISE_BEYOND_HEAD_M`` behind the head centre) so this row measures tracking alone.
+
+``--clinic`` renders the same head motion in the simulator's clinic scene instead
+(``sim.clinic.ClinicRig``, layout ``--seed``: a breathing torso, a neck that bends with the
+head, the chair, walls, cabinet and cart).
+
+Usage: ``python tests/bench/seated_head.py [--head average] [--noise nominal] [--seed 1]
+[--no-body | --clinic] [--legacy]``; prints one JSON object (errors, LOST frames, per-frame
+wall and thread-CPU ms). ``--legacy`` runs the tracker without the body segmentation
+(``TrackerSettings(segment=SegmentSettings(enabled=False))``), the tracker before it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from dataclasses import replace
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from tmsbot.services.recorder.evaluate import head_offset, tracking_error  # noqa: E402
+from tmsbot.sim.kinect import DepthRenderer, Intrinsics  # noqa: E402
+
+K = Intrinsics()
+#: Head frame (+x nose, +y left ear, +z up) to camera (x right, y down, z forward): facing it.
+R_CAM_FACING = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
+HOLD = 10  # still frames before the motion starts (the reference needs 8)
+FPS = 30.0
+DURATION_S = 6.0
+#: The localiser's band ends this far behind the head centre, short of the wall.
+LOCALISE_BEYOND_HEAD_M = 0.3
+#: The neck pivot in the head frame (m): below the ear axis and behind it (the upper cervical
+#: joints), so a turn or nod moves the face sideways / forward as a real one does.
+NECK_PIVOT_HEAD_M = np.array([-0.02, 0.0, -0.07])
+WALL_BEHIND_M = 0.5  # the wall is this far behind the head centre
+
+
+def _superellipsoid(half_m, exponent: float, subdivisions: int = 4):
+    """Vertices (V, 3) and triangles (F, 3) of a superellipsoid of half-axes ``half_m`` (3,)."""
+    from tmsbot.sim.head_model import _icosphere
+
+    d, f = _icosphere(subdivisions)
+    a = np.asarray(half_m, float)
+    r = (np.sum(np.abs(d / a) ** exponent, axis=1)) ** (-1.0 / exponent)
+    return d * r[:, None], f.astype(np.int32)
+
+
+def _cylinder(radius_m: float, z0_m: float, z1_m: float, n: int = 48):
+    """A capped cylinder along z (vertices, triangles), outward wound."""
+    a = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    ring = np.stack([radius_m * np.cos(a), radius_m * np.sin(a)], axis=1)
+    v = np.vstack(
+        [np.c_[ring, np.full(n, z0_m)], np.c_[ring, np.full(n, z1_m)], [[0, 0, z0_m], [0, 0, z1_m]]]
+    )
+    tri = []
+    for i in range(n):
+        j = (i + 1) % n
+        tri += [(i, j, n + j), (i, n + j, n + i), (2 * n, j, i), (2 * n + 1, n + i, n + j)]
+    return v, np.array(tri, dtype=np.int32)
+
+
+def _box(lo, hi):
+    """An axis-aligned box (vertices, triangles)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    v = np.array(
+        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    )
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    tri = [t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))]
+    return v, np.array(tri, dtype=np.int32)
+
+
+def _transform(R: np.ndarray, t) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def neck_motion(t_s: float, yaw_deg=10.0, nod_deg=5.0, shift_m=0.008) -> np.ndarray:
+    """``T_head0_head(t)`` (4, 4): yaw and nod about the neck pivot plus a sideways shift.
+
+    Smooth and zero at t = 0: yaw ``yaw_deg * sin(2 pi t / 6 s)``, nod ``nod_deg * sin(2 pi
+    t / 4 s)``, shift along the head's y (the camera's x) ``shift_m * (1 - cos(pi t / 6 s)) / 2``.
+    """
+    from scipy.spatial.transform import Rotation
+
+    yaw = np.radians(yaw_deg) * np.sin(2 * np.pi * t_s / DURATION_S)
+    nod = np.radians(nod_deg) * np.sin(2 * np.pi * t_s / 4.0)
+    R = Rotation.from_euler("zy", [yaw, nod]).as_matrix()
+    p = NECK_PIVOT_HEAD_M
+    shift = np.array([0.0, shift_m * 0.5 * (1 - np.cos(np.pi * t_s / DURATION_S)), 0.0])
+    return _transform(R, p - R @ p + shift)
+
+
+def add_body(r: DepthRenderer, T_cam_head0: np.ndarray, head) -> None:
+    """Add the still torso, neck, headrest and wall for a head whose rest pose is
+    ``T_cam_head0``; every part is placed in the head's rest frame (x nose, z up)."""
+    back = float(-head.vertices[:, 0].min())  # the back of the skull behind the centre (m)
+    parts = {
+        # shoulders 0.42 m wide, chest 0.22 m deep, top of the shoulders 0.2 m below the centre
+        "torso": (_superellipsoid((0.11, 0.21, 0.26), 3.5), (-0.03, 0.0, -0.43)),
+        # neck: radius 5.5 cm, from inside the head (behind the jaw) into the torso
+        "neck": (_cylinder(0.055, -0.30, -0.05), (-0.025, 0.0, 0.0)),
+        # headrest: a pad 6 cm thick, its front just touching the back of the skull
+        "headrest": (_box((-0.06, -0.13, -0.12), (0.0, 0.13, 0.07)), (-back + 0.002, 0.0, 0.0)),
+    }
+    for name, ((v, f), offset) in parts.items():
+        r.add_mesh(name, v + np.asarray(offset), f)
+        r.set_pose(name, T_cam_head0)
+    # The wall: a plane facing the camera, WALL_BEHIND_M behind the head centre.
+    z = float(T_cam_head0[2, 3]) + WALL_BEHIND_M
+    v, f = _box((-1.5, -1.2, z), (1.5, 1.2, z + 0.05))
+    r.add_mesh("wall", v, f)
+    r.set_pose("wall", np.eye(4))
+
+
+def render_seated(head_name="average", noise="nominal", seed=1, body=True, n_frames=None):
+    """[(stamp_ns, depth_mm (H, W) uint16, T_cam_head_true (4, 4))] at 30 Hz: ``HOLD`` still
+    frames, then :func:`neck_motion` over ``DURATION_S``; with the body and room when ``body``.
+    """
+    from tmsbot.sim.head_library import head_shape
+    from tmsbot.sim.kinect_noise import sensor_profile
+
+    prof = sensor_profile(noise)
+    head = head_shape(head_name)
+    if not prof.hair:
+        head = head.with_hair(0.0)
+    r = DepthRenderer(K, prof, seed=seed)
+    r.add_mesh("head", head.vertices, head.triangles, ir_absorbing=head.ir_absorbing)
+    T0 = _transform(R_CAM_FACING, [0.02, -0.03, prof.head_distance_m])
+    if body:
+        add_body(r, T0, head)
+    n = n_frames or HOLD + int(DURATION_S * FPS)
+    out = []
+    for k in range(n):
+        t_s = max(0.0, (k - HOLD) / FPS)
+        T = T0 @ neck_motion(t_s)
+        r.set_pose("head", T)
+        out.append(
+            (int(k * 1e9 / FPS), r.render(np.eye(4), with_truth=False, with_ir=False).depth_mm, T)
+        )
+    return out
+
+
+def render_clinic(head_name="average", noise="nominal", seed=1, n_frames=None):
+    """The same head motion in the simulator's clinic (``sim.clinic.ClinicRig``, layout
+    ``seed``): torso breathing and drifting, the neck bending with the head, chair, headrest,
+    walls, cabinet, cart; same output as :func:`render_seated`."""
+    from tmsbot.sim.clinic import ClinicRig
+
+    rig = ClinicRig(seed, head_name, noise)
+    n = n_frames or HOLD + int(DURATION_S * FPS)
+    out = []
+    for k in range(n):
+        t_s = max(0.0, (k - HOLD) / FPS)
+        f = rig.frame(k / FPS, rig.T_world_head0 @ neck_motion(t_s))
+        out.append((int(k * 1e9 / FPS), f.depth_mm, f.T_cam_head))
+    return out
+
+
+def tracker_settings(noise: str = "nominal", legacy: bool = False):
+    """The tracker's defaults with the localiser's band ending before the wall (the head at
+    the ``noise`` profile's distance); ``legacy`` turns the body segmentation off."""
+    from tmsbot.services.head_tracker.tracker import TrackerSettings
+    from tmsbot.sim.kinect_noise import sensor_profile
+
+    s = TrackerSettings()
+    d_max = sensor_profile(noise).head_distance_m + LOCALISE_BEYOND_HEAD_M
+    s = replace(s, localise=replace(s.localise, d_max_m=d_max))
+    if legacy and hasattr(s, "segment"):
+        s = replace(s, segment=replace(s.segment, enabled=False))
+    return s
+
+
+def track(frames, settings):
+    """(tracker, [T_cam_head or None], [(wall ms, cpu ms)]) over ``frames``."""
+    from tmsbot.services.head_tracker.tracker import TRACKING, HeadTracker
+
+    tracker = HeadTracker(K, settings)
+    poses, ms = [], []
+    for stamp, depth, _ in frames:
+        t0, c0 = time.perf_counter(), time.thread_time()
+        res = tracker.update(depth, stamp)
+        tracker.fuse_pending()
+        ms.append(((time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3))
+        poses.append(res.T_cam_head if res.state == TRACKING else None)
+    return tracker, poses, ms
+
+
+def score(poses, frames) -> dict:
+    """RMS / max errors (mm, deg) from the first tracked frame on, and LOST frames after it."""
+    k0 = next((i for i, p in enumerate(poses) if p is not None), None)
+    if k0 is None:
+        return {"tracked": False, "rms_mm": None, "rms_deg": None, "lost_frames": len(poses)}
+    pairs = [(e, f[2]) for e, f in zip(poses[k0:], frames[k0:], strict=True) if e is not None]
+    E, T = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
+    mm, deg = tracking_error(E, T, head_offset(E[0], T[0]))
+    r = lambda x: round(float(x), 4)  # noqa: E731
+    return {
+        "tracked": True,
+        "first_tracked_frame": k0,
+        "rms_mm": r(np.sqrt(np.mean(mm**2))),
+        "rms_deg": r(np.sqrt(np.mean(deg**2))),
+        "max_mm": r(mm.max()),
+        "max_deg": r(deg.max()),
+        "lost_frames": sum(p is None for p in poses[k0:]),
+    }
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--head", default="average")
+    ap.add_argument("--noise", default="nominal")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--no-body", action="store_true", help="the head alone (no body, no room)")
+    ap.add_argument("--clinic", action="store_true", help="the simulator's clinic scene")
+    ap.add_argument("--legacy", action="store_true", help="no body segmentation")
+    a = ap.parse_args(argv)
+    if a.clinic:
+        frames = render_clinic(a.head, a.noise, a.seed)
+    else:
+        frames = render_seated(a.head, a.noise, a.seed, body=not a.no_body)
+    settings = tracker_settings(a.noise, a.legacy)
+    if a.clinic:  # the band ends 0.3 m behind the head, wherever the clinic's camera puts it
+        d_max = float(np.linalg.norm(frames[0][2][:3, 3])) + LOCALISE_BEYOND_HEAD_M
+        settings = replace(settings, localise=replace(settings.localise, d_max_m=d_max))
+    tracker, poses, ms = track(frames, settings)
+    k0 = next((i for i, p in enumerate(poses) if p is not None), len(poses))
+    wall = np.array([m[0] for m in ms[k0 + 1 :]] or [np.nan])
+    cpu = np.array([m[1] for m in ms[k0 + 1 :]] or [np.nan])
+    out = {
+        "scene": "clinic" if a.clinic else "seated_head" if not a.no_body else "head_only",
+        "head": a.head,
+        "noise": a.noise,
+        "seed": a.seed,
+        "legacy": a.legacy,
+        "frames": len(frames),
+        **score(poses, frames),
+        "median_ms": round(float(np.median(wall)), 3),
+        "median_cpu_ms": round(float(np.median(cpu)), 3),
+        "p95_cpu_ms": round(float(np.percentile(cpu, 95)), 3),
+        "reference_points": None
+        if tracker.reference is None
+        else len(tracker.reference.points_head),
+    }
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
