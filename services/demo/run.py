@@ -245,6 +245,17 @@ def run_demo(options: DemoOptions) -> int:
             signal.signal(signal.SIGTERM, previous_term)
     peak_rss_mb = supervisor.peak_total_rss / 1e6
     peak_pss_mb = supervisor.peak_total_pss / 1e6
+    (out / "memory.json").write_text(
+        json.dumps(
+            {
+                "what": "PSS per process (bytes), sampled every pss_period_s by the supervisor",
+                "samples": [
+                    {"t_s": round(t, 2), "pss_bytes": per} for t, per in supervisor.pss_samples
+                ],  # fmt: skip
+            }
+        )
+        + "\n"
+    )
     recording = out / "run.mcap"
     if not recording.exists():
         print(

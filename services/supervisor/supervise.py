@@ -136,6 +136,10 @@ class Supervisor:
         self.pss_period_s = pss_period_s
         self.peak_total_pss = 0
         self.last_total_pss = 0
+        #: Every PSS sample: (seconds since the supervisor was made, {process: bytes}), the
+        #: supervisor itself as ``supervisor``.
+        self.pss_samples: list[tuple[float, dict[str, int]]] = []
+        self._created = time.monotonic()
         self._next_pss = 0.0
         self.on_tick: Callable[[Supervisor], None] | None = None
         if monitor is True:
@@ -375,10 +379,12 @@ class Supervisor:
     def sample_pss(self) -> int:
         """The stack's PSS now (bytes: this process and every managed process tree); kept as
         ``last_total_pss`` and in ``peak_total_pss``."""
-        total = 0
+        per = {"supervisor": 0}
         with contextlib.suppress(psutil.Error, AttributeError):
-            total = psutil.Process().memory_full_info().pss
-        total += sum(_tree_pss(m.pid) for m in self.order if m.pid)
+            per["supervisor"] = psutil.Process().memory_full_info().pss
+        per |= {m.spec.name: _tree_pss(m.pid) for m in self.order if m.pid}
+        total = sum(per.values())
+        self.pss_samples.append((time.monotonic() - self._created, per))
         self.last_total_pss = total
         self.peak_total_pss = max(self.peak_total_pss, total)
         return total

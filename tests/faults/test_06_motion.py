@@ -6,6 +6,7 @@ causes must not decide the other faults.
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -15,6 +16,9 @@ from fault_stack import MAX_JUMP_MM, now_ns
 from tmsbot.schemas import CoilGoal, Header, OperatorRequest, Pose
 
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
+
+#: TMSBOT_FAULT_REPEAT=N runs the head faster than allowed N times in one suite.
+REPEAT = int(os.environ.get("TMSBOT_FAULT_REPEAT", "1"))
 
 
 def test_unreachable_goal_holds_with_unreachable(stack, record):
@@ -35,8 +39,11 @@ def test_unreachable_goal_holds_with_unreachable(stack, record):
     assert row.coil_jump_mm < MAX_JUMP_MM and not stack.contacts(t0)
 
 
-def test_head_faster_than_allowed_holds_with_speed(stack, record):
-    """The simulated head turns at up to ~135 deg/s, above the compensator's 90 deg/s gate."""
+@pytest.mark.parametrize("run", range(REPEAT))
+def test_head_faster_than_allowed_holds_with_speed(stack, record, run):
+    """The simulated head turns at up to ~135 deg/s, above the compensator's 90 deg/s gate:
+    the arm holds (or backs off when the tracked head comes closer), and the coil never
+    touches the head. A contact followed by a protective stop once passed this test."""
     row, t0 = stack.begin("head faster than allowed")
     stack.request("head_motion", "sudden_turns turn_s=0.25")  # 18 deg turns peak ~135 deg/s
     time.sleep(4.0)
@@ -44,13 +51,9 @@ def test_head_faster_than_allowed_holds_with_speed(stack, record):
     time.sleep(0.5)
     row = record(stack.finish(row, t0, now_ns(), reengage="approach"))
     assert "speed" in row.kinds, f"safety kinds seen: {row.kinds}"
-    # Known limit, measured: the arm holds (or backs off when the tracked head comes closer),
-    # but a head turning at ~135 deg/s can still reach the held coil within the loop's ~70 ms
-    # (2 of 4 runs). Then the arm must have been stopped at once: contact is a protective stop.
-    if stack.contacts(t0):
-        assert "protective_stop" in row.kinds, row.kinds
-    else:
-        assert row.survived, row.note
+    contacts = stack.contacts(t0)
+    assert not contacts, f"the coil touched the head: {[c.detail for c in contacts]}"
+    assert row.survived, row.note
 
 
 def test_target_inside_the_head_holds_with_proximity(stack, record):

@@ -12,10 +12,19 @@ import pytest
 from fault_stack import FaultStack, now_ns, stop_running_stacks
 
 from tmsbot.schemas import Wrench
+from tmsbot.services.motion_compensator.config import MotionCompensatorSettings
+from tmsbot.sim.config import SimSettings
 
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
 
-LIMIT_N = 10.0
+#: The rig's configured force limit (below the product's 10 N default, so the test judges
+#: the configured value, not a constant) and the simulated sensor's noise (1 sigma, N).
+LIMIT_N = 8.0
+NOISE_N = SimSettings().ft_force_noise_n
+#: The true force may pass the limit by the sensor's noise (3 sigma): a reading under the
+#: limit can hide that much. Before, the test allowed the limit + 5 N.
+ALLOWED_N = LIMIT_N + 3 * NOISE_N
+assert MotionCompensatorSettings().force_limit_n > LIMIT_N
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +33,11 @@ def contact_rig(calibration_file, tmp_path_factory):
     stack = FaultStack(tmp_path_factory.mktemp("force"), calibration_file, rig="faults_force")
     extra = {
         "sim": ["scalp=true"],
-        "motion-compensator": ["target_mode=contact", "contact_force_n=3"],
+        "motion-compensator": [
+            "target_mode=contact",
+            "contact_force_n=3",
+            f"force_limit_n={LIMIT_N:g}",
+        ],  # fmt: skip
     }
     for spec in stack.stack.process:
         for item in extra.get(spec.name, []):
@@ -102,7 +115,9 @@ def test_bias_step_returns_the_coil_to_hover(contact_rig):
     assert any("jump" in e.detail and e.action == "retract" for e in events), events
     with stack.forces_lock:
         during = [f for s, f in stack.forces if s >= t0]
-    assert max(during) < LIMIT_N, f"true force reached {max(during):.1f} N"
+    assert max(during) <= ALLOWED_N, f"true force reached {max(during):.1f} N"
+    if max(during) > LIMIT_N:
+        assert any("limit" in e.detail and e.action == "retract" for e in events), events
     # The new bias is zeroed away at hover: contact again at the true set force.
     wait_in_contact(stack)
     resumes = [e for e in force_events(stack, t0) if e.action == "resume"]
@@ -128,6 +143,6 @@ def test_head_pushing_into_the_coil_backs_it_off_or_is_followed(contact_rig):
     ]
     events = force_events(stack, t0)
     assert not sim_stops, [e.detail for e in sim_stops]
-    if max(during) > LIMIT_N:
+    if max(during) > LIMIT_N:  # crossed: the limit's retract must have come
         assert any("limit" in e.detail and e.action == "retract" for e in events), events
-    assert max(during) < LIMIT_N + 5.0, f"true force reached {max(during):.1f} N"
+    assert max(during) <= ALLOWED_N, f"true force reached {max(during):.1f} N"
