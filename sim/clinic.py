@@ -438,6 +438,7 @@ class ClinicScene:
                 albedo=albedo,
                 deformable=deformable,
                 static=name not in MOVING,
+                primary=False,
             )
             T = np.eye(4) if name == "neck" else self.T_world_seat @ T_seat_obj
             renderer.set_pose(PREFIX + name, T)

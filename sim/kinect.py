@@ -168,6 +168,8 @@ class _Mesh:
     occluder_only: bool = False
     #: Part of the cached static background (see ``DepthRenderer.add_mesh``).
     static: bool = False
+    #: Widens the rectangle occluder-only meshes are cast in (see ``DepthRenderer.add_mesh``).
+    primary: bool = True
     #: (F,) bool: triangles that absorb the IR (hair), or None.
     absorbing: np.ndarray | None = None
     #: Rigid part (``scene``) and, for a mesh with deformable vertices, the deformable part.
@@ -283,6 +285,7 @@ class DepthRenderer:
         ir_absorbing: np.ndarray | None = None,
         deformable: np.ndarray | None = None,
         static: bool = False,
+        primary: bool = True,
     ) -> None:
         """Add a triangle mesh in its own frame (vertices (V, 3) m, triangles (F, 3)).
 
@@ -301,6 +304,10 @@ class DepthRenderer:
         their hits cached; each frame starts from that cache and casts only the other objects.
         A room filling the image cost ~60 ms a frame to cast; from the cache it is a copy.
         A static mesh does not widen the rectangle the occluder-only meshes are cast in.
+
+        ``primary=False``: a moving mesh that does not widen that rectangle either (a torso
+        below the head: the arm is drawn where it can hide the head and the coil, as in the
+        empty scene; casting the links over the torso too cost ~5 ms a frame).
         """
         vertices = np.asarray(vertices, dtype=np.float64)
         triangles = np.asarray(triangles)
@@ -332,6 +339,7 @@ class DepthRenderer:
         if static and deformable is not None:
             raise ValueError("a static mesh cannot have deformable vertices")
         mesh.static = bool(static)
+        mesh.primary = bool(primary) and not mesh.static
         if deformable is not None:
             deformable = np.asarray(deformable, dtype=bool)
             if deformable.shape != (len(vertices),):
@@ -524,7 +532,7 @@ class DepthRenderer:
             if box is None:
                 continue
             placed.append((index, obj, T_cam_obj, box))
-            if not getattr(obj, "occluder_only", False):
+            if not getattr(obj, "occluder_only", False) and getattr(obj, "primary", True):
                 primary = [
                     min(primary[0], box[0]),
                     max(primary[1], box[1]),

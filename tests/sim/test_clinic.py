@@ -211,25 +211,33 @@ def test_library_head_and_validation():
 
 
 def test_world_with_the_clinic_renders_the_arm_head_and_room_with_head_truth():
-    w = SimWorld(noise=KinectNoise.off(), scene="clinic", scene_seed=4)
-    try:
-        w.step(0.5)
-        f = w.render()
-        names = w.renderer.names
-        ids = f.object_ids
-        for element in ("torso", "headrest", "wall", "cabinet"):
-            idx = [names.index(PREFIX + p) for p in ELEMENTS[element]]
-            assert np.isin(ids, idx).sum() > 300, element
-        head = ids == names.index("head")
-        coil = ids == names.index("coil")
-        links = np.isin(ids, [i for i, n in enumerate(names) if n.startswith("link:")])
-        assert head.sum() > 2000 and coil.sum() > 100 and links.sum() > 100
-        t = w.truth()
-        np.testing.assert_allclose(t["T_base_head"], w.T_base_head0)
-        # A rebuilt world (a tool swap) keeps the room where the first one laid it out.
-        assert w.T_base_seat is not None
-    finally:
-        w.close()
+    # The same rig in both scenes: the clinic adds the room and keeps the head, the coil and
+    # the arm's pixels (the arm is drawn where it can hide the head or coil, as before).
+    frames = {}
+    for scene in ("empty", "clinic"):
+        w = SimWorld(noise=KinectNoise.off(), scene=scene, scene_seed=4)
+        try:
+            w.step(0.5)
+            frames[scene] = (w.render(), w.renderer.names, w.truth(), w.T_base_seat)
+        finally:
+            w.close()
+    f, names, truth, seat = frames["clinic"]
+    ids = f.object_ids
+    for element in ("torso", "headrest", "wall", "cabinet"):
+        idx = [names.index(PREFIX + p) for p in ELEMENTS[element]]
+        assert np.isin(ids, idx).sum() > 300, element
+    f_empty, names_empty, truth_empty, _ = frames["empty"]
+    for name in ("head", "coil"):
+        here = ids == names.index(name)
+        there = f_empty.object_ids == names_empty.index(name)
+        assert here.sum() > 100 and np.array_equal(here, there), name
+    links = np.isin(ids, [i for i, n in enumerate(names) if n.startswith("link:")])
+    links_empty = np.isin(
+        f_empty.object_ids, [i for i, n in enumerate(names_empty) if n.startswith("link:")]
+    )
+    assert np.array_equal(links, links_empty)
+    np.testing.assert_allclose(truth["T_base_head"], truth_empty["T_base_head"])
+    np.testing.assert_allclose(seat, T_BASE_HEAD0)
 
 
 def test_scene_setting_defaults_to_empty_and_takes_the_env(monkeypatch):

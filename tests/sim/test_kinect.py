@@ -228,3 +228,38 @@ def test_input_validation():
         r.set_pose("b", np.diag([1.0, 1.0, -1.0, 1.0]))
     with pytest.raises(ValueError, match="T_world_cam"):
         r.render(np.full((4, 4), np.nan))
+
+
+def test_static_meshes_render_as_the_same_meshes_cast_each_frame(head):
+    # The cached static background (add_mesh static=True) gives the frames casting it every
+    # frame gives, and follows a moved camera or a static mesh moved by set_pose.
+    v, f = head
+    box_v = np.array([[x, y, 0.0] for x in (-2.0, 2.0) for y in (-2.0, 2.0)])
+    box_f = np.array([[0, 1, 3], [0, 3, 2]])
+    rs = []
+    for static in (False, True):
+        r = DepthRenderer(KINECT_V2, "nominal", seed=3)
+        r.add_mesh("wall", box_v, box_f, static=static)
+        r.add_mesh("head", v, f)
+        rs.append(r)
+    T_wall = np.eye(4)
+    T_wall[2, 3] = 1.8
+    T_head = np.eye(4)
+    T_head[:3, :3] = Rotation.from_euler("y", -90, degrees=True).as_matrix()
+    T_head[2, 3] = 1.0
+    T_cam = np.eye(4)
+    for step in range(3):
+        if step == 1:
+            T_cam[0, 3] = 0.05  # the camera moves: the cache is rebuilt
+        if step == 2:
+            T_wall[2, 3] = 2.0  # the wall moves
+        out = []
+        for r in rs:
+            r.set_pose("wall", T_wall)
+            r.set_pose("head", T_head)
+            out.append(r.render(T_cam, with_ir=False))
+        assert np.array_equal(out[0].depth_mm, out[1].depth_mm), step
+        assert np.array_equal(out[0].object_ids, out[1].object_ids), step
+        assert (out[1].object_ids == 0).sum() > 100000
+    with pytest.raises(ValueError, match="static mesh cannot have deformable"):
+        rs[1].add_mesh("other", v, f, static=True, deformable=np.ones(len(v), dtype=bool))

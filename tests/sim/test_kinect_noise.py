@@ -65,6 +65,8 @@ def only_axial(profile: SensorProfile) -> SensorProfile:
     return profile.with_(
         lateral_px=0.0,
         correlated_fraction=0.0,
+        short_fraction=0.0,
+        mid_fraction=0.0,
         wiggle_amplitude_m=0.0,
         flying_pixel_prob=0.0,
         edge_drop_prob=0.0,
@@ -382,3 +384,29 @@ def test_ideal_profile_has_no_spatial_noise_and_shares_are_validated():
         SensorProfile(short_kernel_px=0)
     with pytest.raises(ValueError, match="mid_length_px"):
         SensorProfile(mid_length_px=0.0)
+
+
+def test_cached_scene_terms_give_the_frames_a_fresh_model_gives():
+    # A moving head in front of a static wall: the model reuses its scene terms where nothing
+    # changed and recomputes them around the head; a model made to recompute everything each
+    # frame must give the same frames, bit for bit.
+    head_v, head_f = head_mesh()
+    rs = []
+    for _ in range(2):
+        r = DepthRenderer(KINECT_V2, HARSH, seed=5)
+        r.add_mesh("wall", *plane(4.0), static=True)
+        r.set_pose("wall", T_plane(1.6, 20.0))
+        r.add_mesh("head", head_v, head_f)
+        rs.append(r)
+    for k in range(4):
+        T = np.eye(4)
+        T[:3, :3] = R_CAM_FACING @ Rotation.from_euler("z", 8.0 * k, degrees=True).as_matrix()
+        T[:3, 3] = [0.01 * k, 0.0, 0.9]
+        frames = []
+        for i, r in enumerate(rs):
+            r.set_pose("head", T)
+            if i == 1:
+                r.sensor_model._cache = None
+            frames.append(r.render(np.eye(4), with_ir=False))
+        assert np.array_equal(frames[0].depth_mm, frames[1].depth_mm), k
+        assert (frames[0].object_ids == 1).sum() > 2000
