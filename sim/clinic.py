@@ -312,7 +312,6 @@ class ClinicScene:
         self._breath_dir = np.stack(
             [L.breath_chest_m * front, 0 * front, L.breath_shoulder_m * top], -1
         )
-        self.torso_deformable = (front > 0.0) | (top > 0.0)
         self.meshes["torso"] = (tv, tf, 0.55, self.T_seat_torso0)
 
         # Neck: rings from inside the torso's top to inside the head's bottom; weights 0 (torso)
@@ -426,7 +425,9 @@ class ClinicScene:
         for name, (v, f, albedo, T_seat_obj) in self.meshes.items():
             deformable = None
             if name == "torso":
-                deformable = self.torso_deformable
+                # One part (every vertex): the rigid back and the breathing front cast as two
+                # parts over the same rectangle cost 5 ms a frame, one part ~2.5 ms.
+                deformable = np.ones(len(v), dtype=bool)
             elif name == "neck":
                 # Skinned in the world frame: its vertices are world points, its pose identity.
                 deformable = np.ones(len(v), dtype=bool)
