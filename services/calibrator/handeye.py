@@ -1,6 +1,6 @@
 """Robot-world/hand-eye calibration: solve M_i X = Y N_i for flange->marker and base->camera.
 
-Conventions (frames as in DESIGN.md, translations in metres):
+Conventions (frames as in docs/design.md#frames-and-transforms, translations in metres):
 
 - ``M`` (n, 4, 4): ``T_base_flange`` from the robot's kinematics, one per pose.
 - ``N`` (n, 4, 4): ``T_cam_marker`` from the marker pose estimate, same poses.

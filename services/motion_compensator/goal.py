@@ -1,7 +1,8 @@
 """The compensator's chain of transforms: teaching a target in the head frame and the coil goal.
 
-``T_base_coil = T_base_cam @ T_cam_head @ T_head_coil`` (DESIGN.md); teaching inverts it at the
-moment of the teach request: ``T_head_coil = inv(T_base_cam @ T_cam_head) @ T_base_coil``.
+``T_base_coil = T_base_cam @ T_cam_head @ T_head_coil`` (docs/design.md#frames-and-transforms);
+teaching inverts it at the moment of the teach request:
+``T_head_coil = inv(T_base_cam @ T_cam_head) @ T_base_coil``.
 """
 
 from __future__ import annotations

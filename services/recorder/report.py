@@ -36,8 +36,9 @@ CHAIN = (
 RELAY_SOURCE = "sim/depth"
 END_TO_END_STAGE = "ik_solver/joint_command"
 SERVO_STAGE = "robot_driver/servo"
-#: End-to-end latency targets (depth frame stamp -> joint command, tracked frames), DESIGN.md:
-#: every run of several fresh demo runs on a 2-core machine (tests/bench/latency_runs.py).
+#: End-to-end latency targets (depth frame stamp -> joint command, tracked frames; see
+#: docs/design.md#targets): every run of several fresh demo runs on a 2-core machine
+#: (tests/bench/latency_runs.py).
 TARGET_P50_MS = 15.0
 TARGET_P99_MS = 25.0
 TRUTH_NAME = "sim/truth/state"
@@ -599,7 +600,8 @@ def report_json(report: dict[str, Any]) -> str:
 # --------------------------------------------------------------------------- targets
 
 
-#: What a demo run must meet (DESIGN.md's targets; head tracking: the demo's nominal-noise row).
+#: What a demo run must meet (docs/design.md#targets; head tracking: the demo's nominal-noise
+#: row).
 TARGETS = {
     "coil_rms_mm": 1.0,
     "coil_rms_deg": 0.5,
