@@ -14,12 +14,13 @@ rings) and the head (its top rings, inside the skull), its vertices recomputed e
 torso where it is. The chair, its headrest (its pad touching the back of the head at rest),
 the walls, the floor, the door frame, the cabinet and the cart are static.
 
-Layout. ``clinic_layout(seed)`` draws every dimension: the back wall 0.35-1.6 m behind the
-head (1.4-2.7 m from the default camera), a side wall, the floor, a door frame in the back wall,
-a cabinet whose front face is 1.5-1.7 m from the camera (the far edge of the head tracker's
-depth band) and which the image border cuts, a cart beside the patient inside the band, the
-torso's size and lean, the chair's, the breathing and drift. In the default layout (the default
-camera and head pose) nothing stands between the camera and the face.
+Layout. ``clinic_layout(seed)`` draws every dimension: the back wall 0.35-1.3 m behind the
+head, a side wall, the floor, a door frame in the back wall, a cabinet whose front face is
+1.5-1.7 m from the camera (the far edge of the head tracker's depth band) and which the image
+border cuts, a cart beside the patient inside the band, the torso's size and lean, the
+chair's, the breathing and drift. The walls stand behind the cabinet (pushed back if needed).
+With the default camera and head pose, over seeds 0-199: walls 1.1-3.2 m from the camera, the
+cabinet cut by the border in every one, not one head pixel hidden by the scene (head at rest).
 
 ``render_clinic_frame`` renders one seeded frame (head + clinic, no arm) for other modules'
 tests and benches; ``ClinicRig`` renders a sequence from one renderer (the sensor's noise keeps
@@ -172,7 +173,7 @@ def clinic_layout(seed: int = 0) -> ClinicLayout:
         backrest_thickness_m=float(u(0.05, 0.08)),
         headrest_size_m=t((0.05, 0.07), (0.20, 0.28), (0.11, 0.15)),
         headrest_z_m=float(u(-0.02, 0.03)),
-        back_wall_m=float(u(0.35, 1.6)),
+        back_wall_m=float(u(0.35, 1.3)),
         side_wall_m=float(u(0.8, 1.8)),
         floor_m=float(u(1.1, 1.25)),
         door_y_m=float(u(-0.9, 0.9)),

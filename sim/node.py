@@ -317,7 +317,9 @@ class SimService(Service):
             # fills much of the image, so the arm's links are cast over a large rectangle and
             # the IR albedo is supersampled; on the loop that blocked the control loop past the
             # driver's 100 ms joint-state age (19 stops in one calibration).
-            if with_ir or world.tool == "board":
+            # The clinic's full frames (~17 ms of CPU) go to a thread too, so the control
+            # loop keeps its period (the noise model's array work releases the GIL).
+            if with_ir or world.tool == "board" or world.clinic is not None:
                 render = world.renderer.render
                 frame = await asyncio.to_thread(render, world.T_base_cam, False, with_ir)
                 if world is not self.world:  # the tool was swapped while rendering

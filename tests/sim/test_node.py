@@ -177,3 +177,29 @@ def test_only_recorder_report_and_the_operator_read_ground_truth():
         if subscribed_truth_keys(path):
             readers.add(str(path.relative_to(REPO)))
     assert readers <= allowed, f"ground truth read by {sorted(readers - allowed)}"
+
+
+def test_sim_process_in_the_clinic_streams_whole_frames_and_keeps_its_control_rate(
+    listen_settings, port, processes
+):
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            depth = bus.subscribe("sim/depth", DepthFrame)
+            state = bus.subscribe("sim/joint_state", JointState)
+            truth = bus.subscribe("sim/truth/state", SimTruth)
+            processes.tmsbot(
+                "run", "sim", "-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0",
+                "--set", "scene=clinic", "--set", "scene_seed=3", "--set", "noise=nominal",
+            )  # fmt: skip
+            frame = await depth.get(timeout=30)
+            # The room fills the image: the frame is sent whole (no crop), nearly all measured.
+            assert frame.roi is None
+            assert (frame.to_array() > 0).mean() > 0.9
+            # The frames go to a thread, the arm's control loop keeps (close to) its 125 Hz;
+            # bounds loose for a shared machine.
+            assert await rate_hz(depth, 2.0) >= 3  # 30 on a quiet machine, 9 at load 10
+            assert await rate_hz(state, 1.0) >= 90
+            t = await truth.get(timeout=2)
+            assert t.T_base_head is not None and t.coil_error_mm is not None
+
+    asyncio.run(main())
