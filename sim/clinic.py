@@ -222,10 +222,14 @@ def _spow(x: np.ndarray, e: float) -> np.ndarray:
 
 
 def torso_mesh(
-    half_m: tuple[float, float, float], n_lat: int = 28, n_lon: int = 48
+    half_m: tuple[float, float, float],
+    shoulder_drop_m: float = 0.05,
+    n_lat: int = 28,
+    n_lon: int = 48,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """A boxy superellipsoid torso centred at the origin (semi-axes ``half_m`` (x, y, z) m):
-    flat-topped, rounded shoulders. Returns (V, 3) vertices and (F, 3) triangles."""
+    """A boxy superellipsoid torso centred at the origin (semi-axes ``half_m`` (x, y, z) m),
+    its top sloping down by ``shoulder_drop_m`` from the neck to the shoulders' ends. Returns
+    (V, 3) vertices and (F, 3) triangles."""
     lat = np.linspace(-0.5 * np.pi, 0.5 * np.pi, n_lat)
     lon = np.linspace(-np.pi, np.pi, n_lon, endpoint=False)
     la, lo = np.meshgrid(lat, lon, indexing="ij")
@@ -234,6 +238,8 @@ def torso_mesh(
     x = half_m[0] * cl * _spow(np.cos(lo), e_h)
     y = half_m[1] * cl * _spow(np.sin(lo), e_h)
     z = half_m[2] * _spow(np.sin(la), e_v)
+    # Sloping shoulders: the upper part drops toward the sides, most at the top.
+    z = z - shoulder_drop_m * (y / half_m[1]) ** 2 * _smoothstep(z / half_m[2], 0.0, 1.0)
     v = np.stack([x, y, z], -1).reshape(-1, 3)
     f = _grid_triangles(n_lat, n_lon, wrap=True)
     # The poles' rows collapse to points: degenerate triangles are harmless to ray casting.
