@@ -183,6 +183,9 @@ class Compensator:
         self.path_t_s = 0.0
         #: Why the current approach is a re-approach after a step hold (None: it is not one).
         self._rejoining: str | None = None
+        #: Consecutive tracked head poses, each within the speed limit of and close in time to
+        #: the one before (``plan_steady_poses``).
+        self._steady = 0
         #: Age (ms) of the last goal when the step gate compared a goal with the held coil
         #: instead (a pause), for the latest step verdict; None: it compared with a goal.
         self._step_after_pause_ms: float | None = None
@@ -284,6 +287,13 @@ class Compensator:
                     np.radians(s.max_head_speed_deg_s),
                 )
             self.history.append(pose.stamp_ns, T)
+            close = previous is not None and (
+                pose.stamp_ns - previous[0] <= self.settings.predict_max_gap_ms * 1e6
+            )
+            steady = close and self.speed_verdict is None
+            self._steady = self._steady + 1 if steady else 1
+        else:
+            self._steady = 0
         self.latest = pose
         handler = self._POSE_MODES.get(self.mode)
         if handler is not None and not self.estop:
@@ -502,6 +512,8 @@ class Compensator:
         if verdict is not None:
             self._announce(verdict, t_now_ns)
             return False
+        if self._steady < self.settings.plan_steady_poses:
+            return False  # a moment: the head pose to plan in must be a steady one
         T_head_start = invert(self.T_base_cam @ self.latest.T_cam_head) @ T_base_coil
         s = self.settings
         try:
@@ -668,6 +680,12 @@ class Compensator:
                     f"{verdict.detail} after {self._step_after_pause_ms:.0f} ms without a goal"
                 )
                 self.mode, self.path = "approach", None
+            elif mode in self._TICK_MODES and verdict.kind == "step":
+                # The path's next pose jumped from the last goal: the head estimate moved
+                # (a wrong registration corrected, a new frame). Catching up with it by the
+                # speed limit would go straight in the base frame, off the planned path (it
+                # once cut into the head); the path is planned again from the coil instead.
+                self.path = None
             return False
         pose = self.latest
         self._out.goals.append(

@@ -98,6 +98,12 @@ class MotionCompensatorSettings(BaseSettings):
     #: closer to the head model than its nearer end less this (m); else it goes round by the
     #: standoff pose as the first approach does.
     rejoin_max_dip_m: float = Field(default=0.001, ge=0)
+    #: A path (an approach, a re-approach, a re-plan) is planned only on this many consecutive
+    #: tracked head poses, each within the head speed limit of the one before and no further
+    #: apart than ``predict_max_gap_ms``: after a stall the tracker's first pose can be a
+    #: wrong registration (seen in the fault suite: a 65 mm goal jump for a 40 mm move, LOST
+    #: on the next frame), and a path planned from it is planned in the wrong head frame.
+    plan_steady_poses: int = Field(default=5, ge=1, le=60)
     #: On a hold while tracking, send one goal backed off along the coil axis.
     retract_on_hold: bool = False
     #: Refusals that always back the coil off (e.g. ["speed"]); by default the arm holds, and

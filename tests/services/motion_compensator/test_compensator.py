@@ -365,3 +365,47 @@ def test_an_operator_request_cancels_a_reapproach():
     assert c.mode == "approach"
     c.on_request("hold", t, t, CoilPose(t, held))
     assert c.mode == "hold" and c._rejoining is None
+
+
+def test_a_reapproach_is_planned_on_steady_poses_not_on_the_first_one_after_a_stall():
+    """After a stall the tracker's first pose can be a wrong registration (the fault suite saw
+    a 65 mm goal jump for a 40 mm move, LOST on the next frame): the re-approach waits for
+    ``plan_steady_poses`` consistent poses and is planned in their head frame."""
+    c = tracking()
+    t, held, out = _pause_then_reappear(c, T0_NS, 10.0, 0.065)  # the wrong first pose
+    assert [e.kind for e in out.events] == ["step"] and c.mode == "approach"
+    assert c.on_tick(0.02, t, CoilPose(t, held)).goals == []  # not planned on it
+    t += FRAME_NS
+    c.on_head_pose(sample(t, state="LOST"), t, CoilPose(t, held))
+    goals, events, _ = _follow(c, t, held, 0.04)
+    resumes = [e for e in events if e.kind == "resume" and "re-approach" in e.detail]
+    assert len(resumes) == 1 and "40.0 mm from the target" in resumes[0].detail, resumes
+    assert goals[-1].mode == "track"
+    np.testing.assert_allclose(
+        goals[-1].T_base_coil, T_BASE_CAM @ head_at(0.04) @ T_HEAD_TARGET, atol=1e-4
+    )
+
+
+def test_a_path_whose_next_pose_jumps_is_planned_again_from_the_coil():
+    """The head estimate moves 20 mm while a path is followed (seen after a wrong pose was
+    corrected): the path is planned again from the coil, not caught up with in a straight
+    line by the speed limit (which once cut into the head)."""
+    c = tracking()
+    t, held, _ = _pause_then_reappear(c, T0_NS, 3.0, 0.03)
+    coil = held
+    for _ in range(20):  # start the re-approach and follow it a little
+        t += 20_000_000
+        c.on_head_pose(sample(t, dx_m=0.03), t, CoilPose(t, coil))
+        out = c.on_tick(0.02, t, CoilPose(t, coil))
+        if out.goals:
+            coil = out.goals[-1].T_base_coil
+    assert c.mode == "approach" and c.path is not None
+    t += 1_000_000_000  # a second without poses; then the head is seen 20 mm further
+    c.on_head_pose(sample(t, dx_m=0.05), t, CoilPose(t, coil))
+    out = c.on_tick(0.02, t, CoilPose(t, coil))
+    assert out.goals == [] and c.path is None  # refused as a step, to be planned again
+    goals, events, _ = _follow(c, t, coil, 0.05)
+    assert any("re-approach" in e.detail for e in events), events
+    first = goals[0].T_base_coil[:3, 3]
+    assert np.linalg.norm(first - coil[:3, 3]) <= c.settings.max_step_m  # from the coil
+    assert goals[-1].mode == "track"
