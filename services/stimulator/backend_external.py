@@ -9,19 +9,27 @@ counts it, and a burst of refusals is reported once as a trigger storm.
 
 from __future__ import annotations
 
+import errno
+import logging
 import time
 from dataclasses import dataclass, field
+
+log = logging.getLogger("tmsbot.stimulator")
 
 
 @dataclass
 class TriggerLimiter:
     """Pure: ``admit(t_ns)`` is True for a trigger at least ``1 / max_rate_hz`` after the last
-    admitted one. ``storm`` says, once per storm, how many were refused (None otherwise)."""
+    admitted one. A storm is the refusals with less than ``quiet_s`` between them:
+    :meth:`storm` returns its message (with the storm's running count) whenever it grew."""
 
     max_rate_hz: float
+    quiet_s: float = 1.0
     refused: int = 0
     _last_ns: int | None = field(default=None, repr=False)
-    _storm_refused: int = field(default=0, repr=False)
+    _storm_count: int = field(default=0, repr=False)
+    _storm_last_ns: int = field(default=0, repr=False)
+    _reported: int = field(default=0, repr=False)
 
     def __post_init__(self) -> None:
         if not self.max_rate_hz > 0:
@@ -31,19 +39,22 @@ class TriggerLimiter:
     def admit(self, t_ns: int) -> bool:
         if self._last_ns is not None and t_ns - self._last_ns < self._min_ns:
             self.refused += 1
-            self._storm_refused += 1
+            if t_ns - self._storm_last_ns > self.quiet_s * 1e9:
+                self._storm_count = self._reported = 0
+            self._storm_count += 1
+            self._storm_last_ns = t_ns
             return False
         self._last_ns = t_ns
         return True
 
     def storm(self) -> str | None:
-        """The storm message since the last call, if any trigger was refused."""
-        if self._storm_refused == 0:
+        """The current storm's message if it grew since the last call, else None."""
+        if self._storm_count == self._reported:
             return None
-        n, self._storm_refused = self._storm_refused, 0
+        self._reported = self._storm_count
         return (
-            f"trigger storm: {n} trigger(s) closer than {self._min_ns / 1e6:.1f} ms "
-            f"(the device fires at most {self.max_rate_hz:g} Hz) refused, not recorded"
+            f"trigger storm: {self._storm_count} trigger(s) closer than {self._min_ns / 1e6:.1f}"
+            f" ms (the device fires at most {self.max_rate_hz:g} Hz) refused, not recorded"
         )
 
 
@@ -66,14 +77,22 @@ class LslTriggers:
             f"{enable_stream}_tmsbot",
         )
         self._outlet = pylsl.StreamOutlet(info)
+        # Resolves in the background: poll() never waits for the trigger stream to appear.
+        self._resolver = pylsl.ContinuousResolver(prop="name", value=trigger_stream)
         self._inlet = None
+        self._correction_s = 0.0
         self._enabled: bool | None = None
 
     def _connect(self) -> None:
-        found = self._lsl.resolve_byprop("name", self.trigger_stream, 1, 0.0)
+        found = self._resolver.results()
         if found:
             self._inlet = self._lsl.StreamInlet(found[0])
             self._inlet.open_stream(timeout=2.0)
+            # The sender's clock offset, once (a round trip; it may time out: then none).
+            try:
+                self._correction_s = self._inlet.time_correction(timeout=1.0)
+            except self._lsl.util.TimeoutError:
+                self._correction_s = 0.0
 
     def set_enabled(self, enabled: bool) -> None:
         if enabled != self._enabled:
@@ -89,14 +108,14 @@ class LslTriggers:
         _, stamps = self._inlet.pull_chunk(timeout=0.0)
         if not stamps:
             return []
-        # LSL stamps are the sender's local_clock(); time_correction maps them to ours.
-        offset_s = time.time() - self._lsl.local_clock() + self._inlet.time_correction(0.5)
+        # LSL stamps are the sender's local_clock(); the correction maps them to ours.
+        offset_s = time.time() - self._lsl.local_clock() + self._correction_s
         return [round((t + offset_s) * 1e9) for t in stamps]
 
     def close(self) -> None:
         if self._inlet is not None:
             self._inlet.close_stream()
-        self._inlet = self._outlet = None
+        self._inlet = self._outlet = self._resolver = None
 
 
 class SerialTriggers:
@@ -107,10 +126,26 @@ class SerialTriggers:
         import serial
 
         self._serial = serial.Serial(port, baudrate=115200, timeout=0)
-        self._serial.dtr = False
+        #: False once the port turned out to have no DTR line (a pseudo-terminal).
+        self.enable_line = True
+        self._enabled: bool | None = None
+        self.set_enabled(False)
 
     def set_enabled(self, enabled: bool) -> None:
-        self._serial.dtr = enabled
+        if enabled == self._enabled or not self.enable_line:
+            return
+        self._enabled = enabled
+        try:
+            self._serial.dtr = enabled
+        except OSError as error:
+            if error.errno != errno.ENOTTY:
+                raise
+            self.enable_line = False
+            log.warning(
+                "event=no_enable_line port=%s: pulses fired while disabled are still "
+                "recorded as off target",
+                self._serial.port,
+            )
 
     def poll(self) -> list[int]:
         n = self._serial.in_waiting

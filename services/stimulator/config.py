@@ -54,6 +54,8 @@ class StimulatorSettings(BaseSettings):
     max_intensity_pct_mso: float | None = Field(default=None, gt=0, le=100)
 
     # --- real devices and the external trigger ---
+    #: A real device's command that takes longer than this (s) stops the session.
+    device_timeout_s: float = Field(default=3.0, gt=0)
     #: Serial port of a Magstim/MagVenture, or of the external trigger's serial line.
     serial_port: str = ""
     #: MagVenture model: sets the rate limit (R30 30 Hz, X100 100 Hz).

@@ -185,9 +185,15 @@ class StimulatorService(Service):
         try:
             if self.settings.backend == "sim":
                 return fn(*args)
-            return await asyncio.to_thread(fn, *args)
+            return await asyncio.wait_for(
+                asyncio.to_thread(fn, *args), self.settings.device_timeout_s
+            )
         except StimulatorError:
             raise
+        except TimeoutError as error:
+            raise StimulatorError(
+                f"{self.settings.backend}: no answer within {self.settings.device_timeout_s:g} s"
+            ) from error
         except Exception as error:  # noqa: BLE001 - a serial link's own errors, named below
             raise StimulatorError(f"{self.settings.backend}: {error!r}") from error
 

@@ -1,6 +1,8 @@
 """Tests of services/stimulator/node.py: a real stimulator process on a loopback bus, fed by
 fake upstream publishers (poses on target, then off, then on again), its pulses recorded by a
-real recorder process and read back."""
+real recorder process and read back; with the external backend, pulses come as LSL markers
+from a stand-in stimulator: one fired while the gate is closed is recorded off target, and a
+trigger storm is refused with a clear error."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ import asyncio
 import signal
 import subprocess
 import time
+import uuid
 
 import numpy as np
 import pytest
@@ -183,6 +186,7 @@ def test_pulses_fire_on_target_are_held_back_off_target_and_are_recorded(
             await take(pulses, got, 30)
             state = await wait_state(states, lambda s: s.state == "done")
             feeder.cancel()
+            await asyncio.sleep(1.0)  # the recorder's own copy of the last pulse is on its way
             recorder.send_signal(signal.SIGINT)  # a clean finish: the last chunk written
             recorder.wait(timeout=10)
             return got, state, n_off
@@ -220,6 +224,65 @@ def test_pulses_fire_on_target_are_held_back_off_target_and_are_recorded(
     np.testing.assert_allclose(markers[-1].matsimnibs, M_mm, atol=1e-9)
     # The measured timing of this run (not asserted as timing): printed for the record.
     print("sim backend timing:", summary["lateness_ms"], summary["interval_error_ms"])
+
+
+@pytest.mark.slow
+def test_external_triggers_are_recorded_with_the_gate_and_a_storm_is_refused(
+    listen_settings, port, processes
+):
+    pylsl = pytest.importorskip("pylsl")
+    name = f"tmsbot_test_{uuid.uuid4().hex[:8]}"
+    info = pylsl.StreamInfo(name, "Markers", 1, pylsl.IRREGULAR_RATE, pylsl.cf_string, name)
+    stimulator = pylsl.StreamOutlet(info)
+
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            pulses = bus.subscribe("stimulator/pulse", Pulse, latest=False)
+            states = bus.subscribe("stimulator/state", StimulatorState)
+            health = bus.subscribe("stimulator/health")
+            rig = Rig(bus)
+            feeder = asyncio.create_task(rig.run())
+            processes.tmsbot(
+                "stimulator", "run", *endpoints(port), "--set", "backend=external",
+                "--set", f"lsl_trigger_stream={name}", "--set", f"lsl_enable_stream={name}_en",
+                "--set", "max_trigger_rate_hz=20", "--set", "state_period_s=0.2",
+            )  # fmt: skip
+            await ready(health)
+            enable = pylsl.StreamInlet(pylsl.resolve_byprop("name", name + "_en", 1, 10.0)[0])
+            enable.open_stream(timeout=5.0)
+            await wait_state(states, lambda s: s.gate_open)
+            await asyncio.sleep(1.0)  # the stimulator's inlet has found our stream
+            got = []
+            for _ in range(3):  # on target: enabled
+                stimulator.push_sample(["pulse"])
+                await asyncio.sleep(0.1)
+            rig.offset_m = 0.004
+            await wait_state(states, lambda s: not s.gate_open)
+            stimulator.push_sample(["pulse"])  # fired by the operator while disabled
+            async with asyncio.timeout(10):
+                while len(got) < 4:
+                    got.append(await pulses.get())
+            rig.offset_m = 0.0
+            await asyncio.sleep(0.1)  # the storm's first trigger is 1 / 20 Hz after the last
+            for _ in range(10):  # a storm: 10 triggers in 10 ms, at most 20 Hz allowed
+                stimulator.push_sample(["pulse"])
+                await asyncio.sleep(0.001)
+            state = await wait_state(states, lambda s: s.refused_triggers > 0)
+            await asyncio.sleep(0.5)
+            while (extra := pulses.poll()) is not None:
+                got.append(extra)
+            markers, _ = enable.pull_chunk(timeout=1.0)
+            feeder.cancel()
+            return got, state, [m[0] for m in markers]
+
+    got, state, markers = asyncio.run(main())
+    assert [p.enabled for p in got[:4]] == [True, True, True, False]
+    assert [p.on_target for p in got[:4]] == [True, True, True, False]
+    assert got[3].gate_reason.startswith("off_target") and got[3].error.distance_mm > 3.9
+    assert all(p.backend == "external" and p.planned_index == -1 for p in got)
+    assert len(got) == 5  # of the storm's 10 triggers one was admitted
+    assert state.refused_triggers == 9 and "trigger storm: 9 trigger(s)" in state.detail
+    assert "enable" in markers and "disable" in markers
 
 
 async def take(sub, got: list, n: int, timeout: float = 20.0) -> None:
