@@ -11,6 +11,7 @@ from tmsbot.sim.clinic import (
     ELEMENTS,
     PREFIX,
     ClinicRig,
+    box_mesh,
     clinic_layout,
     render_clinic_frame,
 )
@@ -248,3 +249,16 @@ def test_scene_setting_defaults_to_empty_and_takes_the_env(monkeypatch):
     assert s.scene == "clinic" and s.scene_seed == 7
     with pytest.raises(ValueError, match="scene"):
         SimSettings(scene="garden")
+
+
+def test_box_mesh_is_closed_and_outward():
+    v, f = box_mesh(np.array([0.0, -1.0, 2.0]), np.array([0.5, 1.0, 2.25]))
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    # Signed volume by the divergence theorem: positive for outward triangles.
+    volume = np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0
+    assert volume == pytest.approx(0.5 * 2.0 * 0.25, rel=1e-12)
+    normals = np.cross(b - a, c - a)
+    centre = v.mean(axis=0)
+    assert np.all(np.einsum("ij,ij->i", normals, (a + b + c) / 3.0 - centre) > 0.0)
+    with pytest.raises(ValueError, match="hi > lo"):
+        box_mesh(np.zeros(3), np.array([1.0, 0.0, 1.0]))
