@@ -29,6 +29,7 @@ from tmsbot.schemas.stimulation import Pulse, StimulationRequest, StimulatorStat
 from tmsbot.services.bus import Bus
 from tmsbot.services.recorder.pulse_report import pulse_summary, split_messages
 from tmsbot.services.stimulator import export
+from tmsbot.services.stimulator.emulators import MagVentureEmulator, PtyDevice
 
 from support import endpoints, ready, tmsbot_command
 
@@ -283,6 +284,56 @@ def test_external_triggers_are_recorded_with_the_gate_and_a_storm_is_refused(
     assert len(got) == 5  # of the storm's 10 triggers one was admitted
     assert state.refused_triggers == 9 and "trigger storm: 9 trigger(s)" in state.detail
     assert "enable" in markers and "disable" in markers
+
+
+@pytest.mark.slow
+def test_magventure_session_fires_on_the_emulated_device_and_a_lost_link_stops_it(
+    listen_settings, port, processes, tmp_path
+):
+    """The node with the MagVenture backend (magicpy in the stimulator process) on the
+    emulator's pseudo-terminal: pulses reach the device; pulling the line ends the session in
+    ``error`` with the link's error, and nothing more fires."""
+    protocol = tmp_path / "single.json"
+    protocol.write_text('{"name": "single2hz", "intensity_pct_mso": 35, '
+                        '"bursts_per_train": 40, "burst_rate_hz": 2}')  # fmt: skip
+    device = PtyDevice(MagVentureEmulator())
+
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            pulses = bus.subscribe("stimulator/pulse", Pulse, latest=False)
+            states = bus.subscribe("stimulator/state", StimulatorState)
+            health = bus.subscribe("stimulator/health")
+            request = bus.publisher("operator/stimulation")
+            rig = Rig(bus)
+            feeder = asyncio.create_task(rig.run())
+            processes.tmsbot(
+                "stimulator", "run", *endpoints(port), "--set", "backend=magventure",
+                "--set", f"serial_port={device.path}", "--set", f"protocol={protocol}",
+                "--set", "state_period_s=0.2",
+            )  # fmt: skip
+            await ready(health)
+            await request.wait_matched(10)
+            request.put(StimulationRequest(header=request.header(time.time_ns(), "none"),
+                                           action="start"))  # fmt: skip
+            got: list[Pulse] = []
+            await take(pulses, got, 3)
+            device.unplug()
+            state = await wait_state(states, lambda s: s.state == "error")
+            fired_on_device = len(device.emulator.pulses)
+            await asyncio.sleep(1.0)
+            while (late := pulses.poll()) is not None:
+                got.append(late)
+            feeder.cancel()
+            return got, state, fired_on_device
+
+    try:
+        got, state, fired_on_device = asyncio.run(main())
+    finally:
+        device.close()
+    assert fired_on_device >= 3 and {a for _, a in device.emulator.pulses} == {35}
+    assert all(p.backend == "magventure" and p.on_target for p in got)
+    assert "magventure" in state.detail and "Input/output error" in state.detail
+    assert len(got) == state.pulses_fired <= fired_on_device + 1
 
 
 async def take(sub, got: list, n: int, timeout: float = 20.0) -> None:
