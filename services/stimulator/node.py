@@ -256,6 +256,18 @@ class StimulatorService(Service):
             return None
         return wrench.axial_force_n
 
+    def _coil_at(self, t_ns: int) -> np.ndarray:
+        """The arm's coil pose at ``t_ns``, interpolated between the two samples around it
+        (searched from the newest: the head pose it is wanted for is recent), else the
+        nearest sample."""
+        hist = self.coil_hist
+        for k in range(len(hist) - 1, 0, -1):
+            if hist[k - 1][0] <= t_ns:
+                pair = (hist[k - 1], hist[k])
+                stamps = np.array([pair[0][0], pair[1][0]])
+                return interpolate_pose(stamps, np.stack([pair[0][1], pair[1][1]]), t_ns)[0]
+        return hist[0][1] if t_ns < hist[0][0] else hist[-1][1]
+
     def gate_now(self, t_ns: int) -> Verdict:
         """The gate's verdict on the newest inputs at ``t_ns``."""
         self._update_history()
@@ -273,8 +285,11 @@ class StimulatorService(Service):
         err_mm = err_deg = None
         coil_age = head_age = 0.0
         if not missing:
-            coil_stamp, T_base_coil = self.coil_hist[-1]
+            coil_stamp = self.coil_hist[-1][0]
             head_stamp, T_cam_head = self.head_hist[-1]
+            # The coil where it was when the head was last seen: a newer coil pose against
+            # an older head pose would read the head's motion since then as coil error.
+            T_base_coil = self._coil_at(head_stamp)
             T_head_coil = invert(self.T_base_cam @ T_cam_head) @ T_base_coil
             e = navigator_error(T_head_coil, T_target)
             err_mm, err_deg = e.distance_mm, e.rotation_deg

@@ -348,3 +348,34 @@ async def wait_state(sub, predicate, timeout: float = 20.0) -> StimulatorState:
             state = await sub.get()
             if predicate(state):
                 return state
+
+
+def test_gate_compares_the_coil_where_it_was_when_the_head_was_seen():
+    """Without a bus: the head moves at 50 mm/s and the coil follows it exactly; the newest
+    head pose is 30 ms older than the newest coil pose. The gate's error is ~0 (the coil
+    interpolated to the head's stamp), not the 1.5 mm the head moved since."""
+    from tmsbot.services.stimulator.config import StimulatorSettings
+    from tmsbot.services.stimulator.node import StimulatorService
+
+    svc = StimulatorService(StimulatorSettings(), None)
+    svc.T_base_cam = T_BASE_CAM
+    svc._target = lambda: T_HEAD_TARGET
+    svc._update_history = lambda: None
+    svc.head_state = "TRACKING"
+    t0 = time.time_ns()
+
+    def T_cam_head_at(t_ns):
+        T = T_CAM_HEAD.copy()
+        T[0, 3] += 0.05 * (t_ns - t0) / 1e9
+        return T
+
+    for k in range(20):  # coil at 125 Hz, 0..152 ms
+        t = t0 + k * 8_000_000
+        svc.coil_hist.append((t, T_BASE_CAM @ T_cam_head_at(t) @ T_HEAD_TARGET))
+    t_head = t0 + 122_000_000  # between two coil samples, 30 ms before the newest
+    svc.head_hist.append((t_head, T_cam_head_at(t_head)))
+    verdict = svc.gate_now(t0 + 155_000_000)
+    assert verdict.open, verdict.reason
+    np.testing.assert_allclose(
+        svc._coil_at(t_head), T_BASE_CAM @ T_cam_head_at(t_head) @ T_HEAD_TARGET, atol=1e-12
+    )
