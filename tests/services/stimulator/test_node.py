@@ -379,3 +379,32 @@ def test_gate_compares_the_coil_where_it_was_when_the_head_was_seen():
     np.testing.assert_allclose(
         svc._coil_at(t_head), T_BASE_CAM @ T_cam_head_at(t_head) @ T_HEAD_TARGET, atol=1e-12
     )
+
+
+def test_requests_start_pause_resume_abort_and_refuse_without_a_bus():
+    from tmsbot.services.stimulator.backend_sim import SimStimulator
+    from tmsbot.services.stimulator.config import StimulatorSettings
+    from tmsbot.services.stimulator.node import StimulatorService
+
+    svc = StimulatorService(StimulatorSettings(), None)
+    svc.backend = SimStimulator(svc.limits)
+    svc.backend.connect(0)
+    svc._publish_state = lambda: None
+
+    def ask(action, **kw):
+        header = Header(stamp_ns=time.time_ns(), seq=0, frame_id="none")
+        asyncio.run(svc._on_request(StimulationRequest(header=header, action=action, **kw)))
+
+    ask("start", protocol="ctbs")
+    assert svc.state == "error" and "unknown protocol 'ctbs'" in svc.note
+    ask("start", protocol="itbs", intensity_pct_mso=40)
+    assert svc.state == "running" and svc.schedule.n_pulses == 600
+    assert svc.backend.armed and svc.backend.intensity_pct_mso == 40
+    ask("start")
+    assert svc.note == "start refused: a protocol is already running"
+    ask("pause")
+    assert svc.state == "paused" and svc.schedule.next_due_ns() is None
+    ask("resume")
+    assert svc.state == "running" and svc.schedule.next_due_ns() is not None
+    ask("abort")
+    assert svc.state == "aborted" and svc.schedule.next_due_ns() is None
