@@ -49,6 +49,17 @@ class HeadTrackerSettings(BaseSettings):
     max_angular_speed_deg_s: float = Field(default=180.0, gt=0)
     #: Fitness a re-acquisition after LOST must reach.
     reacquire_min_fitness: float = Field(default=0.55, ge=0, le=1)
+    #: Keep the neck, shoulders, headrest and wall out of the head's reference and live cloud
+    #: (segment.py); off: every point within the head radius, as before issue 28.
+    segment_body: bool = True
+    #: Reference pixels and live points farther than this below the head centre are neck (m).
+    jaw_below_m: float = Field(default=0.11, gt=0, le=0.2)
+    #: Watch the still room for a camera that moved (camera_motion.py): TrackResult's
+    #: camera_moved, when the camera's displacement shifts the head's apparent centre by more
+    #: than camera_max_head_shift_mm or turns it by more than camera_max_rotation_deg.
+    watch_camera: bool = True
+    camera_max_head_shift_mm: float = Field(default=1.0, gt=0)
+    camera_max_rotation_deg: float = Field(default=0.1, gt=0)
     # reference (reference.ReferenceSettings)
     #: Still frames averaged into the reference model.
     reference_frames: int = Field(default=8, ge=1, le=100)
@@ -83,6 +94,13 @@ class HeadTrackerSettings(BaseSettings):
                 max_motion_mm=self.reference_max_motion_mm,
             ),
             localise=replace(base.localise, d_min_m=self.min_depth_m, d_max_m=self.max_depth_m),
+            segment=replace(base.segment, enabled=self.segment_body, jaw_below_m=self.jaw_below_m),
+            camera_motion=replace(
+                base.camera_motion,
+                enabled=self.watch_camera,
+                max_head_shift_m=self.camera_max_head_shift_mm * 1e-3,
+                max_rotation_deg=self.camera_max_rotation_deg,
+            ),
             register=replace(
                 base.register,
                 max_corr_m=self.icp_max_corr_m,

@@ -51,18 +51,27 @@ class SegmentSettings:
     seed_above_m : float
         Seed pixels lie at least this far above the H_track origin (the cranium, the forehead).
     seed_half_width_m : float
-        ... and within this of its vertical axis, laterally.
+        ... within this of its vertical axis, laterally, and within ``seed_max_distance_m`` of
+        the origin (not a wall above the head).
+    seed_max_distance_m : float
+        See ``seed_half_width_m``.
     jaw_below_m : float
         Reference pixels and live points farther than this below the H_track origin (along the
         reference camera's down axis, a seated patient upright at reference time) are neck, not
         head. The localiser puts the origin about at the ear axis; an adult chin is 9-12 cm
-        below it, so the cut keeps the chin and loses the neck under it.
+        below it. 0.11 keeps the chin: at 0.085 its loss cost the empty scene's turn (average
+        head, nominal) 0.05 mm / 0.07 deg RMS (tests/bench/head_tracking.py's frames); the
+        neck under the chin is cut from it by a depth step anyway.
     behind_origin_m : float
         Live points deeper than the predicted H_track origin by more than this (camera z) are
         not head: the visible head's silhouette is about at the origin's depth, a headrest
         behind the skull 9 cm or more deeper. Points of the headrest the head hid when the
         reference was built (no background known there) lowered the fitness of a turned head
         at 1.5 m to LOST (harsh profile, tests/bench/seated_head.py).
+    max_slope_px_m : float
+        Model pixels whose depth changes by more than this to a neighbour pixel (steep, seen
+        at grazing incidence) give no motion evidence: the carried point's depth is compared at
+        the nearest live pixel, and on a steep slope that rounding alone exceeds the noise.
     noise_m : float
         Depth noise sigma of the likelihoods (a Kinect v2 at 1 m: ~1.5 mm).
     clip_m : float
@@ -81,8 +90,10 @@ class SegmentSettings:
     max_step_per_m: float = 0.01
     seed_above_m: float = 0.02
     seed_half_width_m: float = 0.04
-    jaw_below_m: float = 0.085
+    seed_max_distance_m: float = 0.12
+    jaw_below_m: float = 0.11
     behind_origin_m: float = 0.04
+    max_slope_px_m: float = 0.003
     noise_m: float = 0.0015
     clip_m: float = 0.008
     drop_llr: float = 20.0
@@ -140,6 +151,7 @@ def initial_head_mask(
     if n == 0:
         return np.zeros_like(valid)
     seeds = inner & (below <= -s.seed_above_m) & (np.abs(rel[..., 0]) <= s.seed_half_width_m)
+    seeds &= np.einsum("...i,...i->...", rel, rel) <= s.seed_max_distance_m**2
     keep_ids = np.unique(labels[seeds])
     keep_ids = keep_ids[keep_ids > 0]
     head = np.isin(labels, keep_ids)
@@ -232,7 +244,12 @@ class MotionSegmenter:
         h, w = model_depth_m.shape
         H, W = depth_mm.shape
         have = model_depth_m > 0
-        ii, jj = np.nonzero(have)
+        # Flat enough: both central differences (a missing neighbour counts as steep).
+        zp = np.pad(np.where(have, model_depth_m, 1e3), 1, constant_values=1e3)
+        du = np.abs(zp[1:-1, 2:] - zp[1:-1, :-2]) * 0.5
+        dv = np.abs(zp[2:, 1:-1] - zp[:-2, 1:-1]) * 0.5
+        flat = have & (du <= s.max_slope_px_m) & (dv <= s.max_slope_px_m)
+        ii, jj = np.nonzero(flat)
         z0 = model_depth_m[ii, jj]
         p0 = np.stack([self._rx[ii, jj] * z0, self._ry[ii, jj] * z0, z0], axis=1)
         # Still: the live depth at the pixel's own image pixel.

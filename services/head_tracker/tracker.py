@@ -16,6 +16,10 @@ TrackResult; no clock, no bus. States:
   re-localises the head and tries to re-register it to the SAME reference from several rotation
   hypotheses, so after recovery the pose is again of H_track, not of a new frame.
 
+A camera that moved (camera_motion.py: the still room registered to its reference image) is
+flagged on every result (``TrackResult.camera_moved``, ``T_cam_cam0``) whatever the state:
+the head poses it reports are then in a camera that is no longer where the calibration put it.
+
 Frames that are empty, all invalid or show no head give LOST (or keep INITIALISING from
 restarting), never an exception; only malformed inputs (not a 2-D uint16 image, stamps going
 backwards is tolerated) raise ValueError.
@@ -24,12 +28,13 @@ backwards is tolerated) raise ValueError.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from tmsbot.schemas.geometry import invert, rotation_angle_rad, rotation_vector
 
+from .camera_motion import CameraMotionMonitor, CameraMotionSettings
 from .cloud import check_depth, depth_to_points
 from .localise import HeadBox, LocaliseSettings, localise_head
 from .reference import (
@@ -64,6 +69,8 @@ class TrackerSettings:
         neck, shoulders, headrest, wall), refined while tracking by which pixels stay still
         while the head moves; live points on that still background or below the jaw are
         dropped before registration.
+    camera_motion : CameraMotionSettings
+        The watch for a camera that moved (camera_motion.py).
     smoothing : SmoothingSettings
         The constant-velocity Kalman filter of the registered poses (smooth.py): the pose
         reported, predicted from and fused with is the filtered one.
@@ -106,6 +113,7 @@ class TrackerSettings:
     register: RegisterSettings = field(default_factory=RegisterSettings)
     fusion: FusionSettings = field(default_factory=FusionSettings)
     segment: SegmentSettings = field(default_factory=SegmentSettings)
+    camera_motion: CameraMotionSettings = field(default_factory=CameraMotionSettings)
     smoothing: SmoothingSettings = field(default_factory=SmoothingSettings)
     stride: int = 1
     crop_margin_m: float = 0.015
@@ -269,6 +277,12 @@ class TrackResult:
         Live head points used.
     reason : str
         Why the state is what it is (``"ok"``, ``"no head"``, ``"few points"``, ...).
+    camera_moved : bool
+        The static scene is displaced against its reference: the camera moved since the
+        reference was built (and has not come back). Head poses are then of a moved camera.
+    T_cam_cam0 : (4, 4) float64 or None
+        The camera's displacement: the reference-time camera in the current one (identity
+        while it has not moved), None before the static scene is known.
     """
 
     state: str
@@ -277,6 +291,8 @@ class TrackResult:
     inlier_rmse_m: float
     n_points: int
     reason: str
+    camera_moved: bool = False
+    T_cam_cam0: np.ndarray | None = None
 
 
 class HeadTracker:
@@ -318,10 +334,15 @@ class HeadTracker:
         self._filter = PoseFilter(self.s.smoothing)
         #: Frame stamp (ns) before which no re-acquisition is tried (reacquire_max_duty).
         self._reacquire_after_ns: int | None = None
+        cm = self.s.camera_motion
+        self._camera = CameraMotionMonitor(self.k, cm) if cm.enabled else None
+        #: (depth_mm, exclude) of the last frame, checked for camera motion by fuse_pending
+        self._pending_camera: tuple[np.ndarray, tuple] | None = None
 
     # ------------------------------------------------------------------ helpers
     def _result(self, state, T=None, reg: Registration | None = None, n=0, reason="ok"):
         self.state = state
+        cam = self._camera
         return TrackResult(
             state,
             None if T is None else T.copy(),
@@ -329,6 +350,8 @@ class HeadTracker:
             float("inf") if reg is None else reg.inlier_rmse_m,
             n if reg is None else reg.n_points,
             reason,
+            cam is not None and cam.moved,
+            cam.T_cam_cam0.copy() if cam is not None and cam.ready else None,
         )
 
     def _lose(self, reason: str, reg: Registration | None = None, n: int = 0) -> TrackResult:
@@ -415,6 +438,10 @@ class HeadTracker:
         pending, self._pending_fusion = self._pending_fusion, None
         if pending is not None:
             self._fuse(*pending)
+        camera, self._pending_camera = self._pending_camera, None
+        if camera is not None and self._camera is not None and self._camera.ready:
+            centre = None if self._last is None else self._last[1][:3, 3]
+            self._camera.check(camera[0], centre, self.reference.radius_m, camera[1])
 
     def _fuse(self, p: np.ndarray, T_cam_head: np.ndarray, depth_mm: np.ndarray) -> None:
         """Fuse an accepted frame into the model; refresh the registrar and the anchor."""
@@ -510,13 +537,21 @@ class HeadTracker:
         if box is None:
             self._builder.reset()
             return self._result(LOST, reason="no head")
-        if not self._builder.add(depth_mm, box):
+        ready = self._builder.add(depth_mm, box)
+        if self._camera is not None:
+            # The same still frames as the head's reference (a restart restarts both).
+            if self._builder.n == 1:
+                self._camera.reset()
+            self._camera.add_reference_frame(depth_mm)
+        if not ready:
             return self._result(INITIALISING, n=self._builder.n, reason="building reference")
         try:
             self.reference = self._builder.build()
         except ValueError as exc:
             self._builder.reset()
             return self._result(LOST, reason=f"reference failed: {exc}")
+        if self._camera is not None:
+            self._camera.build(self.reference.T_cam_head0[:3, 3], self.reference.radius_m)
         self._registrar = HeadRegistrar(self.reference, self.s.register)
         ref = self.reference
         if self.s.fusion.enabled:
@@ -543,9 +578,7 @@ class HeadTracker:
             self._last = (stamp_ns, T0)
             self._filter.reset()
             self._filter.update(T0, stamp_ns)
-            res = TrackResult(
-                res.state, T0.copy(), res.fitness, res.inlier_rmse_m, res.n_points, res.reason
-            )
+            res = replace(res, T_cam_head=T0.copy())
         return res
 
     def _track(
@@ -583,7 +616,8 @@ class HeadTracker:
             return self._result(LOST, reason="no head")
         ref = self._registrar.ref
         centre = box.centre_cam(*self.k)
-        p = self._head_points(self._cloud_near(depth_mm, centre, ref.radius_m + 0.05), centre, None)
+        p = self._cloud_near(depth_mm, centre, ref.radius_m + 0.05)
+        p = self._head_points(p, centre, None)
         if p.shape[0] < self.s.min_points:
             return self._result(LOST, n=p.shape[0], reason="few points")
         p_mean = p.mean(axis=0).astype(np.float64)
@@ -640,6 +674,8 @@ class HeadTracker:
         check_depth(depth_mm)
         stamp_ns = int(stamp_ns)
         self.fuse_pending()
+        # Checked after the pose is out (fuse_pending), as fusion is; exclusions: arm, coil.
+        self._pending_camera = (depth_mm, tuple(exclude))
         if self.reference is not None and self._last is not None:
             # Tracking reads only the head's crop: drop the excluded points from those ~3k
             # points rather than blank the image (0.1 instead of 0.8 ms a frame; same points).

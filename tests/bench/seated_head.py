@@ -19,9 +19,13 @@ Localisation of a head in front of a wall inside the depth band is another modul
 head, the chair, walls, cabinet and cart).
 
 Usage: ``python tests/bench/seated_head.py [--head average] [--noise nominal] [--seed 1]
-[--no-body | --clinic] [--legacy]``; prints one JSON object (errors, LOST frames, per-frame
-wall and thread-CPU ms). ``--legacy`` runs the tracker without the body segmentation
-(``TrackerSettings(segment=SegmentSettings(enabled=False))``), the tracker before it.
+[--no-body | --clinic | --blank-body] [--legacy]``; prints one JSON object (errors, LOST
+frames, per-frame wall and thread-CPU ms of ``update``, the pose's latency, and the
+thread-CPU ms of the work deferred to ``fuse_pending``). ``--blank-body`` tracks the body's
+frames with every non-head pixel blanked: the head alone with the same sensor noise, the
+fair comparison. ``--legacy`` runs the tracker without the body segmentation and the
+camera-motion watch (``segment.enabled``, ``camera_motion.enabled`` False), the tracker
+before them.
 """
 
 from __future__ import annotations
@@ -132,9 +136,16 @@ def add_body(r: DepthRenderer, T_cam_head0: np.ndarray, head) -> None:
     r.set_pose("wall", np.eye(4))
 
 
-def render_seated(head_name="average", noise="nominal", seed=1, body=True, n_frames=None):
+def render_seated(
+    head_name="average", noise="nominal", seed=1, body=True, n_frames=None, blank_body=False
+):
     """[(stamp_ns, depth_mm (H, W) uint16, T_cam_head_true (4, 4))] at 30 Hz: ``HOLD`` still
     frames, then :func:`neck_motion` over ``DURATION_S``; with the body and room when ``body``.
+
+    ``blank_body``: every pixel whose surface is not the head is set to 0 (no return) after
+    the sensor model ran, so the frames are the head alone with the very noise of the body's
+    frames (the sensor model's random draws depend on the scene: a scene without the body has
+    another noise realisation, 0.1-0.15 mm RMS apart on this motion).
     """
     from tmsbot.sim.head_library import head_shape
     from tmsbot.sim.kinect_noise import sensor_profile
@@ -154,9 +165,11 @@ def render_seated(head_name="average", noise="nominal", seed=1, body=True, n_fra
         t_s = max(0.0, (k - HOLD) / FPS)
         T = T0 @ neck_motion(t_s)
         r.set_pose("head", T)
-        out.append(
-            (int(k * 1e9 / FPS), r.render(np.eye(4), with_truth=False, with_ir=False).depth_mm, T)
-        )
+        f = r.render(np.eye(4), with_truth=blank_body, with_ir=False)
+        depth = f.depth_mm
+        if blank_body:
+            depth = np.where(f.object_ids == r.names.index("head"), depth, 0).astype(np.uint16)
+        out.append((int(k * 1e9 / FPS), depth, T))
     return out
 
 
@@ -178,29 +191,37 @@ def render_clinic(head_name="average", noise="nominal", seed=1, n_frames=None):
 
 def tracker_settings(noise: str = "nominal", legacy: bool = False):
     """The tracker's defaults with the localiser's band ending before the wall (the head at
-    the ``noise`` profile's distance); ``legacy`` turns the body segmentation off."""
+    the ``noise`` profile's distance); ``legacy`` turns the body segmentation and the
+    camera-motion watch off."""
     from tmsbot.services.head_tracker.tracker import TrackerSettings
     from tmsbot.sim.kinect_noise import sensor_profile
 
     s = TrackerSettings()
     d_max = sensor_profile(noise).head_distance_m + LOCALISE_BEYOND_HEAD_M
     s = replace(s, localise=replace(s.localise, d_max_m=d_max))
-    if legacy and hasattr(s, "segment"):
-        s = replace(s, segment=replace(s.segment, enabled=False))
+    if legacy:
+        s = replace(
+            s,
+            segment=replace(s.segment, enabled=False),
+            camera_motion=replace(s.camera_motion, enabled=False),
+        )
     return s
 
 
-def track(frames, settings):
-    """(tracker, [T_cam_head or None], [(wall ms, cpu ms)]) over ``frames``."""
+def track(frames, settings, intrinsics=K):
+    """(tracker, [T_cam_head or None], [(wall ms, cpu ms, deferred cpu ms)]) over ``frames``:
+    the pose's latency is ``update``'s (the node publishes, then calls ``fuse_pending``: the
+    deferred work, fusion, segmentation and the camera-motion check)."""
     from tmsbot.services.head_tracker.tracker import TRACKING, HeadTracker
 
-    tracker = HeadTracker(K, settings)
+    tracker = HeadTracker(intrinsics, settings)
     poses, ms = [], []
     for stamp, depth, _ in frames:
         t0, c0 = time.perf_counter(), time.thread_time()
         res = tracker.update(depth, stamp)
+        t1, c1 = time.perf_counter(), time.thread_time()
         tracker.fuse_pending()
-        ms.append(((time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3))
+        ms.append(((t1 - t0) * 1e3, (c1 - c0) * 1e3, (time.thread_time() - c1) * 1e3))
         poses.append(res.T_cam_head if res.state == TRACKING else None)
     return tracker, poses, ms
 
@@ -232,12 +253,16 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--no-body", action="store_true", help="the head alone (no body, no room)")
     ap.add_argument("--clinic", action="store_true", help="the simulator's clinic scene")
+    ap.add_argument(
+        "--blank-body", action="store_true",
+        help="the body's frames with every non-head pixel blanked (the head alone, same noise)",
+    )  # fmt: skip
     ap.add_argument("--legacy", action="store_true", help="no body segmentation")
     a = ap.parse_args(argv)
     if a.clinic:
         frames = render_clinic(a.head, a.noise, a.seed)
     else:
-        frames = render_seated(a.head, a.noise, a.seed, body=not a.no_body)
+        frames = render_seated(a.head, a.noise, a.seed, not a.no_body, blank_body=a.blank_body)
     settings = tracker_settings(a.noise, a.legacy)
     if a.clinic:  # the band ends 0.3 m behind the head, wherever the clinic's camera puts it
         d_max = float(np.linalg.norm(frames[0][2][:3, 3])) + LOCALISE_BEYOND_HEAD_M
@@ -246,8 +271,10 @@ def main(argv=None) -> None:
     k0 = next((i for i, p in enumerate(poses) if p is not None), len(poses))
     wall = np.array([m[0] for m in ms[k0 + 1 :]] or [np.nan])
     cpu = np.array([m[1] for m in ms[k0 + 1 :]] or [np.nan])
+    deferred = np.array([m[2] for m in ms[k0 + 1 :]] or [np.nan])
     out = {
-        "scene": "clinic" if a.clinic else "seated_head" if not a.no_body else "head_only",
+        "scene": "clinic" if a.clinic else "head_only" if a.no_body else "seated_head",
+        "blank_body": a.blank_body,
         "head": a.head,
         "noise": a.noise,
         "seed": a.seed,
@@ -257,6 +284,7 @@ def main(argv=None) -> None:
         "median_ms": round(float(np.median(wall)), 3),
         "median_cpu_ms": round(float(np.median(cpu)), 3),
         "p95_cpu_ms": round(float(np.percentile(cpu, 95)), 3),
+        "median_deferred_cpu_ms": round(float(np.median(deferred)), 3),
         "reference_points": None
         if tracker.reference is None
         else len(tracker.reference.points_head),

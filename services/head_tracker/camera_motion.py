@@ -1,0 +1,264 @@
+"""Watch the still room for a camera that moved: the static scene registered to its reference.
+
+The room, the chair and the headrest do not move; the head and the body do. A knock on the
+camera or a loose clamp therefore shows as the whole static scene moving in the image, while a
+head tracker alone would report it as head motion (and a coil would follow it). The still
+frames that build the head's reference also give an averaged depth image of the whole view;
+its pixels away from the head and from the torso below it (which breathes and drifts) are the
+static scene. Every ``check_every`` frames the live frame's static pixels are registered to it
+(the head registrar's projective point-to-plane ICP, on a ``stride_px``-subsampled grid: the
+camera's own motion ``T_cam_cam0``, the reference camera in the live one). When that motion
+shifts the head's reference centre by more than ``max_head_shift_m`` (the apparent head motion
+it causes, what a coil would follow) or turns by more than ``max_rotation_deg``, on
+``confirm_checks`` checks in a row, the camera has moved; it is back once as many checks in a
+row find it within half of both. The shift is judged at the head, not at the camera's origin:
+the static scene lies 1.4-2.7 m away, and a rotation error of its fit of 0.02 deg moves the
+origin by 0.7 mm while the head, between them, moves 0.2-0.45 mm (nominal noise, still camera,
+clinic seeds 1 and 2; a 2 mm / 0.2 deg bump shifted it 5.1-5.4 mm).
+
+Pure numpy (the registrar's); no clock, no bus.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tmsbot.schemas.geometry import rotation_angle_rad
+
+from .reference import ReferenceModel
+from .register import HeadRegistrar, RegisterSettings
+
+
+@dataclass(frozen=True)
+class CameraMotionSettings:
+    """Camera-motion watch parameters (lengths metres).
+
+    Attributes
+    ----------
+    enabled : bool
+        False: no watch (``camera_moved`` always False).
+    stride_px : int
+        Pixel stride of the static grid (4: ~13k pixels of a 512 x 424 frame).
+    head_margin_m : float
+        Pixels within the head reference's radius plus this of the head centre (at reference
+        time, and of its last tracked pose live) are not static.
+    body_below_m, body_half_width_m, body_depth_m : float
+        The torso's zone, not static either: more than ``body_below_m`` below the head centre,
+        within ``body_half_width_m`` of it sideways and ``body_depth_m`` in depth.
+    check_every : int
+        Frames between checks.
+    max_head_shift_m, max_rotation_deg : float
+        A camera displacement past either is a move (a 2 mm / 0.2 deg bump is to be seen):
+        the head centre's apparent shift, and the rotation angle.
+    confirm_checks : int
+        Checks in a row that must agree before the state changes.
+    min_points : int
+        Fewer static live points than this: no verdict (the state stays).
+    min_fitness : float
+        A check whose registration pairs fewer of its points within 10 mm gives no verdict.
+    """
+
+    enabled: bool = True
+    stride_px: int = 4
+    head_margin_m: float = 0.1
+    body_below_m: float = 0.05
+    body_half_width_m: float = 0.35
+    body_depth_m: float = 0.45
+    check_every: int = 2
+    max_head_shift_m: float = 0.001
+    max_rotation_deg: float = 0.1
+    confirm_checks: int = 2
+    min_points: int = 300
+    min_fitness: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.stride_px < 1 or self.check_every < 1 or self.confirm_checks < 1:
+            raise ValueError(
+                "stride_px, check_every and confirm_checks must be >= 1, got "
+                f"{self.stride_px}, {self.check_every}, {self.confirm_checks}"
+            )
+        if self.max_head_shift_m <= 0 or self.max_rotation_deg <= 0:
+            raise ValueError(
+                "max_head_shift_m and max_rotation_deg must be > 0, got "
+                f"{self.max_head_shift_m}, {self.max_rotation_deg}"
+            )
+
+
+def _grid_normals(P: np.ndarray, valid: np.ndarray, max_step_m: float) -> np.ndarray:
+    """Unit normals (h, w, 3) of an organised cloud ``P`` (h, w, 3) by central differences,
+    oriented towards the camera; zero where a neighbour is missing or steps more than
+    ``max_step_m`` (a depth edge)."""
+    n = np.zeros_like(P)
+    tu = P[1:-1, 2:] - P[1:-1, :-2]
+    tv = P[2:, 1:-1] - P[:-2, 1:-1]
+    ok = valid[1:-1, 2:] & valid[1:-1, :-2] & valid[2:, 1:-1] & valid[:-2, 1:-1]
+    ok &= (np.abs(tu[..., 2]) < max_step_m) & (np.abs(tv[..., 2]) < max_step_m)
+    cr = np.cross(tv, tu)
+    norm = np.linalg.norm(cr, axis=-1)
+    ok &= norm > 1e-12
+    inner = np.where(ok[..., None], cr / np.maximum(norm, 1e-12)[..., None], 0.0)
+    flip = np.einsum("...i,...i->...", inner, P[1:-1, 1:-1]) > 0
+    inner[flip] *= -1.0
+    n[1:-1, 1:-1] = inner
+    return n
+
+
+class CameraMotionMonitor:
+    """Accumulates the static scene with the head's reference frames, then checks frames.
+
+    Parameters
+    ----------
+    intrinsics : (fx, fy, cx, cy)
+        Pixels, of the full image.
+    settings : CameraMotionSettings, optional
+    """
+
+    def __init__(self, intrinsics, settings: CameraMotionSettings | None = None) -> None:
+        self.s = settings or CameraMotionSettings()
+        self.k = tuple(float(x) for x in intrinsics)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the accumulated frames and the static model."""
+        self._sum: np.ndarray | None = None
+        self._count: np.ndarray | None = None
+        self.n = 0
+        self._registrar: HeadRegistrar | None = None
+        self._static: np.ndarray | None = None  # (h, w) bool on the strided grid
+        self._rays: np.ndarray | None = None  # (h, w, 2) ray slopes of the strided grid
+        self.T_cam_cam0 = np.eye(4)
+        self._centre = np.zeros(3)  # the head's reference centre, camera frame
+        #: The last check's apparent shift of the head centre (m) and rotation (deg).
+        self.head_shift_m = 0.0
+        self.rotation_deg = 0.0
+        self.moved = False
+        self._streak = 0
+        self._frames = 0
+
+    @property
+    def ready(self) -> bool:
+        """True once the static model is built."""
+        return self._registrar is not None
+
+    def add_reference_frame(self, depth_mm: np.ndarray) -> None:
+        """Accumulate one of the still frames the head reference averages (the first of a new
+        accumulation restarts this one: call :meth:`reset` first)."""
+        s = self.s.stride_px
+        d = depth_mm[::s, ::s].astype(np.float64)
+        if self._sum is None:
+            self._sum = np.zeros_like(d)
+            self._count = np.zeros(d.shape, dtype=np.int32)
+        valid = d > 0
+        self._sum[valid] += d[valid]
+        self._count[valid] += 1
+        self.n += 1
+
+    def build(self, centre_cam: np.ndarray, head_radius_m: float, min_valid_fraction=0.75):
+        """Build the static model from the accumulated frames, the head at ``centre_cam`` (3,)
+        of radius ``head_radius_m`` (m) left out, and the torso's zone below it.
+
+        Returns the number of static pixels (0: no model, the watch stays off)."""
+        if self.n == 0 or self._sum is None:
+            return 0
+        fx, fy, cx, cy = self.k
+        s = self.s.stride_px
+        h, w = self._sum.shape
+        keep = self._count >= max(1, int(np.ceil(min_valid_fraction * self.n)))
+        z = np.where(keep, self._sum / np.maximum(self._count, 1), 0.0) * 1e-3
+        rx = ((np.arange(w) * s - cx) / fx)[None, :].repeat(h, axis=0)
+        ry = ((np.arange(h) * s - cy) / fy)[:, None].repeat(w, axis=1)
+        P = np.stack([rx * z, ry * z, z], axis=-1)
+        rel = P - np.asarray(centre_cam, float)
+        near_head = np.linalg.norm(rel, axis=-1) < head_radius_m + self.s.head_margin_m
+        body = (
+            (rel[..., 1] > self.s.body_below_m)
+            & (np.abs(rel[..., 0]) < self.s.body_half_width_m)
+            & (np.abs(rel[..., 2]) < self.s.body_depth_m)
+        )
+        static = keep & ~near_head & ~body
+        # Normals on the whole averaged image (edges of the static zone keep theirs).
+        normals = _grid_normals(P, keep, max_step_m=0.02 * s)
+        static &= np.linalg.norm(normals, axis=-1) > 0.5
+        n_static = int(static.sum())
+        if n_static < self.s.min_points:
+            return 0
+        grid = np.where(static, z, 0.0)
+        self._centre = np.asarray(centre_cam, float).copy()
+        ref = ReferenceModel(
+            points_head=P[static],
+            normals_head=normals[static],
+            T_cam_head0=np.eye(4),  # the "head" frame here is the reference camera itself
+            depth_grid_m=grid,
+            normal_grid=np.where(static[..., None], normals, 0.0),
+            origin_px=(0, 0),
+            intrinsics=(fx / s, fy / s, cx / s, cy / s),
+            n_frames=self.n,
+            radius_m=float(np.linalg.norm(P[static], axis=1).max()),
+        )
+        reg = RegisterSettings(
+            max_corr_m=0.03, tukey_k_m=0.01, max_iterations=10, inlier_m=0.01, extend_px=0
+        )
+        self._registrar = HeadRegistrar(ref, reg)
+        self._static = static
+        self._rays = np.stack([rx, ry], axis=-1).astype(np.float32)
+        self._sum = self._count = None  # the sums are no longer needed
+        return n_static
+
+    def check(
+        self,
+        depth_mm: np.ndarray,
+        head_centre_cam: np.ndarray | None,
+        head_radius_m: float,
+        exclude: tuple = (),
+    ) -> bool:
+        """Register this frame's static pixels to the model (every ``check_every`` calls);
+        returns whether the camera counts as moved now.
+
+        Parameters
+        ----------
+        depth_mm : (H, W) uint16
+        head_centre_cam : (3,) or None
+            The head's centre now (its points are left out), None when unknown.
+        head_radius_m : float
+        exclude : tuple
+            Objects with ``inside(points) -> bool`` (the tracker's exclusions: coil, arm).
+        """
+        if self._registrar is None:
+            return False
+        self._frames += 1
+        if (self._frames - 1) % self.s.check_every:
+            return self.moved
+        st = self.s.stride_px
+        d = depth_mm[::st, ::st]
+        use = self._static & (d > 0)
+        z = d[use].astype(np.float32) * np.float32(1e-3)
+        r = self._rays[use]
+        p = np.stack([r[:, 0] * z, r[:, 1] * z, z], axis=1)
+        keep = np.ones(len(p), dtype=bool)
+        if head_centre_cam is not None:
+            q = p - np.asarray(head_centre_cam, np.float32)
+            lim = head_radius_m + self.s.head_margin_m
+            keep &= np.einsum("ij,ij->i", q, q) > lim * lim
+        for box in exclude:
+            keep &= ~box.inside(p)
+        p = p[keep]
+        if p.shape[0] < self.s.min_points:
+            return self.moved
+        reg = self._registrar.register(p, self.T_cam_cam0)
+        if reg.fitness < self.s.min_fitness:
+            return self.moved
+        T = self.T_cam_cam0 = reg.T_cam_head
+        c = self._centre
+        t = self.head_shift_m = float(np.linalg.norm(T[:3, :3] @ c + T[:3, 3] - c))
+        a = self.rotation_deg = float(np.degrees(rotation_angle_rad(T[:3, :3])))
+        s = self.s
+        if not self.moved:
+            out = t > s.max_head_shift_m or a > s.max_rotation_deg
+        else:  # back: within half of both thresholds
+            out = not (t < 0.5 * s.max_head_shift_m and a < 0.5 * s.max_rotation_deg)
+        self._streak = self._streak + 1 if out != self.moved else 0
+        if self._streak >= s.confirm_checks:
+            self.moved, self._streak = out, 0
+        return self.moved

@@ -1,0 +1,80 @@
+"""Tests of services/head_tracker/camera_motion.py: a camera that moved, seen in the still room."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from tmsbot.schemas.geometry import invert, rotation_angle_rad
+from tmsbot.services.head_tracker.camera_motion import CameraMotionMonitor, CameraMotionSettings
+
+
+def test_settings_reject_bad_values():
+    with pytest.raises(ValueError, match="stride_px"):
+        CameraMotionSettings(stride_px=0)
+    with pytest.raises(ValueError, match="max_head_shift_m"):
+        CameraMotionSettings(max_head_shift_m=0.0)
+
+
+def test_without_a_static_model_nothing_is_judged():
+    mon = CameraMotionMonitor((365.0, 365.0, 256.0, 212.0))
+    assert not mon.ready
+    assert mon.check(np.zeros((424, 512), np.uint16), None, 0.12) is False
+    # A frame of nothing but the head's surroundings cut away: no static pixels, no model.
+    mon.add_reference_frame(np.zeros((424, 512), np.uint16))
+    assert mon.build(np.array([0.0, 0.0, 1.0]), 0.12) == 0 and not mon.ready
+
+
+def _bump() -> np.ndarray:
+    """2 mm and 0.2 deg, both along oblique axes."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(np.radians(0.2) * np.array([0.6, 0.8, 0.0])).as_matrix()
+    T[:3, 3] = 0.002 * np.array([0.6, 0.0, 0.8])
+    return T
+
+
+@pytest.mark.slow
+def test_a_bump_of_the_camera_is_flagged_within_half_a_second_and_its_return_too():
+    """The simulator's clinic (sim.clinic, layout 1, nominal noise), the head turning about its
+    neck (tests/bench/seated_head.py's motion), the camera knocked by 2 mm / 0.2 deg at frame 40
+    and put back at frame 70. Measured: no flag while still (the head's apparent shift from
+    the fit 0.1-1.0 mm at the camera origin, 0.2-0.45 mm at the head), flagged 3 frames (0.1 s)
+    after the knock, the displacement estimated within 0.3 mm / 0.02 deg."""
+    from bench.seated_head import FPS, HOLD, LOCALISE_BEYOND_HEAD_M, neck_motion, tracker_settings
+
+    from tmsbot.services.head_tracker.tracker import TRACKING, HeadTracker
+    from tmsbot.sim.clinic import ClinicRig
+
+    rig = ClinicRig(1, "average", "nominal")
+    T_world_cam0 = rig.T_world_cam.copy()
+    bump = _bump()
+    tracker = None
+    results = []
+    for k in range(100):
+        rig.T_world_cam = T_world_cam0 @ bump if 40 <= k < 70 else T_world_cam0
+        t_s = max(0.0, (k - HOLD) / FPS)
+        f = rig.frame(k / FPS, rig.T_world_head0 @ neck_motion(t_s))
+        if tracker is None:
+            s = tracker_settings("nominal")
+            d_max = float(np.linalg.norm(f.T_cam_head[:3, 3])) + LOCALISE_BEYOND_HEAD_M
+            tracker = HeadTracker(
+                f.intrinsics, replace(s, localise=replace(s.localise, d_max_m=d_max))
+            )
+        results.append(tracker.update(f.depth_mm, int(k * 1e9 / FPS)))
+        tracker.fuse_pending()
+    first_tracked = next(k for k, r in enumerate(results) if r.state == TRACKING)
+    assert all(r.state == TRACKING for r in results[first_tracked:])  # the loop holds
+    assert not any(r.camera_moved for r in results[:40])
+    flagged = next(k for k in range(40, 70) if results[k].camera_moved)
+    assert flagged - 40 <= 0.5 * FPS
+    assert all(r.camera_moved for r in results[flagged:70])
+    back = next(k for k in range(70, 100) if not results[k].camera_moved)
+    assert back - 70 <= 0.5 * FPS and not any(r.camera_moved for r in results[back:])
+    # While knocked, the estimate is the camera's displacement: static points p0 of the old
+    # camera are at inv(bump) @ p0 in the knocked one.
+    T = results[68].T_cam_cam0
+    E = invert(invert(bump)) @ T
+    assert np.linalg.norm(E[:3, 3]) < 0.5e-3 and np.degrees(rotation_angle_rad(E[:3, :3])) < 0.05
