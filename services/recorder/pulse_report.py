@@ -159,3 +159,35 @@ def pulse_summary(
         out["truth_error_mm"] = _stats(mm[ok])
         out["truth_error_deg"] = _stats(deg[ok])
     return out
+
+
+def plot_pulses(pulses: list[Pulse], path: str | Path) -> Path:
+    """One PNG: each pulse's coil error (mm, deg) against the session's time, off-target
+    pulses in red, held-back pulses marked with how long they waited (matplotlib through
+    ``plots._pyplot``, the recorder's one import of it)."""
+    from tmsbot.services.recorder.plots import _pyplot
+
+    plt = _pyplot()
+    pulses = sorted(pulses, key=lambda p: p.header.stamp_ns)
+    path = Path(path)
+    fig, (ax_mm, ax_deg, ax_held) = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    if pulses:
+        t0 = pulses[0].header.stamp_ns
+        t_s = np.array([(p.header.stamp_ns - t0) / 1e9 for p in pulses])
+        mm = np.array([p.error.distance_mm if p.error else np.nan for p in pulses])
+        deg = np.array([p.error.rotation_deg if p.error else np.nan for p in pulses])
+        off = np.array([not p.on_target for p in pulses])
+        held = np.array([p.held_ms for p in pulses])
+        for ax, v, unit in ((ax_mm, mm, "mm"), (ax_deg, deg, "deg")):
+            ax.plot(t_s[~off], v[~off], ".", ms=3, label="on target")
+            ax.plot(t_s[off], v[off], "r.", ms=5, label="off target")
+            ax.set_ylabel(f"coil error ({unit})")
+        ax_mm.legend(loc="upper right")
+        ax_held.bar(t_s[held > 0], held[held > 0], width=0.3, color="tab:orange")
+    ax_held.set_ylabel("held back (ms)")
+    ax_held.set_xlabel("time from the first pulse (s)")
+    ax_mm.set_title(f"pulses: {len(pulses)}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

@@ -83,7 +83,8 @@ async def feed(bus: Bus) -> None:
 async def main(args) -> dict:
     port = free_port()
     settings = BusSettings(connect=[], listen=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False)
-    protocol = Path(tempfile.mkdtemp()) / "itbs_short.toml"
+    folder = tempfile.TemporaryDirectory()
+    protocol = Path(folder.name) / "itbs_short.toml"
     protocol.write_text(
         f'name = "itbs_short"\nintensity_pct_mso = 50\npulses_per_burst = 3\n'
         f"pulse_rate_hz = 50\nbursts_per_train = 10\nburst_rate_hz = 5\n"
@@ -131,6 +132,7 @@ async def main(args) -> dict:
     finally:
         os.killpg(proc.pid, signal.SIGINT)
         proc.wait(timeout=10)
+        folder.cleanup()
     summary = pulse_summary(got, [state])
     keep = (
         "count",

@@ -77,3 +77,12 @@ def test_truth_scores_each_pulse_at_the_nearest_sample_and_bad_payloads_are_coun
     s = pulse_summary(got, states, truth)
     assert s["session"]["held_back"] == {"lost": 2} and s["truth_error_mm"]["max"] == 3.0
     assert pulse_summary([]) == {"count": 0}
+
+
+def test_plot_pulses_writes_a_png(tmp_path):
+    from tmsbot.services.recorder.pulse_report import plot_pulses
+
+    pulses = [pulse(i, mm=0.2 + 0.01 * i) for i in range(10)]
+    pulses[4] = pulse(4, held_ms=40.0, reason="lost", mm=2.0, on=False)
+    out = plot_pulses(pulses, tmp_path / "pulses.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 5000
