@@ -185,7 +185,9 @@ def test_wall_patch_bordered_by_blank_margin_is_not_a_head():
 
 def test_unknown_pixels_never_score_better_than_background():
     """The same head with the ring behind it seen (a far wall), invalid, or off the image: the
-    filter score never rises when what is around the head becomes unknown."""
+    filter score never rises when what is around the head becomes unknown. The band-based
+    filter found no head with the wall (at 1.5 m, in its band) and scored 0.59 with nothing
+    around: unknown scored better than seen background there; run once against that code."""
     rng = np.random.default_rng(13)
     centre = (0.0, 0.0, 0.9)
     head = ellipsoid_m(centre, HEAD_RADII_M)
@@ -242,7 +244,9 @@ def test_objects_cut_by_the_image_border_are_not_heads():
 def test_a_head_sized_board_loses_to_the_head_and_the_log_line_says_why():
     """A flat board of head size, isolated in front of a wall (the calibration board, a
     tablet), fills its box better than a head does, so the filter may rank it first; the head
-    template rejects it as flat. The log line names the winner and every hypothesis."""
+    template rejects it as flat. The log line names the winner and every hypothesis. The
+    band-based filter found no head here (the wall at 1.5 m is in its band); run once against
+    that code."""
     rng = np.random.default_rng(16)
     centre = (-0.12, 0.0, 0.8)
     board = rect_m(1.0, 0.1, -0.1, 0.25, 0.1)
@@ -267,7 +271,8 @@ def test_a_head_sized_board_loses_to_the_head_and_the_log_line_says_why():
 def test_clinic_scenes(seed, head, noise):
     """Seeded clinic frames (sim.clinic: torso, neck, chair and headrest, walls, door, cabinet,
     cart) at the default camera, default settings: the head centre within 40 mm (the bench,
-    tests/bench/localise_clinic.py, runs 200 of them a profile)."""
+    tests/bench/localise_clinic.py, runs 200 of them a profile). The band-based filter was
+    393 mm off on seed 3 (the chest) and 4 mm on seed 8; run once against that code."""
     from tmsbot.sim.clinic import render_clinic_frame
 
     fr = render_clinic_frame(seed, head=head, noise=noise)
