@@ -49,7 +49,8 @@ class T1Phantom:
     head : HeadShape
         The head it was made from (H, metres).
     defaced : bool
-        The face (nose, mouth, cheeks below the brows) was removed, as defacing tools do.
+        The face (nose, mouth, cheeks, eyes and brow ridges) was removed, as defacing tools
+        (pydeface, mri_deface) do; the forehead above the brows is kept.
     """
 
     data: np.ndarray
@@ -82,10 +83,10 @@ def head_in_mri_mm(head: HeadShape, T_head_mri: np.ndarray) -> np.ndarray:
 
 
 def _face_cut(p_head_m: np.ndarray, head: HeadShape) -> np.ndarray:
-    """(n,) bool: points of the face a defacing tool removes (in front of the eyes' plane,
-    below the brows), head frame metres."""
+    """(n,) bool: points of the face a defacing tool removes (in front of the eyes' plane, up
+    to and with the brow ridges), head frame metres."""
     front = head.vertices[:, 0].max()
-    return (p_head_m[:, 0] > front - 0.045) & (p_head_m[:, 2] < 0.022)
+    return (p_head_m[:, 0] > front - 0.045) & (p_head_m[:, 2] < 0.038)
 
 
 def t1_phantom(
@@ -108,7 +109,7 @@ def t1_phantom(
     noise : float
         Gaussian noise, a fraction of the scalp's intensity.
     deface : bool
-        Remove the face below the brows (``T1Phantom.defaced``).
+        Remove the face up to the brows (``T1Phantom.defaced``).
     T_mri_head : (4, 4), optional
         The head in the scanner's world (metres); default ``default_T_mri_head()``.
     oblique_deg : (3,) float

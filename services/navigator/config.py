@@ -29,5 +29,5 @@ class NavigatorSettings(BaseSettings):
         2.0, gt=0.0, description="Registration refused when its predicted TRE exceeds this, mm."
     )
     max_surface_rms_mm: float = Field(
-        1.5, gt=0.0, description="Registration refused when the face's RMS residual exceeds this."
+        0.9, gt=0.0, description="Registration refused when the face's RMS residual exceeds this."
     )

@@ -229,7 +229,8 @@ def face_check(surface: ScalpSurface) -> FaceCheck:
     scanner has its nose a few mm off it); it must stand ``NOSE_MIN_PROTRUSION_MM`` ahead of
     the face 15-20 mm beside it at the same height. The library's heads stand 9-19 mm ahead,
     a human nose more; a face cut flat or removed leaves the most anterior point on the
-    forehead or the cut, 4-7 mm ahead of its sides (the head's curvature). The midline is the
+    forehead or the cut, 1-3 mm ahead of its sides (sim.mri_phantom's defaced T1s, at 2 and
+    3 mm voxels). The midline is the
     bounding box's centre in x, so the head must be roughly upright in RAS (as a T1 is).
     """
     v, n = surface.vertices_mm, surface.vertex_normals

@@ -1,0 +1,98 @@
+"""A synthetic registration case: a library head's T1 phantom as the MRI, and the same head
+seen by the simulated Kinect v2 (nominal noise, hair the MRI does not see) as the camera cloud,
+with the true ``T_cam_mri``. Shared by the registration tests and tests/bench."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tmsbot.schemas.geometry import invert
+from tmsbot.services.navigator.head_model import ScalpSurface, scalp_from_volume
+from tmsbot.sim.head_library import HeadShape, head_shape
+from tmsbot.sim.kinect import DepthRenderer
+from tmsbot.sim.kinect_noise import sensor_profile
+from tmsbot.sim.mri_phantom import T1Phantom, t1_phantom
+from tmsbot.sim.world import look_at
+
+#: The simulator's camera is 1.15 m from the head, in front of the face and above it.
+VIEW_DIRECTION_HEAD = (1.0, 0.25, 0.45)
+
+
+@dataclass
+class Case:
+    phantom: T1Phantom
+    scalp: ScalpSurface
+    cloud_m: np.ndarray
+    T_cam_mri: np.ndarray
+    target_mri_mm: np.ndarray  # a cortical point 20 mm below the scalp at C3
+
+    def tre_mm(self, T_cam_mri: np.ndarray) -> float:
+        q = np.append(self.target_mri_mm * 1e-3, 1.0)
+        return float(1e3 * np.linalg.norm((T_cam_mri @ q)[:3] - (self.T_cam_mri @ q)[:3]))
+
+
+def camera_mesh(head: HeadShape, rng: np.random.Generator, hair_mm=(3.0, 10.0), forehead=False):
+    """The head as the camera sees it: hair 3-10 mm over the scalp where the head has hair
+    (smoothly varying), 30 % of it IR-absorbing (holes); ``forehead`` covers the forehead too
+    (a fringe), which the MRI's face region expects bare."""
+    v = head.vertices.copy()
+    tri = head.triangles
+    hair = head.ir_absorbing.copy()
+    if forehead:
+        d = head.vertices / np.linalg.norm(head.vertices, axis=1, keepdims=True)
+        fringe = (d[:, 0] > 0.5) & (d[:, 2] > 0.1)
+        hair |= fringe[tri].all(axis=1)
+    hv = np.unique(tri[hair])
+    n = head._vertex_normals()
+    lo, hi = (x * 1e-3 for x in hair_mm)
+    wave = 0.5 + 0.5 * np.sin(40.0 * v[hv, 0] + 3.0) * np.cos(30.0 * v[hv, 1])
+    v[hv] += (lo + (hi - lo) * wave)[:, None] * n[hv]
+    absorbing = hair & (rng.random(len(tri)) < 0.3)
+    return v, tri, absorbing
+
+
+def make_case(
+    name: str = "average",
+    seed: int = 0,
+    frames: int = 10,
+    voxel_mm: float = 2.0,
+    mri_name: str | None = None,
+    deface: bool = False,
+    forehead_hair: bool = False,
+    profile: str = "nominal",
+) -> Case:
+    """The MRI of ``mri_name`` (default ``name``) and the camera's view of ``name``.
+
+    The cloud is the mean of ``frames`` frames of a still head, depth-corrected as the camera
+    service does with a fitted correction (here the model's own wiggling curve, which the
+    fitted one follows to 0.13 mm).
+    """
+    phantom = t1_phantom(mri_name or name, voxel_mm=voxel_mm, deface=deface)
+    scalp = scalp_from_volume(phantom.data, phantom.affine)
+    # The camera's head: the same as the MRI's, or another subject's in the same place.
+    head = phantom.head if mri_name in (None, name) else head_shape(name)
+    rng = np.random.default_rng(seed)
+    v, tri, absorbing = camera_mesh(head, rng, forehead=forehead_hair)
+    renderer = DepthRenderer(noise=profile, seed=seed)
+    renderer.add_mesh("head", v, tri, ir_absorbing=absorbing)
+    renderer.set_pose("head", np.eye(4))
+    d = np.asarray(VIEW_DIRECTION_HEAD) / np.linalg.norm(VIEW_DIRECTION_HEAD)
+    T_world_cam = look_at(1.15 * d, np.zeros(3))
+    total = count = None
+    for _ in range(frames):
+        z = renderer.render(T_world_cam, with_truth=False, with_ir=False).depth_mm.astype(float)
+        total = z if total is None else total + z
+        count = (z > 0).astype(int) if count is None else count + (z > 0)
+    ok = count == frames
+    z_m = np.where(ok, total / np.maximum(count, 1), 0.0)[ok] * 1e-3
+    z_m = z_m - sensor_profile(profile).wiggle_m(z_m)
+    k = renderer.intrinsics
+    u, w = np.meshgrid(np.arange(k.width), np.arange(k.height))
+    cloud = np.stack([(u[ok] - k.cx) / k.fx * z_m, (w[ok] - k.cy) / k.fy * z_m, z_m], axis=1)
+    c3 = head.scalp_target("c3")
+    q_head = np.append(c3[:3, 3] + 0.020 * c3[:3, 2], 1.0)
+    target_mri_mm = 1e3 * (invert(phantom.T_head_mri) @ q_head)[:3]
+    T_cam_mri = invert(T_world_cam) @ phantom.T_head_mri
+    return Case(phantom, scalp, cloud, T_cam_mri, target_mri_mm)
