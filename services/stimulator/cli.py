@@ -70,5 +70,36 @@ def export(
         typer.echo(f"wrote {path}")
 
 
+@stimulator_app.command("emulate")
+def emulate(
+    device: Annotated[str, typer.Argument(help="magstim or magventure")],
+    seconds: Annotated[float | None, typer.Option(help="Stop after S seconds.")] = None,
+) -> None:
+    """Run an emulated stimulator on a pseudo-terminal and print its port, for trying the
+    backends by hand (``--set backend=magventure --set serial_port=PORT``). Magstim through
+    magpy needs the port's RTS line, which a pty lacks: only in-process (the tests)."""
+    import time
+
+    from tmsbot.services.stimulator.emulators import (
+        MagstimEmulator,
+        MagVentureEmulator,
+        PtyDevice,
+    )
+
+    if device not in ("magstim", "magventure"):
+        raise typer.BadParameter(f"device must be magstim or magventure, got {device!r}")
+    pty = PtyDevice(MagstimEmulator() if device == "magstim" else MagVentureEmulator())
+    typer.echo(f"port={pty.path}", err=False)
+    deadline = None if seconds is None else time.monotonic() + seconds
+    try:
+        while deadline is None or time.monotonic() < deadline:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        typer.echo(f"pulses={len(pty.emulator.pulses)}")
+        pty.close()
+
+
 def register(app: typer.Typer) -> None:
     app.add_typer(stimulator_app, name="stimulator", help="TMS pulses: run, check, export.")
