@@ -13,8 +13,8 @@ it causes, what a coil would follow) or turns by more than ``max_rotation_deg``,
 ``confirm_checks`` checks in a row, the camera has moved; it is back once as many checks in a
 row find it within half of both. The shift is judged at the head, not at the camera's origin:
 the static scene lies 1.4-2.7 m away, and a rotation error of its fit of 0.02 deg moves the
-origin by 0.7 mm while the head, between them, moves 0.2-0.45 mm (nominal noise, still camera,
-clinic seeds 1 and 2; a 2 mm / 0.2 deg bump shifted it 5.1-5.4 mm).
+origin by 0.7 mm, the head between them less (still camera, nominal noise, sim.clinic layout
+1: up to 0.97 mm at the origin, 0.6 mm at the head).
 
 Pure numpy (the registrar's); no clock, no bus.
 """
@@ -51,9 +51,16 @@ class CameraMotionSettings:
         Frames between checks.
     max_head_shift_m, max_rotation_deg : float
         A camera displacement past either is a move (a 2 mm / 0.2 deg bump is to be seen):
-        the head centre's apparent shift, and the rotation angle.
+        the head centre's apparent shift, and the rotation angle. A still camera's estimate
+        wanders with the sensor's slowly varying correlated depth field: at most 0.67-0.76 mm
+        / 0.045 deg (nominal), 0.95-1.0 mm / 0.06-0.1 deg (harsh) over 2 s in sim.clinic
+        layouts 1-3; a 2 mm / 0.2 deg knock shifts the head 5.1-5.7 mm.
     confirm_checks : int
         Checks in a row that must agree before the state changes.
+    max_points : int
+        A check registers at most this many static points (an even subsample).
+    max_iterations : int
+        ICP iterations a check (warm-started from the last estimate).
     min_points : int
         Fewer static live points than this: no verdict (the state stays).
     min_fitness : float
@@ -67,9 +74,11 @@ class CameraMotionSettings:
     body_half_width_m: float = 0.35
     body_depth_m: float = 0.45
     check_every: int = 2
-    max_head_shift_m: float = 0.001
-    max_rotation_deg: float = 0.1
-    confirm_checks: int = 2
+    max_head_shift_m: float = 0.0015
+    max_rotation_deg: float = 0.15
+    confirm_checks: int = 3
+    max_points: int = 3000
+    max_iterations: int = 6
     min_points: int = 300
     min_fitness: float = 0.5
 
@@ -198,7 +207,11 @@ class CameraMotionMonitor:
             radius_m=float(np.linalg.norm(P[static], axis=1).max()),
         )
         reg = RegisterSettings(
-            max_corr_m=0.03, tukey_k_m=0.01, max_iterations=10, inlier_m=0.01, extend_px=0
+            max_corr_m=0.03,
+            tukey_k_m=0.01,
+            max_iterations=self.s.max_iterations,
+            inlier_m=0.01,
+            extend_px=0,
         )
         self._registrar = HeadRegistrar(ref, reg)
         self._static = static
@@ -244,6 +257,8 @@ class CameraMotionMonitor:
         for box in exclude:
             keep &= ~box.inside(p)
         p = p[keep]
+        if p.shape[0] > self.s.max_points:
+            p = p[:: -(-p.shape[0] // self.s.max_points)]  # ceil: an even subsample
         if p.shape[0] < self.s.min_points:
             return self.moved
         reg = self._registrar.register(p, self.T_cam_cam0)

@@ -58,8 +58,8 @@ class HeadTrackerSettings(BaseSettings):
     #: camera_moved, when the camera's displacement shifts the head's apparent centre by more
     #: than camera_max_head_shift_mm or turns it by more than camera_max_rotation_deg.
     watch_camera: bool = True
-    camera_max_head_shift_mm: float = Field(default=1.0, gt=0)
-    camera_max_rotation_deg: float = Field(default=0.1, gt=0)
+    camera_max_head_shift_mm: float = Field(default=1.5, gt=0)
+    camera_max_rotation_deg: float = Field(default=0.15, gt=0)
     # reference (reference.ReferenceSettings)
     #: Still frames averaged into the reference model.
     reference_frames: int = Field(default=8, ge=1, le=100)

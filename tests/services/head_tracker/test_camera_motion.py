@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tmsbot.schemas.geometry import invert, rotation_angle_rad
+from tmsbot.schemas.geometry import rotation_angle_rad
 from tmsbot.services.head_tracker.camera_motion import CameraMotionMonitor, CameraMotionSettings
 
 
@@ -37,18 +37,21 @@ def _bump() -> np.ndarray:
 
 
 @pytest.mark.slow
-def test_a_bump_of_the_camera_is_flagged_within_half_a_second_and_its_return_too():
-    """The simulator's clinic (sim.clinic, layout 1, nominal noise), the head turning about its
-    neck (tests/bench/seated_head.py's motion), the camera knocked by 2 mm / 0.2 deg at frame 40
-    and put back at frame 70. Measured: no flag while still (the head's apparent shift from
-    the fit 0.1-1.0 mm at the camera origin, 0.2-0.45 mm at the head), flagged 3 frames (0.1 s)
-    after the knock, the displacement estimated within 0.3 mm / 0.02 deg."""
+@pytest.mark.parametrize("noise", ["nominal", "harsh"])
+def test_a_bump_of_the_camera_is_flagged_within_half_a_second_and_its_return_too(noise):
+    """The simulator's clinic (sim.clinic, layout 1, nominal or harsh noise), the head turning
+    about its neck (tests/bench/seated_head.py's motion), the camera knocked by 2 mm / 0.2 deg
+    at frame 40 and put back at frame 70. Measured: no flag while still (the fit's apparent
+    shift of the head at most 0.6 mm / 0.03 deg nominal, 1.0 mm / 0.1 deg harsh (layout 2),
+    against the 1.5 mm / 0.15 deg thresholds), flagged 6 frames (0.2 s) after the knock, the
+    knock estimated within 0.43 mm / 0.011 deg at the head nominal, 0.93 mm / 0.013 deg harsh
+    (as good as the still camera's wander, not better)."""
     from bench.seated_head import FPS, HOLD, LOCALISE_BEYOND_HEAD_M, neck_motion, tracker_settings
 
     from tmsbot.services.head_tracker.tracker import TRACKING, HeadTracker
     from tmsbot.sim.clinic import ClinicRig
 
-    rig = ClinicRig(1, "average", "nominal")
+    rig = ClinicRig(1, "average", noise)
     T_world_cam0 = rig.T_world_cam.copy()
     bump = _bump()
     tracker = None
@@ -58,7 +61,7 @@ def test_a_bump_of_the_camera_is_flagged_within_half_a_second_and_its_return_too
         t_s = max(0.0, (k - HOLD) / FPS)
         f = rig.frame(k / FPS, rig.T_world_head0 @ neck_motion(t_s))
         if tracker is None:
-            s = tracker_settings("nominal")
+            s = tracker_settings(noise)
             d_max = float(np.linalg.norm(f.T_cam_head[:3, 3])) + LOCALISE_BEYOND_HEAD_M
             tracker = HeadTracker(
                 f.intrinsics, replace(s, localise=replace(s.localise, d_max_m=d_max))
@@ -74,7 +77,13 @@ def test_a_bump_of_the_camera_is_flagged_within_half_a_second_and_its_return_too
     back = next(k for k in range(70, 100) if not results[k].camera_moved)
     assert back - 70 <= 0.5 * FPS and not any(r.camera_moved for r in results[back:])
     # While knocked, the estimate is the camera's displacement: static points p0 of the old
-    # camera are at inv(bump) @ p0 in the knocked one.
-    T = results[68].T_cam_cam0
-    E = invert(invert(bump)) @ T
-    assert np.linalg.norm(E[:3, 3]) < 0.5e-3 and np.degrees(rotation_angle_rad(E[:3, :3])) < 0.05
+    # camera are at inv(bump) @ p0 in the knocked one, so bump @ T_cam_cam0 is the error.
+    # Judged at the head (the static scene's fit pins the camera's origin less well).
+    E = bump @ results[68].T_cam_cam0
+    c = tracker.reference.T_cam_head0[:3, 3]
+    shift_mm = np.linalg.norm(E[:3, :3] @ c + E[:3, 3] - c) * 1e3
+    angle_deg = np.degrees(rotation_angle_rad(E[:3, :3]))
+    assert shift_mm < {"nominal": 0.8, "harsh": 1.2}[noise] and angle_deg < 0.05, (
+        shift_mm,
+        angle_deg,
+    )

@@ -257,7 +257,7 @@ def test_settings_reach_the_tracker(monkeypatch):
     assert t.min_fitness == 0.6 and t.reference.n_frames == 5 and t.register.max_iterations == 7
     np.testing.assert_allclose(t.max_angular_speed_rad_s, math.pi / 2, rtol=1e-12)
     assert t.segment.enabled and t.segment.jaw_below_m == 0.11
-    assert t.camera_motion.enabled and t.camera_motion.max_head_shift_m == 0.001
+    assert t.camera_motion.enabled and t.camera_motion.max_head_shift_m == 0.0015
     t = HeadTrackerSettings(
         segment_body=False, jaw_below_m=0.07, watch_camera=False, camera_max_head_shift_mm=2.0
     ).tracker_settings()
