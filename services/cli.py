@@ -388,6 +388,13 @@ def demo(
         float | None,
         typer.Option(help="Contact mode: hold the coil on the scalp at this force (N)."),
     ] = None,
+    protocol: Annotated[
+        str | None,
+        typer.Option(
+            help="A stimulation session while tracking (the simulated stimulator): single, "
+            "rtms, itbs or a protocol file; the run lasts until it is done."
+        ),
+    ] = None,
     stack: Annotated[
         Path | None,
         typer.Option(
@@ -426,6 +433,7 @@ def demo(
         robot=robot,
         secured=secured,
         contact_force_n=contact_force,
+        protocol=protocol,
         stack_file=stack,
         extra_sets=extra_sets,
     )

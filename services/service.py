@@ -37,6 +37,7 @@ SERVICES: dict[str, str] = {
     "motion-compensator": "tmsbot.services.motion_compensator.node:MotionCompensatorService",
     "robot-driver": "tmsbot.services.robot_driver.node:RobotDriverService",
     "recorder": "tmsbot.services.recorder.node:RecorderService",
+    "stimulator": "tmsbot.services.stimulator.node:StimulatorService",
     "ur-emulator": "tmsbot.sim.ur_controller:UREmulatorService",
 }
 

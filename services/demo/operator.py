@@ -232,3 +232,47 @@ class DemoOperator:
         self.request("head_motion", "still")
         self.request("hold")
         self.progress("tracking done")
+
+    async def stimulate(
+        self, min_duration_s: float, profile: str, max_duration_s: float = 900.0
+    ) -> None:
+        """Track the head through ``profile`` while the stimulator runs its session (its
+        configured protocol): start it, report its progress every 5 s, and stop tracking once
+        it is ``done``, ``aborted`` or in ``error`` (and ``min_duration_s`` has passed), or
+        after ``max_duration_s``. Raises StageError if the stimulator never says it runs."""
+        from tmsbot.schemas.stimulation import StimulationRequest, StimulatorState
+
+        states = self.bus.subscribe("stimulator/state", StimulatorState)
+        requests = self.bus.publisher("operator/stimulation")
+        await requests.wait_matched(10)
+        self.request("head_motion", profile)
+        requests.put(StimulationRequest(header=requests.header(now_ns(), "none"), action="start"))
+        started = time.monotonic()
+        state = None
+        while (elapsed := time.monotonic() - started) < max_duration_s:
+            await asyncio.sleep(1.0)
+            state = states.peek()
+            if state is None:
+                if elapsed > 10.0:
+                    raise StageError("the stimulator sent no state within 10 s of the start")
+                continue
+            if int(elapsed) % 5 == 0:
+                truth = self.truth.peek()
+                error = (
+                    f"coil error {truth.coil_error_mm:.2f} mm"
+                    if truth is not None and truth.coil_error_mm is not None
+                    else "coil error n/a"
+                )
+                held = sum(state.held_back.values())
+                self.progress(
+                    f"stimulating {elapsed:5.0f} s  {state.state}  {state.pulses_fired}/"
+                    f"{state.pulses_planned} pulses, {held} held back  {error}"
+                )
+            if state.state in ("done", "aborted", "error") and elapsed >= min_duration_s:
+                break
+        self.request("head_motion", "still")
+        self.request("hold")
+        last = state.state if state is not None else "no state"
+        self.progress(f"stimulation {last}: {state.detail if state is not None else ''}")
+        if state is None or state.state != "done":
+            raise StageError(f"the stimulation session ended {last}")

@@ -65,6 +65,9 @@ class DemoOptions:
     #: Contact mode at this force (N): a compliant scalp and an F/T sensor in the simulator,
     #: the compensator holds the coil on the scalp (None: hover at the taught gap).
     contact_force_n: float | None = None
+    #: A stimulation session while tracking: a protocol the stimulator knows (single, rtms,
+    #: itbs) or a protocol file; tracking lasts until the session ends (at least duration_s).
+    protocol: str | None = None
 
 
 def robot_sets(robot: str, sets: dict[str, list[str]]) -> dict[str, list[str]]:
@@ -122,6 +125,8 @@ def demo_stack(options: DemoOptions, port: int):
             "target_mode=contact",
             f"contact_force_n={options.contact_force_n:g}",
         ]
+    if options.protocol is not None:
+        sets.setdefault("stimulator", []).append(f"protocol={options.protocol}")
     for name, extra in options.extra_sets.items():
         sets.setdefault(name, []).extend(extra)
     for spec in stack.process:
@@ -171,7 +176,8 @@ async def run_stages(options: DemoOptions, port: int, progress, bus: dict | None
         operator = DemoOperator(
             bus, progress, calibrator_log=options.out / "logs" / "calibrator.log"
         )
-        await operator.wait_for_services(SERVICES, timeout_s=90)
+        services = SERVICES + (["stimulator"] if options.protocol is not None else [])
+        await operator.wait_for_services(services, timeout_s=90)
         if options.calibration_file is None:
             await operator.calibrate(options.calibration_timeout_s)
         else:
@@ -181,7 +187,10 @@ async def run_stages(options: DemoOptions, port: int, progress, bus: dict | None
         await asyncio.sleep(1.0)  # a few frames of a settled reference before teaching
         await operator.teach_target()
         await operator.approach(timeout_s=60)
-        await operator.track(options.duration_s, options.profile)
+        if options.protocol is None:
+            await operator.track(options.duration_s, options.profile)
+        else:
+            await operator.stimulate(options.duration_s, options.profile)
         await asyncio.sleep(0.5)
 
 
@@ -271,6 +280,7 @@ def run_demo(options: DemoOptions) -> int:
         "robot": options.robot,
         "secured": options.secured,
         "contact_force_n": options.contact_force_n,
+        "protocol": options.protocol,
         "peak_stack_rss_mb": round(peak_rss_mb, 1),
         "peak_stack_pss_mb": round(peak_pss_mb, 1),
         "failure": failure,

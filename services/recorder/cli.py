@@ -11,12 +11,19 @@ import typer
 def report_file(file: Path, plots: Path | None = None, html: Path | None = None) -> dict:
     """The report of a recording, with its ``file`` section; PNG plots into ``plots`` and one
     ``report.html`` (summary table and plots inline) at ``html`` (needs ``plots``)."""
+    from tmsbot.services.recorder import pulse_report
     from tmsbot.services.recorder.reader import RecordingReader
     from tmsbot.services.recorder.report import collect, summarise
 
     reader = RecordingReader(file)
-    data = collect((m.key, m.log_time_ns, m.payload) for m in reader.messages())
+    stimulation = pulse_report.PulseCollector()
+    data = collect(
+        stimulation.passing(m.key, m.log_time_ns, m.payload) for m in reader.messages()
+    )
     result = summarise(data)
+    pulses, states, truth = stimulation.messages()
+    if pulses or states:
+        result["pulses"] = pulse_report.pulse_summary(pulses, states, truth)
     result["file"] = {
         "path": str(file),
         "size_mb": round(file.stat().st_size / 1e6, 3),
@@ -30,6 +37,8 @@ def report_file(file: Path, plots: Path | None = None, html: Path | None = None)
         from tmsbot.services.recorder.plots import write_plots
 
         pngs = write_plots(data, plots)
+        if pulses:
+            pngs.append(pulse_report.plot_pulses(pulses, Path(plots) / "pulses.png"))
         result["file"]["plots"] = [str(p) for p in pngs]
         if html is not None:
             from tmsbot.services.recorder.plots import write_html

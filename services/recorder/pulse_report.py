@@ -41,6 +41,34 @@ def _stats(values: np.ndarray, digits: int = 4) -> dict[str, Any]:
     }
 
 
+class PulseCollector:
+    """Keeps, from a recording's messages as they pass, what the "pulses" section needs: the
+    pulse and stimulator-state payloads, and the truth samples near the pulses (the last
+    ``truth_before`` before the first pulse or state, then all), so a recording with no
+    stimulation keeps none of its truth."""
+
+    def __init__(self, truth_before: int = 90) -> None:
+        self._pairs: list[tuple[str, bytes]] = []
+        self._truth: collections.deque[tuple[str, bytes]] = collections.deque(maxlen=truth_before)
+        self._started = False
+
+    def passing(self, key: str, log_time_ns: int, payload: bytes) -> tuple[str, int, bytes]:
+        """Look at one ``(key, log_time_ns, payload)`` and hand it on unchanged."""
+        if key.endswith("/" + PULSE_TOPIC) or key.endswith("/" + STATE_TOPIC):
+            if not self._started:
+                self._pairs.extend(self._truth)
+                self._started = True
+            self._pairs.append((key, payload))
+        elif key.endswith("/" + TRUTH_TOPIC):
+            (self._pairs if self._started else self._truth).append((key, payload))
+        return key, log_time_ns, payload
+
+    def messages(self) -> tuple[list[Pulse], list[StimulatorState], list[SimTruth]]:
+        """(pulses, states, truth) kept so far (invalid payloads skipped)."""
+        pulses, states, truth, _ = split_messages(self._pairs)
+        return pulses, states, truth
+
+
 def split_messages(
     messages: Iterable[tuple[str, bytes]],
 ) -> tuple[list[Pulse], list[StimulatorState], list[SimTruth], int]:
@@ -191,3 +219,70 @@ def plot_pulses(pulses: list[Pulse], path: str | Path) -> Path:
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+#: What a stimulation session must meet (the report's pulse checks).
+PULSE_TARGETS = {
+    "on_target_fraction": 0.99,
+    "truth_error_rms_mm": 1.0,
+    "truth_error_rms_deg": 0.5,
+    "interval_error_p99_ms": 1.0,
+}
+
+
+def pulse_checks(report: dict[str, Any], make_check) -> list:
+    """Target checks of a run with pulses (``make_check(name, value, limit, unit)``), or []:
+    off-target fraction, the per-pulse coil error against the simulator's truth (when it was
+    recorded), pulses while not tracking or while the gate was closed, train timing."""
+    p = report.get("pulses") or {}
+    if not p.get("count"):
+        return []
+    on = p.get("on_target_fraction")
+    checks = [
+        make_check(
+            "pulses off target", None if on is None else round(1.0 - on, 5),
+            round(1.0 - PULSE_TARGETS["on_target_fraction"], 5), "of pulses",
+        ),
+        make_check("pulses while not tracking", float(p.get("while_lost", 0)), 0.0, "pulses"),
+        make_check("pulses fired while disabled", float(p.get("fired_while_disabled", 0)), 0.0,
+                   "pulses"),
+        make_check("pulse interval error p99", (p.get("interval_error_ms") or {}).get("p99"),
+                   PULSE_TARGETS["interval_error_p99_ms"], "ms"),
+    ]  # fmt: skip
+    if "truth_error_mm" in p:
+        checks += [
+            make_check("per-pulse coil error RMS", p["truth_error_mm"].get("rms"),
+                       PULSE_TARGETS["truth_error_rms_mm"], "mm"),
+            make_check("per-pulse coil error RMS", (p.get("truth_error_deg") or {}).get("rms"),
+                       PULSE_TARGETS["truth_error_rms_deg"], "deg"),
+        ]  # fmt: skip
+    return checks
+
+
+def pulse_rows(report: dict[str, Any]) -> list[tuple[str, str, str]]:
+    """Summary rows of a run with pulses, or []."""
+    p = report.get("pulses") or {}
+    if not p.get("count"):
+        return []
+    truth = p.get("truth_error_mm") or {}
+    session = p.get("session") or {}
+    held = sum((p.get("held_back_pulses") or {}).values())
+    return [
+        (
+            f"pulses ({p.get('protocol', '')}, {p.get('backend', '')})",
+            f"{p['count']} fired of {session.get('planned', '?')}, "
+            f"{100 * p.get('on_target_fraction', 0):.1f} % on target, {held} held back",
+            ">= 99 % on target",
+        ),
+        (
+            "per-pulse coil error RMS (truth)",
+            f"{truth.get('rms', float('nan')):.2f} mm / "
+            f"{(p.get('truth_error_deg') or {}).get('rms', float('nan')):.2f} deg",
+            "<= 1 mm / 0.5 deg",
+        ),
+        (
+            "pulse interval error p99",
+            f"{(p.get('interval_error_ms') or {}).get('p99', float('nan')):.2f} ms",
+            "<= 1 ms",
+        ),
+    ]

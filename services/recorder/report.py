@@ -19,7 +19,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from tmsbot.schemas.keys import ROOT, spec_for_key
-from tmsbot.services.recorder import force_report
+from tmsbot.services.recorder import force_report, pulse_report
 from tmsbot.services.recorder.evaluate import fit_head_offset, head_offset, tracking_error
 from tmsbot.services.recorder.writer import header_fields
 
@@ -692,7 +692,11 @@ def check_targets(report: dict[str, Any]) -> list[TargetCheck]:
         # In contact the coil sits below the taught (hover) target on purpose: its error
         # along the axis is the force loop's; the tangential error replaces the coil checks.
         checks = [c for c in checks if not c.name.startswith("coil error")]
-    return checks + force_report.force_checks(report, TargetCheck)
+    return (
+        checks
+        + force_report.force_checks(report, TargetCheck)
+        + pulse_report.pulse_checks(report, TargetCheck)
+    )
 
 
 def summary_rows(report: dict[str, Any]) -> list[tuple[str, str, str]]:
@@ -742,6 +746,7 @@ def summary_rows(report: dict[str, Any]) -> list[tuple[str, str, str]]:
         ("safety events", ", ".join(f"{k} {v}" for k, v in kinds.items()) or "none", ""),
         ("tracking states", ", ".join(f"{k} {v}" for k, v in states.items()), ""),
         *force_report.force_rows(report),
+        *pulse_report.pulse_rows(report),
         *(
             [
                 (
