@@ -593,8 +593,12 @@ def test_zenoh_drops_messages_beyond_the_largest_legal_payload(listen_settings, 
             await pub.wait_matched(5)
             for size in (8_000_000, MAX_MESSAGE_BYTES - 4096, 10):
                 pub.put_raw(b"x" * size)
-            await asyncio.sleep(1.0)
-            assert 8_000_000 not in seen and seen[-1] == 10
+            # The last one's arrival, not a fixed second (a loaded machine took longer).
+            for _ in range(100):
+                if 10 in seen:
+                    break
+                await asyncio.sleep(0.1)
+            assert 8_000_000 not in seen and seen[-1] == 10, seen
             key = b.key("camera/depth")
             # What zenoh let through but the key does not allow: dropped unparsed, counted.
             assert b.counters.snapshot()["refused"][key]["oversized"] == 1
