@@ -8,8 +8,9 @@ Two stages keep the reference to the rigid head:
 
 - At initialisation (:func:`initial_head_mask`, on the averaged reference grid): the pixels
   connected to the cranium (seed pixels above the H_track origin, near its vertical axis) by
-  steps smaller than ``max_step_m`` between neighbouring pixels, none farther below the origin
-  than ``jaw_below_m`` (the neck under the jaw). A headrest behind the skull, the shoulders and
+  steps smaller than ``max_step_m`` between neighbouring pixels, and islands wholly near the
+  origin and not behind it, none farther below the origin than ``jaw_below_m`` (the neck under
+  the jaw). A headrest behind the skull, the shoulders and
   the wall meet the head's silhouette across a depth step, so they are other components.
 - While tracking (:class:`MotionSegmenter`): each model pixel weighs two explanations of the
   live depth, "moves with the head" (the model point carried by the tracked pose, compared with
@@ -55,6 +56,11 @@ class SegmentSettings:
         the origin (not a wall above the head).
     seed_max_distance_m : float
         See ``seed_half_width_m``.
+    island_radius_m : float
+        A component not linked to the seeds is head too when every pixel of it lies within
+        this of the origin and none deeper than the origin by ``behind_origin_m``: on the
+        harsh profile (1.5 m, head turned 35 deg, hair holes) 57 of 1392 reference points of
+        the turned cheek were cut off by steps and holes and lost.
     jaw_below_m : float
         Reference pixels and live points farther than this below the H_track origin (along the
         reference camera's down axis, a seated patient upright at reference time) are neck, not
@@ -91,6 +97,7 @@ class SegmentSettings:
     seed_above_m: float = 0.02
     seed_half_width_m: float = 0.04
     seed_max_distance_m: float = 0.12
+    island_radius_m: float = 0.11
     jaw_below_m: float = 0.11
     behind_origin_m: float = 0.04
     max_slope_px_m: float = 0.003
@@ -118,6 +125,10 @@ def initial_head_mask(
 ) -> np.ndarray:
     """(h, w) bool: the reference pixels that are head (see the module docstring).
 
+    Neighbouring pixels (4-connected) are linked when their depths differ by less than
+    ``max_step_m`` (growing with depth); the head is every component holding a seed pixel,
+    plus the islands wholly near the origin and not behind it, above the jaw line.
+
     Parameters
     ----------
     grid_cam : (h, w, 3) float
@@ -128,41 +139,36 @@ def initial_head_mask(
         H_track origin in the camera, metres.
     settings : SegmentSettings
     """
-    from scipy.ndimage import label
+    from scipy.ndimage import maximum
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
 
     s = settings
-    z = np.where(valid, grid_cam[..., 2], 0.0)
+    h, w = valid.shape
     rel = grid_cam - np.asarray(centre_cam, float)
-    below = rel[..., 1]  # camera y is down: > 0 below the origin
+    ok = valid & (rel[..., 1] <= s.jaw_below_m)  # camera y is down: > 0 below the origin
+    z = np.where(ok, grid_cam[..., 2], 0.0)
     step = s.max_step_m + s.max_step_per_m * np.clip(z - 1.0, 0.0, None)
-    # A pixel is cut from its right / lower neighbour when the depth steps between them.
-    link_r = valid[:, :-1] & valid[:, 1:] & (np.abs(np.diff(z, axis=1)) < step[:, :-1])
-    link_d = valid[:-1, :] & valid[1:, :] & (np.abs(np.diff(z, axis=0)) < step[:-1, :])
-    # Interior pixels: linked to every valid 4-neighbour; components are grown over them, then
-    # the rim pixels (a step on some side) join the component they are linked to.
-    cut = np.zeros(z.shape, dtype=bool)
-    cut[:, :-1] |= valid[:, :-1] & valid[:, 1:] & ~link_r
-    cut[:, 1:] |= valid[:, :-1] & valid[:, 1:] & ~link_r
-    cut[:-1, :] |= valid[:-1, :] & valid[1:, :] & ~link_d
-    cut[1:, :] |= valid[:-1, :] & valid[1:, :] & ~link_d
-    ok = valid & (below <= s.jaw_below_m)
-    inner = ok & ~cut
-    labels, n = label(inner)
-    if n == 0:
-        return np.zeros_like(valid)
-    seeds = inner & (below <= -s.seed_above_m) & (np.abs(rel[..., 0]) <= s.seed_half_width_m)
+    idx = np.arange(h * w).reshape(h, w)
+    link_r = ok[:, :-1] & ok[:, 1:] & (np.abs(np.diff(z, axis=1)) < step[:, :-1])
+    link_d = ok[:-1, :] & ok[1:, :] & (np.abs(np.diff(z, axis=0)) < step[:-1, :])
+    rows = np.concatenate([idx[:, :-1][link_r], idx[:-1, :][link_d]])
+    cols = np.concatenate([idx[:, 1:][link_r], idx[1:, :][link_d]])
+    graph = coo_matrix((np.ones(rows.size, bool), (rows, cols)), shape=(h * w, h * w))
+    n, labels = connected_components(graph, directed=False)
+    labels = labels.reshape(h, w)
+    seeds = ok & (rel[..., 1] <= -s.seed_above_m) & (np.abs(rel[..., 0]) <= s.seed_half_width_m)
     seeds &= np.einsum("...i,...i->...", rel, rel) <= s.seed_max_distance_m**2
-    keep_ids = np.unique(labels[seeds])
-    keep_ids = keep_ids[keep_ids > 0]
-    head = np.isin(labels, keep_ids)
-    # Rim pixels linked (no step) to a head pixel beside them.
-    rim = ok & cut & ~head
-    grow = np.zeros_like(head)
-    grow[:, :-1] |= link_r & head[:, 1:]
-    grow[:, 1:] |= link_r & head[:, :-1]
-    grow[:-1, :] |= link_d & head[1:, :]
-    grow[1:, :] |= link_d & head[:-1, :]
-    return head | (rim & grow)
+    head_ids = np.unique(labels[seeds])
+    # Islands cut off by holes or steep steps (a turned cheek between hair holes) are head when
+    # wholly near the origin and not behind it: a headrest lies behind, the neck below the jaw
+    # line, shoulders and walls farther out.
+    ids = np.arange(n)
+    lab = np.where(ok, labels, -1)
+    far = maximum(np.einsum("...i,...i->...", rel, rel), lab, ids)
+    deep = maximum(rel[..., 2], lab, ids)
+    islands = ids[(far <= s.island_radius_m**2) & (deep <= s.behind_origin_m)]
+    return ok & np.isin(labels, np.concatenate([head_ids, islands]))
 
 
 def static_background(depth_grid_m: np.ndarray, head: np.ndarray) -> np.ndarray:

@@ -128,9 +128,10 @@ def test_a_torso_that_stays_still_while_the_head_turns_does_not_pull_the_tracked
     Today's tracker (before segment.py, ``--legacy``) fails it: 1.42 mm / 2.33 deg RMS with the
     body against 0.85 mm / 0.66 deg for the blanked frames (2.75-3.23 mm / 6.9-7.1 deg with the
     localiser before issue 28's); on an exact sensor (``ideal``) 2.89 mm / 7.19 deg, the turn
-    lost altogether. With segmentation 0.87 mm / 0.66 deg (seed 1). Neither meets 0.5 mm /
-    0.3 deg: the head alone does not, on this motion and noise (0.73-0.74 mm / 0.50-0.52 deg
-    for a scene without the body, seeds 1 and 2).
+    lost altogether. With segmentation 0.87 mm / 0.66 deg (seed 1; seeds 1-3: 0.5-2.1 % above
+    the blanked frames in mm, 0-0.2 % in deg; legacy 1.41-1.45 mm / 2.24-2.34 deg). Neither
+    meets 0.5 mm / 0.3 deg: the head alone does not, on this motion and noise (0.73-0.85 mm /
+    0.50-0.66 deg).
     """
     from dataclasses import replace
 
