@@ -12,7 +12,7 @@ from tmsbot.schemas.geometry import invert
 from tmsbot.services.navigator.head_model import ScalpSurface, scalp_from_volume
 from tmsbot.sim.head_library import HeadShape, head_shape
 from tmsbot.sim.kinect import DepthRenderer
-from tmsbot.sim.kinect_noise import sensor_profile
+from tmsbot.sim.kinect_noise import SensorProfile, sensor_profile
 from tmsbot.sim.mri_phantom import T1Phantom, t1_phantom
 from tmsbot.sim.world import look_at
 
@@ -61,7 +61,7 @@ def make_case(
     mri_name: str | None = None,
     deface: bool = False,
     forehead_hair: bool = False,
-    profile: str = "nominal",
+    profile: str | SensorProfile = "nominal",
 ) -> Case:
     """The MRI of ``mri_name`` (default ``name``) and the camera's view of ``name``.
 
@@ -87,7 +87,8 @@ def make_case(
         count = (z > 0).astype(int) if count is None else count + (z > 0)
     ok = count == frames
     z_m = np.where(ok, total / np.maximum(count, 1), 0.0)[ok] * 1e-3
-    z_m = z_m - sensor_profile(profile).wiggle_m(z_m)
+    prof = sensor_profile(profile) if isinstance(profile, str) else profile
+    z_m = z_m - prof.wiggle_m(z_m)
     k = renderer.intrinsics
     u, w = np.meshgrid(np.arange(k.width), np.arange(k.height))
     cloud = np.stack([(u[ok] - k.cx) / k.fx * z_m, (w[ok] - k.cy) / k.fy * z_m, z_m], axis=1)

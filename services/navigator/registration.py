@@ -20,8 +20,8 @@ covariance is the sandwich ``H^-1 J^T Sigma J H^-1`` with ``Sigma`` from the res
 correlation with distance (``correlated_covariance``). A point ``x`` then moves by
 ``[-[x]_x, I] (w, t)``: its covariance and RMS error (the predicted TRE) follow. A depth
 offset common to the whole face (the sensor's correlated noise, a depth correction's
-residual) shifts the fit along the line of
-sight without any residual showing it: its variance (``depth_offset_mm``) is added there.
+residual) shifts the fit along the line of sight without any residual showing it, and a
+depth error smooth over the face turns it: both come from the camera's own figures.
 """
 
 from __future__ import annotations
@@ -73,10 +73,16 @@ class RegistrationSettings:
     correlation_points : int
         Points the correlated part of the covariance is summed over.
     depth_offset_mm : float
-        RMS of a depth offset common to the face (along the line of sight), added to the
-        covariance: for a Kinect v2 class camera the correlated part of its depth noise
-        (1.3 mm x sqrt(5 %) = 0.29 mm a frame, ``sim.kinect_noise``'s nominal profile) and what
-        its depth correction leaves of the wiggling (0.13 mm): 0.32 mm.
+        RMS of a depth offset common to the face left by the camera's depth correction (the
+        fitted Kinect v2 correction follows the wiggling to 0.13 mm), along the line of sight.
+    field_sigma_mm, field_length_px : float
+        The camera's depth error that is smooth over the face: its RMS and Gaussian
+        correlation length in the image. Kinect v2 class (``sim.kinect_noise`` nominal: 5 % of
+        the 1.3 mm axial variance, 24 px): 0.29 mm, 24 px. Without it the predicted TRE was
+        0.6x the measured (tests/bench/navigator_registration.py; this field alone took the
+        measured TRE from ~0.3 to ~1.0 mm).
+    focal_px : float
+        The camera's focal length (px), to turn angles into image distances.
     min_inlier_fraction : float
         Fewer fitted face points than this: the fit is poor.
     max_surface_rms_mm : float
@@ -102,7 +108,10 @@ class RegistrationSettings:
     correlation_bin_mm: float = 3.0
     correlation_max_mm: float = 60.0
     correlation_points: int = 800
-    depth_offset_mm: float = 0.32
+    depth_offset_mm: float = 0.13
+    field_sigma_mm: float = 0.29
+    field_length_px: float = 24.0
+    focal_px: float = 365.0
     min_inlier_fraction: float = 0.8
     max_surface_rms_mm: float = 0.9
 
@@ -387,7 +396,7 @@ def fit_statistics(
     if inlier.sum() < 6:
         return np.inf, float(inlier.mean()), np.full((6, 6), np.inf)
     rms_m = float(np.sqrt(np.mean(r[inlier] ** 2)))
-    cov = correlated_covariance(p[inlier], n[inlier], r[inlier], s)
+    cov = correlated_covariance(p[inlier], n[inlier], r[inlier], s, viewpoint_m)
     if viewpoint_m is not None and s.depth_offset_mm > 0.0:
         # A depth offset common to the whole face is a shift along the line of sight that no
         # residual shows (every point moves along its own ray).
@@ -422,7 +431,11 @@ def residual_correlation(
 
 
 def correlated_covariance(
-    p: np.ndarray, n: np.ndarray, r: np.ndarray, s: RegistrationSettings
+    p: np.ndarray,
+    n: np.ndarray,
+    r: np.ndarray,
+    s: RegistrationSettings,
+    viewpoint_m: np.ndarray | None = None,
 ) -> np.ndarray:
     """(6, 6) covariance of the point-to-plane fit when neighbouring residuals are correlated
     (the sandwich ``H^-1 J^T Sigma J H^-1``).
@@ -432,6 +445,12 @@ def correlated_covariance(
     share), and a white part. The smooth part's term is summed over a subsample of the points
     (a field a few mm long is the same seen through fewer points), the white part's over all.
     Neither needs a tuned figure: both come from this fit's residuals.
+
+    What the residuals cannot show is the camera's depth error that is smooth over the whole
+    face: the fit absorbs it (an offset becomes a shift, a gradient a turn). With a viewpoint,
+    that field is added from the camera's own figures (``field_sigma_mm``, Gaussian
+    correlation over ``field_length_px`` in the image): a depth error ``e`` along the ray
+    ``u_i`` moves residual i by ``e (n_i . u_i)``.
     """
     from scipy.spatial.distance import pdist, squareform
 
@@ -449,7 +468,18 @@ def correlated_covariance(
     np.fill_diagonal(R, smooth)
     Jk = J[idx]
     Hk_inv = np.linalg.pinv(Jk.T @ Jk)
-    M = Jk.T @ (var * R) @ Jk
+    Sigma = var * R
+    if viewpoint_m is not None and s.field_sigma_mm > 0.0:
+        ray = p[idx] - np.asarray(viewpoint_m, dtype=np.float64)
+        depth = np.linalg.norm(ray, axis=1)
+        u = ray / depth[:, None]
+        # Image distance (px) between points: their angle apart times the focal length.
+        cosang = np.clip(u @ u.T, -1.0, 1.0)
+        px = s.focal_px * np.arccos(cosang)
+        g = np.einsum("ij,ij->i", n[idx], u)
+        field = (s.field_sigma_mm * 1e-3) ** 2 * np.exp(-0.5 * (px / s.field_length_px) ** 2)
+        Sigma = Sigma + field * np.outer(g, g)
+    M = Jk.T @ Sigma @ Jk
     w, V = np.linalg.eigh(0.5 * (M + M.T))
     M = (V * np.maximum(w, 0.0)) @ V.T
     return Hk_inv @ M @ Hk_inv + var * (1.0 - smooth) * np.linalg.pinv(H_all)
