@@ -78,25 +78,8 @@ class HeartbeatMonitor:
             self._session = None
 
 
-def tree_rss_bytes(pid: int) -> int:
-    """Resident memory of a process and all its descendants (0 if it is gone)."""
-    try:
-        root = psutil.Process(pid)
-        procs = [root, *root.children(recursive=True)]
-    except psutil.Error:
-        return 0
-    total = 0
-    for proc in procs:
-        with contextlib.suppress(psutil.Error):
-            total += proc.memory_info().rss
-    return total
-
-
-def tree_pss_bytes(pid: int) -> int:
-    """Proportional set size of a process and all its descendants (0 if it is gone): each
-    shared page counted once over the processes that share it, so a sum over a stack counts
-    a shared library once, where the RSS sum counts it in every process. Reads
-    ``/proc/PID/smaps_rollup`` (~5-15 ms a process on the 2-core demo machine)."""
+def _tree_sum(pid: int, measure) -> int:
+    """``measure(proc)`` (bytes) summed over a process and all its descendants (0 if gone)."""
     try:
         root = psutil.Process(pid)
         procs = [root, *root.children(recursive=True)]
@@ -105,8 +88,21 @@ def tree_pss_bytes(pid: int) -> int:
     total = 0
     for proc in procs:
         with contextlib.suppress(psutil.Error, AttributeError):
-            total += proc.memory_full_info().pss
+            total += measure(proc)
     return total
+
+
+def tree_rss_bytes(pid: int) -> int:
+    """Resident memory of a process and all its descendants (0 if it is gone)."""
+    return _tree_sum(pid, lambda proc: proc.memory_info().rss)
+
+
+def tree_pss_bytes(pid: int) -> int:
+    """Proportional set size of a process and all its descendants (0 if it is gone): each
+    shared page counted once over the processes that share it, so a sum over a stack counts
+    a shared library once, where the RSS sum counts it in every process. Reads
+    ``/proc/PID/smaps_rollup`` (~5-15 ms a process on the 2-core demo machine)."""
+    return _tree_sum(pid, lambda proc: proc.memory_full_info().pss)
 
 
 @dataclass
