@@ -2,8 +2,9 @@
 its covariance and the target registration error (TRE) it predicts at a cortical target.
 
 Steps (each a small function): the face of the MRI scalp (``head_model.face_region_mask``),
-a coarse start without a human (FPFH features + RANSAC, open3d) or from three fiducials
-(nasion, LPA, RPA; Kabsch), robust point-to-plane ICP (Tukey's kernel: hair over the hairline
+a coarse start without a human (a grid of poses that show the camera the face, each scored by
+a short ICP; or FPFH features + RANSAC, open3d) or from three fiducials (nasion, LPA, RPA;
+Kabsch), robust point-to-plane ICP (Tukey's kernel: hair over the hairline
 and the eyes' blinks fall out of the fit), then the residuals, the fit's covariance and the
 refusals (a poor, mirrored or too uncertain fit).
 
@@ -133,7 +134,7 @@ class Registration:
     face_points : int
         MRI face points used.
     coarse : str
-        How it started: ``"fpfh_ransac"``, ``"fiducials"`` or ``"given"``.
+        How it started: ``"view_grid"``, ``"fpfh_ransac"``, ``"fiducials"`` or ``"given"``.
     """
 
     T_frame_mri: np.ndarray
