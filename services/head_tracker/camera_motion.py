@@ -6,8 +6,14 @@ head tracker alone would report it as head motion (and a coil would follow it). 
 frames that build the head's reference also give an averaged depth image of the whole view;
 its pixels away from the head and from the torso below it (which breathes and drifts) are the
 static scene. Every ``check_every`` frames the live frame's static pixels are registered to it
-(the head registrar's projective point-to-plane ICP, on a ``stride_px``-subsampled grid: the
-camera's own motion ``T_cam_cam0``, the reference camera in the live one). When that motion
+(projective point-to-plane Gauss-Newton, as the head registrar's, on a ``stride_px``-subsampled
+grid: the camera's own motion ``T_cam_cam0``, the reference camera in the live one). Only the
+directions the static scene pins are estimated: a plain wall behind the patient fixes the
+depth and two tilts, not a slide along itself, and an unconstrained direction wandered with the
+noise (a still camera in front of a wall, a headrest and a torso was flagged moved on 178 of
+180 frames, tests/bench/seated_head.py --seed 2); a direction whose white-noise standard
+deviation at the head exceeds ``max_direction_sigma_m`` or ``max_direction_sigma_deg`` is
+held (a knock along it goes unseen: there is nothing to see it by). When that motion
 shifts the head's reference centre by more than ``max_head_shift_m`` (the apparent head motion
 it causes, what a coil would follow) or turns by more than ``max_rotation_deg``, on
 ``confirm_checks`` checks in a row, the camera has moved; it is back once as many checks in a
@@ -25,10 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tmsbot.schemas.geometry import rotation_angle_rad
+from tmsbot.schemas.geometry import invert, rotation_angle_rad
 
-from .reference import ReferenceModel
-from .register import HeadRegistrar, RegisterSettings
+from .register import se3_exp
 
 
 @dataclass(frozen=True)
@@ -64,7 +69,14 @@ class CameraMotionSettings:
     min_points : int
         Fewer static live points than this: no verdict (the state stays).
     min_fitness : float
-        A check whose registration pairs fewer of its points within 10 mm gives no verdict.
+        A check whose registration pairs fewer of its points within ``max_corr_m`` gives no
+        verdict.
+    max_corr_m, tukey_k_m : float
+        Pairs farther than this along the normal are ignored; Tukey scale of the rest.
+    max_direction_sigma_m, max_direction_sigma_deg : float
+        A motion direction (an eigenvector of the normal equations) is estimated only when its
+        standard deviation, moving the head centre, is below the first and, turning, below
+        the second.
     """
 
     enabled: bool = True
@@ -81,6 +93,10 @@ class CameraMotionSettings:
     max_iterations: int = 6
     min_points: int = 300
     min_fitness: float = 0.5
+    max_corr_m: float = 0.03
+    tukey_k_m: float = 0.01
+    max_direction_sigma_m: float = 0.0003
+    max_direction_sigma_deg: float = 0.03
 
     def __post_init__(self) -> None:
         if self.stride_px < 1 or self.check_every < 1 or self.confirm_checks < 1:
@@ -134,7 +150,8 @@ class CameraMotionMonitor:
         self._sum: np.ndarray | None = None
         self._count: np.ndarray | None = None
         self.n = 0
-        self._registrar: HeadRegistrar | None = None
+        self._z: np.ndarray | None = None  # static depth (h, w) m on the strided grid, 0 none
+        self._n: np.ndarray | None = None  # its normals (h, w, 3)
         self._static: np.ndarray | None = None  # (h, w) bool on the strided grid
         self._rays: np.ndarray | None = None  # (h, w, 2) ray slopes of the strided grid
         self.T_cam_cam0 = np.eye(4)
@@ -142,6 +159,8 @@ class CameraMotionMonitor:
         #: The last check's apparent shift of the head centre (m) and rotation (deg).
         self.head_shift_m = 0.0
         self.rotation_deg = 0.0
+        #: Motion directions the last check could estimate (0-6; see max_direction_sigma_m).
+        self.observable_directions = 0
         self.moved = False
         self._streak = 0
         self._frames = 0
@@ -149,7 +168,7 @@ class CameraMotionMonitor:
     @property
     def ready(self) -> bool:
         """True once the static model is built."""
-        return self._registrar is not None
+        return self._z is not None
 
     def add_reference_frame(self, depth_mm: np.ndarray) -> None:
         """Accumulate one of the still frames the head reference averages (the first of a new
@@ -193,31 +212,68 @@ class CameraMotionMonitor:
         n_static = int(static.sum())
         if n_static < self.s.min_points:
             return 0
-        grid = np.where(static, z, 0.0)
+        self._z = np.where(static, z, 0.0)
+        self._n = np.where(static[..., None], normals, 0.0)
         self._centre = np.asarray(centre_cam, float).copy()
-        ref = ReferenceModel(
-            points_head=P[static],
-            normals_head=normals[static],
-            T_cam_head0=np.eye(4),  # the "head" frame here is the reference camera itself
-            depth_grid_m=grid,
-            normal_grid=np.where(static[..., None], normals, 0.0),
-            origin_px=(0, 0),
-            intrinsics=(fx / s, fy / s, cx / s, cy / s),
-            n_frames=self.n,
-            radius_m=float(np.linalg.norm(P[static], axis=1).max()),
-        )
-        reg = RegisterSettings(
-            max_corr_m=0.03,
-            tukey_k_m=0.01,
-            max_iterations=self.s.max_iterations,
-            inlier_m=0.01,
-            extend_px=0,
-        )
-        self._registrar = HeadRegistrar(ref, reg)
         self._static = static
         self._rays = np.stack([rx, ry], axis=-1).astype(np.float32)
         self._sum = self._count = None  # the sums are no longer needed
         return n_static
+
+    def _fit(self, p: np.ndarray) -> np.ndarray | None:
+        """``T_cam_cam0`` (4, 4) registering live static points ``p`` (n, 3, m) to the static
+        model in its observable directions, from the last estimate; None without a verdict."""
+        s = self.s
+        fx, fy, cx, cy = self.k
+        st = s.stride_px
+        fx, fy, cx, cy = fx / st, fy / st, cx / st, cy / st
+        h, w = self._z.shape
+        T = invert(self.T_cam_cam0)  # T_cam0_cam: live points into the reference camera
+        R, t = T[:3, :3], T[:3, 3]
+        c = self._centre
+        max_sigma_rad = np.radians(s.max_direction_sigma_deg)
+        fitness = 0.0
+        for _ in range(s.max_iterations):
+            q = p @ R.T + t
+            qz = np.maximum(q[:, 2], 1e-3)
+            u, v = fx * q[:, 0] / qz + cx, fy * q[:, 1] / qz + cy
+            iu, iv = np.floor(u).astype(np.intp), np.floor(v).astype(np.intp)
+            ok = (q[:, 2] > 1e-3) & (iu >= 0) & (iv >= 0) & (iu < w - 1) & (iv < h - 1)
+            iu, iv, au, av, qi = iu[ok], iv[ok], (u - iu)[ok], (v - iv)[ok], q[ok]
+            z00, z01 = self._z[iv, iu], self._z[iv, iu + 1]
+            z10, z11 = self._z[iv + 1, iu], self._z[iv + 1, iu + 1]
+            full = (z00 > 0) & (z01 > 0) & (z10 > 0) & (z11 > 0)
+            zr = (z00 + au * (z01 - z00)) * (1 - av) + (z10 + au * (z11 - z10)) * av
+            n = self._n[iv + (av > 0.5), iu + (au > 0.5)]
+            # The surface point on q's own ray (projective association, as register.py).
+            d = qi * (1.0 - zr / qi[:, 2])[:, None]
+            e = np.einsum("ij,ij->i", d, n)
+            sel = full & (np.abs(e) < s.max_corr_m)
+            fitness = float(np.count_nonzero(sel)) / max(1, p.shape[0])
+            if fitness < s.min_fitness:
+                return None
+            qi, n, e = qi[sel], n[sel], e[sel]
+            wgt = np.clip(1.0 - (e / s.tukey_k_m) ** 2, 0.0, None) ** 2
+            J = np.concatenate([np.cross(qi, n), n], axis=1)
+            Jw = J * wgt[:, None]
+            H, g = Jw.T @ J, Jw.T @ e
+            sigma2 = float(wgt @ (e * e)) / max(float(wgt.sum()), 1e-12)
+            lam, V = np.linalg.eigh(H)
+            lam = np.maximum(lam, 1e-30)
+            sd = np.sqrt(sigma2 / lam)  # white-noise std along each eigenvector
+            shift = np.linalg.norm(np.cross(V[:3].T, c) + V[3:].T, axis=1)
+            turn = np.linalg.norm(V[:3].T, axis=1)
+            obs = (sd * shift < s.max_direction_sigma_m) & (sd * turn < max_sigma_rad)
+            xi = -V[:, obs] @ ((V[:, obs].T @ g) / lam[obs])
+            dT = se3_exp(xi)
+            R = dT[:3, :3] @ R
+            t = dT[:3, :3] @ t + dT[:3, 3]
+            if np.linalg.norm(np.cross(xi[:3], c) + xi[3:]) < 2e-5:
+                break
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t
+        self.observable_directions = int(np.count_nonzero(obs))
+        return invert(T)
 
     def check(
         self,
@@ -238,7 +294,7 @@ class CameraMotionMonitor:
         exclude : tuple
             Objects with ``inside(points) -> bool`` (the tracker's exclusions: coil, arm).
         """
-        if self._registrar is None:
+        if self._z is None:
             return False
         self._frames += 1
         if (self._frames - 1) % self.s.check_every:
@@ -261,10 +317,10 @@ class CameraMotionMonitor:
             p = p[:: -(-p.shape[0] // self.s.max_points)]  # ceil: an even subsample
         if p.shape[0] < self.s.min_points:
             return self.moved
-        reg = self._registrar.register(p, self.T_cam_cam0)
-        if reg.fitness < self.s.min_fitness:
+        fit = self._fit(p.astype(np.float64))
+        if fit is None:
             return self.moved
-        T = self.T_cam_cam0 = reg.T_cam_head
+        T = self.T_cam_cam0 = fit
         c = self._centre
         t = self.head_shift_m = float(np.linalg.norm(T[:3, :3] @ c + T[:3, 3] - c))
         a = self.rotation_deg = float(np.degrees(rotation_angle_rad(T[:3, :3])))

@@ -19,13 +19,15 @@ Localisation of a head in front of a wall inside the depth band is another modul
 head, the chair, walls, cabinet and cart).
 
 Usage: ``python tests/bench/seated_head.py [--head average] [--noise nominal] [--seed 1]
-[--no-body | --clinic | --blank-body] [--legacy]``; prints one JSON object (errors, LOST
-frames, per-frame wall and thread-CPU ms of ``update``, the pose's latency, and the
-thread-CPU ms of the work deferred to ``fuse_pending``). ``--blank-body`` tracks the body's
-frames with every non-head pixel blanked: the head alone with the same sensor noise, the
-fair comparison. ``--legacy`` runs the tracker without the body segmentation and the
-camera-motion watch (``segment.enabled``, ``camera_motion.enabled`` False), the tracker
-before them.
+[--no-body | --clinic [--bump-at FRAME] | --blank-body] [--legacy]``; prints one JSON
+object (errors, LOST frames, per-frame wall and thread-CPU ms of ``update``, the pose's
+latency, the thread-CPU ms of the work deferred to ``fuse_pending``, frames flagged
+``camera_moved``). ``--blank-body`` tracks the body's frames with every non-head pixel
+blanked: the head alone with the same sensor noise, the fair comparison. ``--bump-at`` knocks
+the clinic's camera by 2 mm / 0.2 deg from that frame on and reports how many frames later it
+was flagged (and the flags before it). ``--legacy`` runs the tracker without the body
+segmentation and the camera-motion watch (``segment.enabled``, ``camera_motion.enabled``
+False), the tracker before them.
 """
 
 from __future__ import annotations
@@ -173,16 +175,29 @@ def render_seated(
     return out
 
 
-def render_clinic(head_name="average", noise="nominal", seed=1, n_frames=None):
+def camera_bump() -> np.ndarray:
+    """``T_cam0_cam`` (4, 4) of a knock: 2 mm and 0.2 deg, each along an oblique axis."""
+    from scipy.spatial.transform import Rotation
+
+    rotvec = np.radians(0.2) * np.array([0.6, 0.8, 0.0])
+    return _transform(Rotation.from_rotvec(rotvec).as_matrix(), 0.002 * np.array([0.6, 0.0, 0.8]))
+
+
+def render_clinic(head_name="average", noise="nominal", seed=1, n_frames=None, bump_at=None):
     """The same head motion in the simulator's clinic (``sim.clinic.ClinicRig``, layout
     ``seed``): torso breathing and drifting, the neck bending with the head, chair, headrest,
-    walls, cabinet, cart; same output as :func:`render_seated`."""
+    walls, cabinet, cart; same output as :func:`render_seated` (the truth in the camera that
+    saw the frame). ``bump_at``: from this frame on the camera is knocked by
+    :func:`camera_bump`."""
     from tmsbot.sim.clinic import ClinicRig
 
     rig = ClinicRig(seed, head_name, noise)
+    T_world_cam0 = rig.T_world_cam.copy()
     n = n_frames or HOLD + int(DURATION_S * FPS)
     out = []
     for k in range(n):
+        if bump_at is not None and k >= bump_at:
+            rig.T_world_cam = T_world_cam0 @ camera_bump()
         t_s = max(0.0, (k - HOLD) / FPS)
         f = rig.frame(k / FPS, rig.T_world_head0 @ neck_motion(t_s))
         out.append((int(k * 1e9 / FPS), f.depth_mm, f.T_cam_head))
@@ -208,10 +223,11 @@ def tracker_settings(noise: str = "nominal", legacy: bool = False):
     return s
 
 
-def track(frames, settings, intrinsics=K):
+def track(frames, settings, intrinsics=K, camera_flags=None):
     """(tracker, [T_cam_head or None], [(wall ms, cpu ms, deferred cpu ms)]) over ``frames``:
     the pose's latency is ``update``'s (the node publishes, then calls ``fuse_pending``: the
-    deferred work, fusion, segmentation and the camera-motion check)."""
+    deferred work, fusion, segmentation and the camera-motion check). ``camera_flags``: a
+    list that gets each frame's ``camera_moved``."""
     from tmsbot.services.head_tracker.tracker import TRACKING, HeadTracker
 
     tracker = HeadTracker(intrinsics, settings)
@@ -223,6 +239,8 @@ def track(frames, settings, intrinsics=K):
         tracker.fuse_pending()
         ms.append(((t1 - t0) * 1e3, (c1 - c0) * 1e3, (time.thread_time() - c1) * 1e3))
         poses.append(res.T_cam_head if res.state == TRACKING else None)
+        if camera_flags is not None:
+            camera_flags.append(res.camera_moved)
     return tracker, poses, ms
 
 
@@ -254,20 +272,25 @@ def main(argv=None) -> None:
     ap.add_argument("--no-body", action="store_true", help="the head alone (no body, no room)")
     ap.add_argument("--clinic", action="store_true", help="the simulator's clinic scene")
     ap.add_argument(
+        "--bump-at", type=int, default=None, metavar="FRAME",
+        help="with --clinic: knock the camera by 2 mm / 0.2 deg from this frame on",
+    )  # fmt: skip
+    ap.add_argument(
         "--blank-body", action="store_true",
         help="the body's frames with every non-head pixel blanked (the head alone, same noise)",
     )  # fmt: skip
     ap.add_argument("--legacy", action="store_true", help="no body segmentation")
     a = ap.parse_args(argv)
     if a.clinic:
-        frames = render_clinic(a.head, a.noise, a.seed)
+        frames = render_clinic(a.head, a.noise, a.seed, bump_at=a.bump_at)
     else:
         frames = render_seated(a.head, a.noise, a.seed, not a.no_body, blank_body=a.blank_body)
     settings = tracker_settings(a.noise, a.legacy)
     if a.clinic:  # the band ends 0.3 m behind the head, wherever the clinic's camera puts it
         d_max = float(np.linalg.norm(frames[0][2][:3, 3])) + LOCALISE_BEYOND_HEAD_M
         settings = replace(settings, localise=replace(settings.localise, d_max_m=d_max))
-    tracker, poses, ms = track(frames, settings)
+    flags: list[bool] = []
+    tracker, poses, ms = track(frames, settings, camera_flags=flags)
     k0 = next((i for i, p in enumerate(poses) if p is not None), len(poses))
     wall = np.array([m[0] for m in ms[k0 + 1 :]] or [np.nan])
     cpu = np.array([m[1] for m in ms[k0 + 1 :]] or [np.nan])
@@ -285,10 +308,16 @@ def main(argv=None) -> None:
         "median_cpu_ms": round(float(np.median(cpu)), 3),
         "p95_cpu_ms": round(float(np.percentile(cpu, 95)), 3),
         "median_deferred_cpu_ms": round(float(np.median(deferred)), 3),
+        "camera_flagged_frames": int(sum(flags)),
         "reference_points": None
         if tracker.reference is None
         else len(tracker.reference.points_head),
     }
+    if a.bump_at is not None:
+        out["bump_at"] = a.bump_at
+        out["camera_flagged_before_bump"] = int(sum(flags[: a.bump_at]))
+        after = [k for k in range(a.bump_at, len(flags)) if flags[k]]
+        out["camera_flag_delay_frames"] = after[0] - a.bump_at if after else None
     print(json.dumps(out))
 
 
