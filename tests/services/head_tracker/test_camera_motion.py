@@ -87,3 +87,32 @@ def test_a_bump_of_the_camera_is_flagged_within_half_a_second_and_its_return_too
         shift_mm,
         angle_deg,
     )
+
+
+def _wall_mm(rng, tilt_rad: float = 0.0) -> np.ndarray:
+    """A 512 x 424 frame of a frontal wall 1.5 m away (1.5 mm noise), seen by a camera turned
+    by ``tilt_rad`` about its x axis (the wall's depth then changes along the rows)."""
+    fy, cy = 365.0, 212.0
+    v = (np.arange(424)[:, None] - cy) / fy
+    # The plane z = 1.5 of the old camera in the turned one: n . p = 1.5, n = (0, sin, cos).
+    z = 1.5 / (np.cos(tilt_rad) + v * np.sin(tilt_rad))
+    z = np.broadcast_to(z, (424, 512)) + rng.normal(0.0, 0.0015, (424, 512))
+    return np.rint(z * 1e3).astype(np.uint16)
+
+
+def test_a_plain_wall_pins_three_directions_and_sees_a_tilt():
+    """A wall alone fixes the depth and two tilts, not a slide along itself: those three are
+    estimated (no false flag from the free ones), and a 0.2 deg tilt is flagged."""
+    rng = np.random.default_rng(5)
+    k = (365.0, 365.0, 256.0, 212.0)
+    mon = CameraMotionMonitor(k)
+    for _ in range(8):
+        mon.add_reference_frame(_wall_mm(rng))
+    assert mon.build(np.array([0.0, 0.0, 1.0]), 0.12) > 1000
+    flags = [mon.check(_wall_mm(rng), np.array([0.0, 0.0, 1.0]), 0.12) for _ in range(20)]
+    assert not any(flags) and mon.observable_directions == 3
+    assert mon.head_shift_m < 0.5e-3 and mon.rotation_deg < 0.02
+    flags = [mon.check(_wall_mm(rng, np.radians(0.2)), None, 0.12) for _ in range(10)]
+    # Checked every second frame, three checks in a row: flagged by the sixth frame.
+    assert flags[5] and all(flags[5:])
+    np.testing.assert_allclose(mon.rotation_deg, 0.2, atol=0.02)
