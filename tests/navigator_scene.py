@@ -28,6 +28,23 @@ class Case:
     T_cam_mri: np.ndarray
     target_mri_mm: np.ndarray  # a cortical point 20 mm below the scalp at C3
 
+    def plan_matsimnibs(self) -> np.ndarray:
+        """The C3 coil target of this MRI's head, 4 mm out, as a matsimnibs (RAS mm)."""
+        c3 = self.phantom.head.scalp_target("c3")  # H, m; z into the head
+        M = invert(self.phantom.T_head_mri) @ c3
+        M[:3, 3] = 1e3 * M[:3, 3] - 4.0 * M[:3, 2]
+        return M
+
+    def coil_error(self, T_cam_mri: np.ndarray, matsimnibs: np.ndarray) -> tuple[float, float]:
+        """(centre error mm, axis angle error deg) of the planned coil placed through
+        ``T_cam_mri`` (``T_cam_coil = T_cam_mri @ T_mri_coil_m``) against the truth."""
+        from tmsbot.schemas.geometry import pose_error
+        from tmsbot.services.navigator.targets import T_mri_coil_m
+
+        T = T_mri_coil_m(matsimnibs)
+        d_m, a_rad = pose_error(T_cam_mri @ T, self.T_cam_mri @ T)
+        return 1e3 * float(d_m), float(np.degrees(a_rad))
+
     def tre_mm(self, T_cam_mri: np.ndarray) -> float:
         q = np.append(self.target_mri_mm * 1e-3, 1.0)
         return float(1e3 * np.linalg.norm((T_cam_mri @ q)[:3] - (self.T_cam_mri @ q)[:3]))

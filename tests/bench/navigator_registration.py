@@ -51,9 +51,15 @@ def main() -> None:
                 verdict = "accepted"
             except RegistrationRefusedError as exc:
                 verdict = f"refused: {exc}"
+            # The coil on the plan through the chain the compensator will use: the C3 target
+            # 4 mm out (matsimnibs), T_cam_coil = T_cam_mri @ T_mri_coil_m, against the truth.
+            plan = case.plan_matsimnibs()
+            coil_err_mm, coil_err_deg = case.coil_error(reg.T_frame_mri, plan)
             rows.append(
                 {
                     "head": name,
+                    "coil_centre_error_mm": round(coil_err_mm, 3),
+                    "coil_angle_error_deg": round(coil_err_deg, 3),
                     "seed": 100 + seed,
                     "tre_mm": round(case.tre_mm(reg.T_frame_mri), 3),
                     "predicted_tre_mm": round(
@@ -69,6 +75,8 @@ def main() -> None:
     tre = np.array([r["tre_mm"] for r in rows])
     pred = np.array([r["predicted_tre_mm"] for r in rows])
     secs = np.array([r["seconds"] for r in rows])
+    coil_mm = np.array([r["coil_centre_error_mm"] for r in rows])
+    coil_deg = np.array([r["coil_angle_error_deg"] for r in rows])
     per_head = {}
     for name in args.heads:
         t = np.array([r["tre_mm"] for r in rows if r["head"] == name])
@@ -91,6 +99,8 @@ def main() -> None:
                 "tre_max_mm": round(float(tre.max()), 3),
                 "predicted_rms_mm": round(rms_p, 3),
                 "predicted_over_measured": round(rms_p / rms_t, 2),
+                "coil_centre_error_rms_mm": round(float(np.sqrt(np.mean(coil_mm**2))), 3),
+                "coil_angle_error_rms_deg": round(float(np.sqrt(np.mean(coil_deg**2))), 3),
                 "seconds_p50": round(float(np.median(secs)), 2),
                 "seconds_max": round(float(secs.max()), 2),
                 "accepted": sum(r["verdict"] == "accepted" for r in rows),
