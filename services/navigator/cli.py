@@ -108,13 +108,18 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def plan(
         head_model: Annotated[
-            Path, typer.Argument(help="Head model: SimNIBS .msh, STL/OBJ/PLY/GIfTI, T1 NIfTI.")
-        ],
+            Path | None,
+            typer.Argument(
+                help="Head model: SimNIBS .msh, STL/OBJ/PLY/GIfTI, T1 NIfTI (default: "
+                "TMSBOT_NAVIGATOR_HEAD_MODEL)."
+            ),
+        ] = None,
         target_file: Annotated[
             Path | None,
             typer.Argument(
                 help="Planned targets: matsimnibs .json/.csv, SimNIBS .mat, Localite .xml, "
-                "Brainsight .txt, ANT .mrk, InVesalius .mkss."
+                "Brainsight .txt, ANT .mrk, InVesalius .mkss (default: "
+                "TMSBOT_NAVIGATOR_TARGET_FILE)."
             ),
         ] = None,
         side: Annotated[
@@ -131,8 +136,9 @@ def register(app: typer.Typer) -> None:
             str | None, typer.Option(help="Handle direction 'x,y,z' (RAS) for --cortex.")
         ] = None,
         offset_mm: Annotated[
-            float, typer.Option(help="Coil centre out from the scalp for --cortex (mm).")
-        ] = 4.0,
+            float | None,
+            typer.Option(help="Coil centre out from the scalp for --cortex (mm; default 4)."),
+        ] = None,
         out: Annotated[
             Path | None, typer.Option(help="Write the checked targets as matsimnibs JSON.")
         ] = None,
@@ -141,6 +147,12 @@ def register(app: typer.Typer) -> None:
         from tmsbot.services.navigator.config import NavigatorSettings
 
         settings = NavigatorSettings()
+        head_model = head_model or settings.head_model
+        if head_model is None:
+            typer.echo("error: no head model (argument or TMSBOT_NAVIGATOR_HEAD_MODEL)", err=True)
+            raise typer.Exit(code=2)
+        if target_file is None and cortex is None:
+            target_file = settings.target_file
         try:
             summary, targets = plan_summary(
                 head_model,
@@ -148,7 +160,7 @@ def register(app: typer.Typer) -> None:
                 side or settings.expected_side,
                 _vector(cortex, "--cortex"),
                 _vector(handle, "--handle"),
-                offset_mm,
+                settings.coil_offset_mm if offset_mm is None else offset_mm,
                 settings.tre_depth_mm,
                 settings.marching_cubes_step,
             )

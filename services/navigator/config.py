@@ -1,5 +1,6 @@
-"""Settings of the navigator (env prefix ``TMSBOT_NAVIGATOR_``): the head model, the planned
-target, the checks' side and the registration's acceptance limits."""
+"""Settings of ``tmsbot plan`` (env prefix ``TMSBOT_NAVIGATOR_``): the head model, the planned
+targets, the checks' side, the coil's offset and the depth of the cortical target. The
+registration's own parameters and limits are ``registration.RegistrationSettings``."""
 
 from __future__ import annotations
 
@@ -25,9 +26,3 @@ class NavigatorSettings(BaseSettings):
     )
     marching_cubes_step: int = Field(1, ge=1, le=4, description="T1 surface step, voxels.")
     tre_depth_mm: float = Field(20.0, gt=0.0, description="Depth of the cortical target, mm.")
-    max_tre_mm: float = Field(
-        2.0, gt=0.0, description="Registration refused when its predicted TRE exceeds this, mm."
-    )
-    max_surface_rms_mm: float = Field(
-        0.9, gt=0.0, description="Registration refused when the face's RMS residual exceeds this."
-    )

@@ -52,3 +52,19 @@ def test_plan_from_a_t1_and_a_cortical_point(tmp_path):
     assert t["checks"]["side"] == "left" and t["checks"]["normal_angle_deg"] < 10.0
     result = runner.invoke(app, ["plan", str(nii), "--cortex", "-45,10"])
     assert result.exit_code == 2
+
+
+def test_plan_reads_its_defaults_from_the_environment(monkeypatch):
+    monkeypatch.setenv("TMSBOT_NAVIGATOR_HEAD_MODEL", str(FIXTURES / "ernie_tiny.msh"))
+    monkeypatch.setenv("TMSBOT_NAVIGATOR_TARGET_FILE", str(FIXTURES / "matsimnibs_c3.csv"))
+    monkeypatch.setenv("TMSBOT_NAVIGATOR_EXPECTED_SIDE", "right")
+    result = runner.invoke(app, ["plan"])
+    assert result.exit_code == 2  # the C3 file's target is on the left
+    assert "declared on the right hemisphere" in result.stderr
+    monkeypatch.setenv("TMSBOT_NAVIGATOR_EXPECTED_SIDE", "left")
+    result = runner.invoke(app, ["plan"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["targets"][0]["checks"]["side"] == "left"
+    monkeypatch.delenv("TMSBOT_NAVIGATOR_HEAD_MODEL")
+    result = runner.invoke(app, ["plan"])
+    assert result.exit_code == 2 and "no head model" in result.stderr
