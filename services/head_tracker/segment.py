@@ -68,6 +68,13 @@ class SegmentSettings:
         below it. 0.11 keeps the chin: at 0.085 its loss cost the empty scene's turn (average
         head, nominal) 0.05 mm / 0.07 deg RMS (tests/bench/head_tracking.py's frames); the
         neck under the chin is cut from it by a depth step anyway.
+    lower_below_m, lower_front_m : float
+        Between ``lower_below_m`` below the origin and the jaw line only points at least
+        ``lower_front_m`` in front of the origin (towards the camera at reference time) are
+        head: the chin, not the throat. The neck meets the jaw's underside in a crease, not a
+        depth step, so on an exact sensor the neck down to the jaw line stayed linked to the
+        head (pseudo-real row, ideal: 0.044 mm / 0.059 deg against 0.030 / 0.032 with the body
+        blanked).
     behind_origin_m : float
         Live points deeper than the predicted H_track origin by more than this (camera z) are
         not head: the visible head's silhouette is about at the origin's depth, a headrest
@@ -99,6 +106,8 @@ class SegmentSettings:
     seed_max_distance_m: float = 0.12
     island_radius_m: float = 0.11
     jaw_below_m: float = 0.11
+    lower_below_m: float = 0.06
+    lower_front_m: float = 0.045
     behind_origin_m: float = 0.04
     max_slope_px_m: float = 0.003
     noise_m: float = 0.0015
@@ -146,7 +155,7 @@ def initial_head_mask(
     s = settings
     h, w = valid.shape
     rel = grid_cam - np.asarray(centre_cam, float)
-    ok = valid & (rel[..., 1] <= s.jaw_below_m)  # camera y is down: > 0 below the origin
+    ok = valid & below_jaw_ok(rel[..., 1], rel[..., 2], s)
     z = np.where(ok, grid_cam[..., 2], 0.0)
     step = s.max_step_m + s.max_step_per_m * np.clip(z - 1.0, 0.0, None)
     idx = np.arange(h * w).reshape(h, w)
@@ -169,6 +178,17 @@ def initial_head_mask(
     deep = maximum(rel[..., 2], lab, ids)
     islands = ids[(far <= s.island_radius_m**2) & (deep <= s.behind_origin_m)]
     return ok & np.isin(labels, np.concatenate([head_ids, islands]))
+
+
+def below_jaw_ok(below_m: np.ndarray, forward_m: np.ndarray, settings: SegmentSettings):
+    """(...) bool: head-frame points (``below_m`` under the origin along its down axis,
+    ``forward_m`` deeper than it along its viewing axis, both metres) that may be head as far
+    as the jaw line goes: not below ``jaw_below_m``, and past ``lower_below_m`` only in front
+    of the origin by ``lower_front_m`` or more (the chin, not the throat behind it)."""
+    s = settings
+    return (below_m <= s.jaw_below_m) & (
+        (below_m <= s.lower_below_m) | (forward_m <= -s.lower_front_m)
+    )
 
 
 def static_background(depth_grid_m: np.ndarray, head: np.ndarray) -> np.ndarray:

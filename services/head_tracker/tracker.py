@@ -45,7 +45,7 @@ from .reference import (
     ReferenceSettings,
 )
 from .register import HeadRegistrar, RegisterSettings, Registration, se3_exp
-from .segment import MotionSegmenter, SegmentSettings, on_background
+from .segment import MotionSegmenter, SegmentSettings, below_jaw_ok, on_background
 from .smooth import PoseFilter, SmoothingSettings
 
 INITIALISING = "INITIALISING"
@@ -509,8 +509,8 @@ class HeadTracker:
         keep &= p[:, 2] <= np.float32(centre_cam[2] + s.behind_origin_m)
         if T_cam_head is not None:
             R, t = T_cam_head[:3, :3], T_cam_head[:3, 3]
-            below = (p - t.astype(np.float32)) @ R[:, 1].astype(np.float32)  # H_track's y: down
-            keep &= below <= s.jaw_below_m
+            q = (p - t.astype(np.float32)) @ R[:, 1:].astype(np.float32)  # H_track's y, z
+            keep &= below_jaw_ok(q[:, 0], q[:, 1], s)
         return np.compress(keep, p, axis=0)
 
     def _accept(
