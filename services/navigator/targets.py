@@ -53,9 +53,23 @@ class PlannedTarget:
 
 
 def T_mri_coil_m(matsimnibs: np.ndarray) -> np.ndarray:
-    """(4, 4) ``T_mri_coil`` in metres from a ``matsimnibs`` in mm (axes unchanged)."""
+    """(4, 4) ``T_mri_coil`` in metres from a ``matsimnibs`` in mm (SimNIBS's coil axes)."""
     T = np.array(matsimnibs, dtype=np.float64)
     T[:3, 3] *= 1e-3
+    return T
+
+
+#: The project's coil frame C (z out of the coil's bottom face toward the head, the handle
+#: leaving along -x, origin at the bottom face's centre) in SimNIBS's coil axes (z into the
+#: head, handle along +y, origin at the same face): a quarter turn about z.
+R_SIMNIBS_C = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def T_mri_c_m(matsimnibs: np.ndarray) -> np.ndarray:
+    """(4, 4) the project's coil frame C in MRI metres from a ``matsimnibs`` (mm): what the
+    compensator needs, ``T_head_coil = T_head_mri @ T_mri_c_m(plan)``."""
+    T = T_mri_coil_m(matsimnibs)
+    T[:3, :3] = T[:3, :3] @ R_SIMNIBS_C
     return T
 
 
@@ -178,6 +192,7 @@ __all__ = [
     "DEFAULT_OFFSET_MM",
     "PlannedTarget",
     "TargetRefusedError",
+    "T_mri_c_m",
     "T_mri_coil_m",
     "checked",
     "load_targets",

@@ -20,6 +20,7 @@ from tmsbot.services.navigator.target_formats import (
     simnibs_mat,
 )
 from tmsbot.services.navigator.targets import (
+    T_mri_c_m,
     T_mri_coil_m,
     TargetRefusedError,
     checked,
@@ -137,3 +138,12 @@ def test_cortical_point_refusals(scalp):
     n = scalp_normal(scalp, int(i[0])) + [0.0, 0.02, 0.0]  # 1 deg off the normal
     with pytest.raises(ValueError, match="within 5 deg of the scalp's normal"):
         target_from_cortical_point(scalp, p, n, offset_mm=0.0)
+
+
+def test_the_projects_coil_frame_from_matsimnibs(c3):
+    # C: z toward the head as SimNIBS's z, the handle along C's -x = SimNIBS's +y.
+    T = T_mri_c_m(c3)
+    np.testing.assert_allclose(T[:3, 2], c3[:3, 2], atol=1e-12)
+    np.testing.assert_allclose(-T[:3, 0], c3[:3, 1], atol=1e-12)
+    np.testing.assert_allclose(T[:3, 3], c3[:3, 3] * 1e-3, atol=1e-15)
+    assert np.linalg.det(T[:3, :3]) > 0.0
