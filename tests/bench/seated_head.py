@@ -183,12 +183,14 @@ def camera_bump() -> np.ndarray:
     return _transform(Rotation.from_rotvec(rotvec).as_matrix(), 0.002 * np.array([0.6, 0.0, 0.8]))
 
 
-def render_clinic(head_name="average", noise="nominal", seed=1, n_frames=None, bump_at=None):
+def render_clinic(
+    head_name="average", noise="nominal", seed=1, n_frames=None, bump_at=None, blank_body=False
+):
     """The same head motion in the simulator's clinic (``sim.clinic.ClinicRig``, layout
     ``seed``): torso breathing and drifting, the neck bending with the head, chair, headrest,
     walls, cabinet, cart; same output as :func:`render_seated` (the truth in the camera that
     saw the frame). ``bump_at``: from this frame on the camera is knocked by
-    :func:`camera_bump`."""
+    :func:`camera_bump`; ``blank_body`` as in :func:`render_seated` (the frame's head mask)."""
     from tmsbot.sim.clinic import ClinicRig
 
     rig = ClinicRig(seed, head_name, noise)
@@ -200,7 +202,10 @@ def render_clinic(head_name="average", noise="nominal", seed=1, n_frames=None, b
             rig.T_world_cam = T_world_cam0 @ camera_bump()
         t_s = max(0.0, (k - HOLD) / FPS)
         f = rig.frame(k / FPS, rig.T_world_head0 @ neck_motion(t_s))
-        out.append((int(k * 1e9 / FPS), f.depth_mm, f.T_cam_head))
+        depth = (
+            np.where(f.masks["head"], f.depth_mm, 0).astype(np.uint16) if blank_body else f.depth_mm
+        )
+        out.append((int(k * 1e9 / FPS), depth, f.T_cam_head))
     return out
 
 
@@ -282,7 +287,7 @@ def main(argv=None) -> None:
     ap.add_argument("--legacy", action="store_true", help="no body segmentation")
     a = ap.parse_args(argv)
     if a.clinic:
-        frames = render_clinic(a.head, a.noise, a.seed, bump_at=a.bump_at)
+        frames = render_clinic(a.head, a.noise, a.seed, bump_at=a.bump_at, blank_body=a.blank_body)
     else:
         frames = render_seated(a.head, a.noise, a.seed, not a.no_body, blank_body=a.blank_body)
     settings = tracker_settings(a.noise, a.legacy)

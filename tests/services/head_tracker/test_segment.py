@@ -126,12 +126,11 @@ def test_a_torso_that_stays_still_while_the_head_turns_does_not_pull_the_tracked
     head blanked (the head alone with the very same noise, ``--blank-body``), no frame LOST.
 
     Today's tracker (before segment.py, ``--legacy``) fails it: 1.42 mm / 2.33 deg RMS with the
-    body against 0.85 mm / 0.66 deg for the blanked frames (2.75-3.23 mm / 6.9-7.1 deg with the
-    localiser before issue 28's); on an exact sensor (``ideal``) 2.89 mm / 7.19 deg, the turn
-    lost altogether. With segmentation 0.87 mm / 0.66 deg (seed 1; seeds 1-3: 0.5-2.1 % above
-    the blanked frames in mm, 0-0.2 % in deg; legacy 1.41-1.45 mm / 2.24-2.34 deg). Neither
-    meets 0.5 mm / 0.3 deg: the head alone does not, on this motion and noise (0.73-0.85 mm /
-    0.50-0.66 deg).
+    body against 0.83 mm / 0.63 deg for the blanked frames (2.75-3.23 mm / 6.9-7.1 deg with the
+    localiser before issue 28's). With segmentation 0.85 mm / 0.65 deg (seed 1; seeds 1-3: 0.1-2.4
+    % above the blanked frames in mm, -0.2-2.8 % in deg; before: 1.41-1.45 mm / 2.24-2.34 deg;
+    docs/head_tracking_body.md). Neither meets 0.5 mm / 0.3 deg: the head alone does not, on
+    this motion and noise.
     """
     from dataclasses import replace
 
@@ -154,8 +153,9 @@ def test_a_torso_that_stays_still_while_the_head_turns_does_not_pull_the_tracked
 @pytest.mark.slow
 def test_on_an_exact_sensor_the_still_body_costs_nothing():
     """The same scene on the ``ideal`` profile (1 mm quantisation only): the turn is tracked
-    within 0.1 mm / 0.1 deg RMS with the body in view (0.027 / 0.026 measured; without
-    segmentation 2.89 mm / 7.19 deg, tests/bench/seated_head.py --noise ideal --legacy)."""
+    within 0.1 mm / 0.1 deg RMS with the body in view (0.030 / 0.033 measured, the blanked
+    frames 0.029 / 0.034; without segmentation 0.69 mm / 1.85 deg, 2.89 / 7.19 with the
+    localiser before issue 28's: tests/bench/seated_head.py --noise ideal [--legacy])."""
     from bench.seated_head import render_seated, score, track, tracker_settings
 
     frames = render_seated("average", "ideal", seed=1, body=True)
