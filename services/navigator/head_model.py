@@ -290,7 +290,7 @@ def face_region_mask(surface: ScalpSurface, check: FaceCheck | None = None) -> n
     check = face_check(surface) if check is None else check
     v, n = surface.vertices_mm, surface.vertex_normals
     c = surface.centre_mm
-    front = (v[:, 1] > c[1] + 0.2 * surface.extent_mm[1] * 0.5) & (n[:, 1] > 0.2)
+    front = (v[:, 1] > c[1] + 0.1 * surface.extent_mm[1]) & (n[:, 1] > 0.2)
     if check.has_nose:
         z0 = check.nose_tip_mm[2]
         band = (v[:, 2] > z0 - 70.0) & (v[:, 2] < z0 + 45.0)
