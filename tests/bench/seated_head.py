@@ -10,9 +10,8 @@ a neck pivot (below and behind the head centre) and drifts sideways: 10 deg yaw,
 skull's pose; errors are scored as ``head_tracking.py`` scores them (motion relative to the
 first tracked frame, ``recorder.evaluate.tracking_error``).
 
-Localisation of a head in front of a wall inside the depth band is another module's job
-(``localise.py``); the tracker here is given a band that ends before the wall
-(``LOCALISE_BEYOND_HEAD_M`` behind the head centre) so this row measures tracking alone.
+The tracker runs with its defaults (the localiser's default band, which holds the wall;
+with a band cut 0.3 m behind the head every row was the same to the last digit).
 
 ``--clinic`` renders the same head motion in the simulator's clinic scene instead
 (``sim.clinic.ClinicRig``, layout ``--seed``: a breathing torso, a neck that bends with the
@@ -51,8 +50,6 @@ R_CAM_FACING = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
 HOLD = 10  # still frames before the motion starts (the reference needs 8)
 FPS = 30.0
 DURATION_S = 6.0
-#: The localiser's band ends this far behind the head centre, short of the wall.
-LOCALISE_BEYOND_HEAD_M = 0.3
 #: The neck pivot in the head frame (m): below the ear axis and behind it (the upper cervical
 #: joints), so a turn or nod moves the face sideways / forward as a real one does.
 NECK_PIVOT_HEAD_M = np.array([-0.02, 0.0, -0.07])
@@ -210,15 +207,12 @@ def render_clinic(
 
 
 def tracker_settings(noise: str = "nominal", legacy: bool = False):
-    """The tracker's defaults with the localiser's band ending before the wall (the head at
-    the ``noise`` profile's distance); ``legacy`` turns the body segmentation and the
-    camera-motion watch off."""
+    """The tracker's defaults (``noise`` is unused: kept so callers name the profile);
+    ``legacy`` turns the body segmentation and the camera-motion watch off."""
     from tmsbot.services.head_tracker.tracker import TrackerSettings
-    from tmsbot.sim.kinect_noise import sensor_profile
 
+    del noise
     s = TrackerSettings()
-    d_max = sensor_profile(noise).head_distance_m + LOCALISE_BEYOND_HEAD_M
-    s = replace(s, localise=replace(s.localise, d_max_m=d_max))
     if legacy:
         s = replace(
             s,
@@ -291,9 +285,6 @@ def main(argv=None) -> None:
     else:
         frames = render_seated(a.head, a.noise, a.seed, not a.no_body, blank_body=a.blank_body)
     settings = tracker_settings(a.noise, a.legacy)
-    if a.clinic:  # the band ends 0.3 m behind the head, wherever the clinic's camera puts it
-        d_max = float(np.linalg.norm(frames[0][2][:3, 3])) + LOCALISE_BEYOND_HEAD_M
-        settings = replace(settings, localise=replace(settings.localise, d_max_m=d_max))
     flags: list[bool] = []
     tracker, poses, ms = track(frames, settings, camera_flags=flags)
     k0 = next((i for i, p in enumerate(poses) if p is not None), len(poses))

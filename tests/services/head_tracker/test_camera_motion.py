@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -46,9 +44,9 @@ def test_a_bump_of_the_camera_is_flagged_within_half_a_second_and_its_return_too
     against the 1.5 mm / 0.15 deg thresholds), flagged 6 frames (0.2 s) after the knock, the
     knock estimated within 0.43 mm / 0.011 deg at the head nominal, 0.93 mm / 0.013 deg harsh
     (as good as the still camera's wander, not better)."""
-    from bench.seated_head import FPS, HOLD, LOCALISE_BEYOND_HEAD_M, neck_motion, tracker_settings
+    from bench.seated_head import FPS, HOLD, neck_motion
 
-    from tmsbot.services.head_tracker.tracker import TRACKING, HeadTracker
+    from tmsbot.services.head_tracker.tracker import TRACKING, HeadTracker, TrackerSettings
     from tmsbot.sim.clinic import ClinicRig
 
     rig = ClinicRig(1, "average", noise)
@@ -61,11 +59,7 @@ def test_a_bump_of_the_camera_is_flagged_within_half_a_second_and_its_return_too
         t_s = max(0.0, (k - HOLD) / FPS)
         f = rig.frame(k / FPS, rig.T_world_head0 @ neck_motion(t_s))
         if tracker is None:
-            s = tracker_settings(noise)
-            d_max = float(np.linalg.norm(f.T_cam_head[:3, 3])) + LOCALISE_BEYOND_HEAD_M
-            tracker = HeadTracker(
-                f.intrinsics, replace(s, localise=replace(s.localise, d_max_m=d_max))
-            )
+            tracker = HeadTracker(f.intrinsics, TrackerSettings())
         results.append(tracker.update(f.depth_mm, int(k * 1e9 / FPS)))
         tracker.fuse_pending()
     first_tracked = next(k for k, r in enumerate(results) if r.state == TRACKING)
