@@ -28,6 +28,7 @@ SafetyKind = Literal[
     "overflow",  # a bounded queue was full: its oldest message was dropped
     "no_calibration",  # nothing to compute a goal with
     "no_target",
+    "camera_moved",  # the static scene moved against its reference: the camera was knocked
 ]
 
 

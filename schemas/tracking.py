@@ -40,6 +40,13 @@ class HeadPose(Message):
     #: A new reference (rebuilt, or the tracker restarted) is a new H: targets taught in the old
     #: one no longer apply.
     reference_stamp_ns: int = Field(default=0, ge=0, le=MAX_INT64)
+    #: The room and the chair (the static scene) are displaced against their reference: the
+    #: camera moved (a knock, a loose clamp) and has not come back; poses are then of a moved
+    #: camera and the calibration T_base_cam no longer holds. ``camera_shift_mm`` and
+    #: ``camera_turn_deg``: the camera's displacement since the reference (0 before known).
+    camera_moved: bool = False
+    camera_shift_mm: NonNegativeFinite = Field(default=0.0, le=1e4)
+    camera_turn_deg: NonNegativeFinite = Field(default=0.0, le=180.0)
 
     @model_validator(mode="after")
     def _pose_when_tracking(self):

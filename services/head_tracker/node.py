@@ -27,7 +27,7 @@ from tmsbot.schemas import (
     Transform,
     now_ns,
 )
-from tmsbot.schemas.geometry import invert
+from tmsbot.schemas.geometry import invert, rotation_angle_rad
 from tmsbot.services.head_tracker.config import HeadTrackerSettings
 from tmsbot.services.head_tracker.tracker import (
     TRACKING,
@@ -53,6 +53,21 @@ def depth_mm_of(frame: DepthFrame) -> np.ndarray:
 
 def _finite_or_zero(x: float) -> float:
     return float(x) if math.isfinite(x) and x >= 0 else 0.0
+
+
+def _camera_motion(result) -> dict:
+    """The HeadPose fields of the tracker's camera watch (TrackResult.camera_moved and the
+    camera's displacement ``T_cam_cam0``: shift in mm, turn in degrees)."""
+    if result is None or result.T_cam_cam0 is None:
+        return {"camera_moved": bool(result is not None and result.camera_moved)}
+    T = result.T_cam_cam0
+    return {
+        "camera_moved": bool(result.camera_moved),
+        "camera_shift_mm": min(_finite_or_zero(1e3 * float(np.linalg.norm(T[:3, 3]))), 1e4),
+        "camera_turn_deg": min(
+            _finite_or_zero(float(np.degrees(rotation_angle_rad(T[:3, :3])))), 180.0
+        ),  # fmt: skip
+    }
 
 
 class HeadTrackerService(Service):
@@ -232,6 +247,7 @@ class HeadTrackerService(Service):
             n_points=0 if result is None else int(result.n_points),
             reason=reason[:256],
             compute_ns=compute_ns,
+            **_camera_motion(result),
         )
 
     def detail(self) -> dict[str, str]:

@@ -91,6 +91,8 @@ class HeadSample:
     state: str = "TRACKING"
     source_stamp_ns: int = 0
     frame_id: str = "cam"
+    #: The tracker saw the camera move (the static scene displaced): T_base_cam no longer holds.
+    camera_moved: bool = False
 
     @property
     def tracking(self) -> bool:
@@ -561,6 +563,13 @@ class Compensator:
 
     def _pose_verdict(self, t_now_ns: int) -> Verdict | None:
         pose, max_age_ns = self.latest, int(self.settings.max_pose_age_ms * 1e6)
+        if pose.camera_moved:
+            # No system we compare with sees this: they would follow the apparent head motion.
+            return Verdict(
+                "camera_moved",
+                "the camera moved (the room moved against its reference): holding; re-check "
+                "the calibration (it holds again only if the camera returns)",
+            )
         taught_in = self.target_reference_ns
         if taught_in is not None and pose.reference_stamp_ns != taught_in:
             return Verdict(

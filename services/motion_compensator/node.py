@@ -129,6 +129,7 @@ class MotionCompensatorService(Service):
             state=pose.state,
             source_stamp_ns=pose.header.source_stamp_ns,
             frame_id=pose.header.frame_id,
+            camera_moved=pose.camera_moved,
         )
         return self.core.on_head_pose(sample, t_now_ns, self._coil())
 

@@ -19,6 +19,7 @@ from tmsbot.schemas import (
     HeadPose,
     Health,
     OperatorRequest,
+    Pose,
     now_ns,
 )
 from tmsbot.services.bus import Bus
@@ -353,3 +354,25 @@ def test_the_frame_loop_lets_the_other_tasks_run_while_frames_keep_coming(
             assert ticks >= 6, ticks  # once before the first frame, then after every one
 
     asyncio.run(main())
+
+
+def test_the_camera_watch_goes_on_the_bus_with_the_head_pose():
+    """TrackResult.camera_moved and T_cam_cam0 become HeadPose fields the compensator acts on."""
+    from scipy.spatial.transform import Rotation
+
+    from tmsbot.services.head_tracker.node import _camera_motion
+    from tmsbot.services.head_tracker.tracker import TrackResult
+
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec([0.0, np.radians(0.2), 0.0]).as_matrix()
+    T[:3, 3] = [0.002, 0.0, 0.0]
+    result = TrackResult("TRACKING", np.eye(4), 0.8, 0.001, 900, "ok", True, T)
+    fields = _camera_motion(result)
+    assert fields["camera_moved"] is True
+    assert fields["camera_shift_mm"] == pytest.approx(2.0, abs=1e-9)
+    assert fields["camera_turn_deg"] == pytest.approx(0.2, abs=1e-9)
+    HeadPose(header=Header(stamp_ns=1, seq=0, frame_id="cam"), state="TRACKING",
+             T_cam_head=Pose.from_matrix(np.eye(4)), **fields)  # fmt: skip
+    assert _camera_motion(None) == {"camera_moved": False}
+    still = TrackResult("LOST", None, 0.0, 0.0, 0, "no head", False, None)
+    assert _camera_motion(still) == {"camera_moved": False}

@@ -409,3 +409,26 @@ def test_a_path_whose_next_pose_jumps_is_planned_again_from_the_coil():
     first = goals[0].T_base_coil[:3, 3]
     assert np.linalg.norm(first - coil[:3, 3]) <= c.settings.max_step_m  # from the coil
     assert goals[-1].mode == "track"
+
+
+def test_a_camera_that_moved_holds_the_coil_and_says_to_recheck_the_calibration():
+    """The tracker flags a knocked camera (the room moved against its reference): the head's
+    apparent motion is the camera's, so no goal follows it; tracking resumes once the flag
+    clears (the camera returned)."""
+    c = tracking()
+    t = T0_NS
+    for _ in range(3):
+        t += FRAME_NS
+        c.on_head_pose(sample(t), t, coil_at_target(t))
+    knocked = []
+    for _ in range(5):  # the apparent head moves 2 mm with the camera
+        t += FRAME_NS
+        moved = HeadSample(t, head_at(0.002), 1, source_stamp_ns=t, camera_moved=True)
+        knocked.append(c.on_head_pose(moved, t, coil_at_target(t)))
+    assert all(o.goals == [] for o in knocked)
+    events = [e for o in knocked for e in o.events]
+    assert [(e.kind, e.action) for e in events] == [("camera_moved", "hold")]
+    assert "re-check the calibration" in events[0].detail
+    t += FRAME_NS
+    back = c.on_head_pose(sample(t), t, coil_at_target(t))
+    assert [g.mode for g in back.goals] == ["track"] and back.events[0].kind == "resume"
