@@ -18,6 +18,12 @@ the report):
 Thresholds default to NaviNIBS's on-target window: on below 1 mm and 2 deg, off above 1.5 mm
 or 3 deg (the coil must come back further than it may drift before the gate reopens, so a
 coil at the edge does not chatter).
+
+The error is judged where it will be when the pulse fires, not where it was: the gate sees
+the error at the newest head pose's stamp (``head_age_ms`` old) and the record scores it at the
+pulse's own time, so a growing error is carried forward by its rate over that age plus
+``lookahead_ms``. Without it, in a ``sudden_turns`` iTBS demo 7 of 600 pulses were fired by an
+open gate and recorded 1.5-1.6 mm off target (98.8 % on target).
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ class GateSettings:
     contact: bool = False
     force_min_n: float = 1.0
     force_max_n: float = 6.0
+    #: How far past the head pose's age the error is carried forward by its rate (ms).
+    lookahead_ms: float = 10.0
 
     def __post_init__(self) -> None:
         if not (0 < self.on_mm <= self.off_mm and 0 < self.on_deg <= self.off_deg):
@@ -62,6 +70,8 @@ class GateInputs:
     estop: bool = False
     force_n: float | None = None
     missing: str = ""
+    #: When the error was measured (the head pose's stamp, ns): its rate between two looks.
+    stamp_ns: int = 0
 
 
 @dataclass(frozen=True)
@@ -83,16 +93,35 @@ class Gate:
     def __init__(self, settings: GateSettings | None = None) -> None:
         self.settings = settings or GateSettings()
         self.on_target = False
+        #: (stamp ns, mm, deg) of the last error measured, and its growth rate (mm/s, deg/s).
+        self._last: tuple[int, float, float] | None = None
+        self._rate = (0.0, 0.0)
+
+    def ahead(self, x: GateInputs) -> tuple[float, float]:
+        """The error carried forward to the pulse: ``error + max(rate, 0) * (head age +
+        lookahead)`` (mm, deg); the rate from the last two measurements of it."""
+        if x.stamp_ns and self._last is not None and x.stamp_ns > self._last[0]:
+            dt_s = (x.stamp_ns - self._last[0]) * 1e-9
+            self._rate = ((x.error_mm - self._last[1]) / dt_s, (x.error_deg - self._last[2]) / dt_s)
+        if x.stamp_ns and (self._last is None or x.stamp_ns > self._last[0]):
+            self._last = (x.stamp_ns, x.error_mm, x.error_deg)
+        horizon_s = (max(x.head_age_ms, 0.0) + self.settings.lookahead_ms) * 1e-3
+        return (
+            x.error_mm + max(self._rate[0], 0.0) * horizon_s,
+            x.error_deg + max(self._rate[1], 0.0) * horizon_s,
+        )
 
     def update(self, x: GateInputs) -> Verdict:
         s = self.settings
         if x.error_mm is not None:
+            mm, deg = self.ahead(x)
             if self.on_target:
-                self.on_target = x.error_mm <= s.off_mm and x.error_deg <= s.off_deg
+                self.on_target = mm <= s.off_mm and deg <= s.off_deg
             else:
-                self.on_target = x.error_mm < s.on_mm and x.error_deg < s.on_deg
+                self.on_target = mm < s.on_mm and deg < s.on_deg
         else:
             self.on_target = False
+            self._last, self._rate = None, (0.0, 0.0)
         if x.estop:
             return Verdict(False, "estop")
         if x.holds:

@@ -108,6 +108,7 @@ class StimulatorService(Service):
                 contact=s.contact,
                 force_min_n=s.force_min_n,
                 force_max_n=s.force_max_n,
+                lookahead_ms=s.gate_lookahead_ms,
             )
         )
         self.backend = None
@@ -305,6 +306,7 @@ class StimulatorService(Service):
                 estop=self.estop,
                 force_n=self._force_n() if self.settings.contact else None,
                 missing=", ".join(missing),
+                stamp_ns=0 if missing else head_stamp,
             )
         )
         return self.verdict

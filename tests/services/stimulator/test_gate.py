@@ -43,3 +43,25 @@ def test_settings_refuse_inverted_thresholds():
         GateSettings(on_mm=2.0, off_mm=1.0)
     with pytest.raises(ValueError, match="force band"):
         GateSettings(contact=True, force_min_n=5, force_max_n=2)
+
+
+def test_a_growing_error_is_judged_where_it_will_be_when_the_pulse_fires():
+    """1.3 mm and growing 10 mm/s, seen on a head pose 30 ms old: at the pulse it will be
+    ~1.7 mm, past the 1.5 mm off threshold, so the gate closes now; the same 1.3 mm standing
+    still keeps it open (a sudden_turns iTBS demo fired 7 of 600 pulses that were recorded
+    1.5-1.6 mm off target when only the measured error was judged)."""
+    ms = 1_000_000
+    g = Gate()
+    assert g.update(x(0.5, stamp_ns=1000 * ms)).open
+    assert g.update(x(1.3, stamp_ns=1033 * ms)).kind == "off_target"  # 24 mm/s: ahead 2.3
+    still = Gate()
+    assert still.update(x(0.5, stamp_ns=1000 * ms)).open
+    for k in range(1, 6):  # the error rose, then stands at 1.3 mm
+        v = still.update(x(min(0.5 + 0.2 * k, 1.3), stamp_ns=(1000 + 100 * k) * ms))
+    assert v.open
+    assert still.update(x(1.3, stamp_ns=1600 * ms)).open
+    assert still.update(x(1.33, stamp_ns=1633 * ms)).open  # 0.9 mm/s: ahead 1.37
+    rising = Gate()
+    assert rising.update(x(0.9, stamp_ns=1000 * ms)).open
+    assert rising.update(x(1.1, stamp_ns=1033 * ms)).open  # 6 mm/s: ahead 1.34
+    assert rising.update(x(1.3, stamp_ns=1066 * ms)).kind == "off_target"  # ahead 1.54
