@@ -29,8 +29,10 @@ class StimulatorSettings(BaseSettings):
     # --- gate (services/stimulator/gate.py) ---
     on_target_mm: float = Field(default=1.0, gt=0)
     #: The gate carries a growing coil error forward by its rate over the head pose's age
-    #: plus this (ms), to the pulse's own time (services/stimulator/gate.py).
-    gate_lookahead_ms: float = Field(default=10.0, ge=0, le=200)
+    #: plus this (ms), to the pulse's own time (services/stimulator/gate.py). iTBS under
+    #: sudden_turns, one quiet run each: 10 ms 99.7 % on target (2 of 600 pulses 1.5-1.58 mm
+    #: off), 25 ms 100 % (at most 1.44 mm; 8 held back, 60 ms median).
+    gate_lookahead_ms: float = Field(default=25.0, ge=0, le=200)
     on_target_deg: float = Field(default=2.0, gt=0)
     off_target_mm: float = Field(default=1.5, gt=0)
     off_target_deg: float = Field(default=3.0, gt=0)

@@ -42,7 +42,7 @@ class GateSettings:
     force_min_n: float = 1.0
     force_max_n: float = 6.0
     #: How far past the head pose's age the error is carried forward by its rate (ms).
-    lookahead_ms: float = 10.0
+    lookahead_ms: float = 25.0
 
     def __post_init__(self) -> None:
         if not (0 < self.on_mm <= self.off_mm and 0 < self.on_deg <= self.off_deg):
