@@ -182,3 +182,27 @@ def synthetic_pairs(n: int = 20, seed: int = 0, noise_mm: float = 0.3, noise_deg
         )
         N[i] = invert(Y) @ M[i] @ X @ E
     return M, N, X, Y
+
+
+def fixed_calibration(T_base_cam, header=None):
+    """A CalibrationResult holding ``T_base_cam`` (4, 4) exactly, with zero residuals: the
+    calibration a test or bench gives a service (``header`` defaults to stamp 1, seq 0)."""
+    import numpy as np
+
+    from tmsbot.schemas import CalibrationResult, Header, Pose, ResidualStats
+
+    stats = ResidualStats(n=1, rms_mm=0, max_mm=0, rms_deg=0, max_deg=0)
+    return CalibrationResult(
+        header=header or Header(stamp_ns=1, seq=0, frame_id="base"),
+        created_iso="2026-01-01T00:00:00",
+        robot_id="sim",
+        camera_id="sim",
+        T_base_cam=Pose.from_matrix(np.asarray(T_base_cam, dtype=float)),
+        T_flange_marker=Pose.from_matrix(np.eye(4)),
+        sigma_T_base_cam=(0,) * 6,
+        sigma_T_flange_marker=(0,) * 6,
+        train=stats,
+        test=stats,
+        rss=0.0,
+        n_poses=1,
+    )

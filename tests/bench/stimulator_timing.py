@@ -21,12 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
-from tmsbot.schemas import CalibrationResult, Header, HeadPose, Pose, ResidualStats, Target
+from tmsbot.schemas import CalibrationResult, Header, HeadPose, Pose, Target
 from tmsbot.schemas.geometry import Transform
 from tmsbot.schemas.stimulation import Pulse, StimulationRequest, StimulatorState
 from tmsbot.services.bus import Bus, BusSettings
 from tmsbot.services.ports import free_port
 from tmsbot.services.recorder.pulse_report import pulse_summary
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from support import fixed_calibration  # noqa: E402 - tests/support.py, found from here
 
 T_BASE_CAM = np.array([[0, 0, 1, -0.3], [-1, 0, 0, 0.6], [0, -1, 0, 0.4], [0, 0, 0, 1.0]])
 T_CAM_HEAD = np.array([[1, 0, 0, 0.0], [0, 1, 0, 0.0], [0, 0, 1, 0.8], [0, 0, 0, 1.0]])
@@ -34,21 +37,7 @@ T_HEAD_TARGET = np.array([[1, 0, 0, 0.0], [0, -1, 0, 0.0], [0, 0, -1, 0.125], [0
 
 
 def calibration(header: Header) -> CalibrationResult:
-    stats = ResidualStats(n=1, rms_mm=0, max_mm=0, rms_deg=0, max_deg=0)
-    return CalibrationResult(
-        header=header,
-        created_iso="2026-01-01T00:00:00",
-        robot_id="sim",
-        camera_id="sim",
-        T_base_cam=Pose.from_matrix(T_BASE_CAM),
-        T_flange_marker=Pose.from_matrix(np.eye(4)),
-        sigma_T_base_cam=(0,) * 6,
-        sigma_T_flange_marker=(0,) * 6,
-        train=stats,
-        test=stats,
-        rss=0.0,
-        n_poses=1,
-    )
+    return fixed_calibration(T_BASE_CAM, header)
 
 
 async def feed(bus: Bus) -> None:

@@ -8,13 +8,10 @@ import numpy as np
 import pytest
 
 from tmsbot.schemas import (
-    CalibrationResult,
     CoilGoal,
     EStop,
-    Header,
     HeadPose,
     Pose,
-    ResidualStats,
     SafetyEvent,
     Target,
     Transform,
@@ -22,27 +19,15 @@ from tmsbot.schemas import (
 from tmsbot.services.bus import Bus
 from tmsbot.services.motion_compensator.goal import pose_from_vector
 
+from support import fixed_calibration
+
 T_BASE_CAM = np.array([[0, 0, 1, -0.3], [-1, 0, 0, 0.6], [0, -1, 0, 0.4], [0, 0, 0, 1.0]])
 T_CAM_HEAD = np.array([[1, 0, 0, 0.0], [0, 1, 0, 0.0], [0, 0, 1, 0.8], [0, 0, 0, 1.0]])
 TARGET = (0.0, 0.0, 0.125, 1.0, 0.0, 0.0, 0.0)  # on the crown, coil z pointing down into the head
 
 
 def calibration_json() -> str:
-    stats = ResidualStats(n=1, rms_mm=0, max_mm=0, rms_deg=0, max_deg=0)
-    return CalibrationResult(
-        header=Header(stamp_ns=1, seq=0, frame_id="base"),
-        created_iso="2024-01-01T00:00:00",
-        robot_id="sim",
-        camera_id="sim",
-        T_base_cam=Pose.from_matrix(T_BASE_CAM),
-        T_flange_marker=Pose.from_matrix(np.eye(4)),
-        sigma_T_base_cam=(0,) * 6,
-        sigma_T_flange_marker=(0,) * 6,
-        train=stats,
-        test=stats,
-        rss=0.0,
-        n_poses=1,
-    ).model_dump_json()
+    return fixed_calibration(T_BASE_CAM).model_dump_json()
 
 
 @pytest.mark.slow

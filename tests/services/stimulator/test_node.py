@@ -20,7 +20,6 @@ from tmsbot.schemas import (
     Header,
     HeadPose,
     Pose,
-    ResidualStats,
     SafetyEvent,
     Target,
     Transform,
@@ -31,7 +30,7 @@ from tmsbot.services.recorder.pulse_report import pulse_summary, split_messages
 from tmsbot.services.stimulator import export
 from tmsbot.services.stimulator.emulators import MagVentureEmulator, PtyDevice
 
-from support import endpoints, ready, tmsbot_command
+from support import endpoints, fixed_calibration, ready, tmsbot_command
 
 T_BASE_CAM = np.array([[0, 0, 1, -0.3], [-1, 0, 0, 0.6], [0, -1, 0, 0.4], [0, 0, 0, 1.0]])
 T_CAM_HEAD = np.array([[1, 0, 0, 0.0], [0, 1, 0, 0.0], [0, 0, 1, 0.8], [0, 0, 0, 1.0]])
@@ -46,21 +45,7 @@ burst_rate_hz = 10
 
 
 def calibration(header: Header) -> CalibrationResult:
-    stats = ResidualStats(n=1, rms_mm=0, max_mm=0, rms_deg=0, max_deg=0)
-    return CalibrationResult(
-        header=header,
-        created_iso="2026-01-01T00:00:00",
-        robot_id="sim",
-        camera_id="sim",
-        T_base_cam=Pose.from_matrix(T_BASE_CAM),
-        T_flange_marker=Pose.from_matrix(np.eye(4)),
-        sigma_T_base_cam=(0,) * 6,
-        sigma_T_flange_marker=(0,) * 6,
-        train=stats,
-        test=stats,
-        rss=0.0,
-        n_poses=1,
-    )
+    return fixed_calibration(T_BASE_CAM, header)
 
 
 class Rig:
