@@ -129,6 +129,7 @@ class StimulatorService(Service):
         self.head_state = "NONE"
         self.pending: list[_Fired] = []
         self._wake = asyncio.Event()
+        self._pulse_fired = asyncio.Event()  # wakes the record loop; idle, it sleeps
 
     # ----------------------------------------------------------------- wiring
     async def run(self) -> None:
@@ -381,7 +382,7 @@ class StimulatorService(Service):
                 self._fail(str(error))
                 continue
             sched.fired_one()
-            self.pending.append(_Fired(stamp, due, verdict, self.intensity_pct_mso))
+            self._add_pending(_Fired(stamp, due, verdict, self.intensity_pct_mso))
 
     async def _external(self) -> None:
         """External triggers: the enable line follows the gate; each admitted trigger is a
@@ -396,7 +397,7 @@ class StimulatorService(Service):
                 return
             for stamp in stamps:
                 if self.limiter.admit(stamp):
-                    self.pending.append(_Fired(stamp, None, verdict, 0.0))
+                    self._add_pending(_Fired(stamp, None, verdict, 0.0))
             storm = self.limiter.storm()
             if storm is not None:
                 log.error("event=trigger_storm detail=%r", storm)
@@ -404,12 +405,20 @@ class StimulatorService(Service):
             await asyncio.sleep(POLL_S)
 
     # ----------------------------------------------------------------- records
+    def _add_pending(self, fired: _Fired) -> None:
+        self.pending.append(fired)
+        self._pulse_fired.set()
+
     async def _record_loop(self) -> None:
+        """Publish each fired pulse once the poses around its stamp have arrived (or waited
+        too long). Idle it waits for a pulse: a 5 ms poll of an empty list took CPU from the
+        real-time chain below it all session long."""
         max_wait_ns = round(self.settings.max_record_wait_ms * 1e6)
         while True:
-            await asyncio.sleep(0.005)
             if not self.pending:
-                continue
+                self._pulse_fired.clear()
+                await self._pulse_fired.wait()
+            await asyncio.sleep(0.005)
             self._update_history()
             t = now_ns()
             newest_coil = self.coil_hist[-1][0] if self.coil_hist else 0
