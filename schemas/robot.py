@@ -15,7 +15,7 @@ ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 _TWO_PI = 2.0 * math.pi
 #: Joint position limits (rad), per joint, of each model: every UR joint turns +-360 deg (as
-#: ``services/ik_solver/kinematics.py`` ``MODELS``; a test holds the two equal).
+#: ``tmsbot.robot.MODELS``; a test holds the two equal).
 JOINT_LIMITS_RAD: dict[str, tuple[tuple[float, float], ...]] = {
     name: ((-_TWO_PI, _TWO_PI),) * 6 for name in ("ur3", "ur5", "ur10")
 }

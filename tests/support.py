@@ -85,7 +85,7 @@ def connect_bus(port: int):
 
 class SimCalibrationRig:
     """The calibration procedure's Rig on an in-process ``SimWorld`` (no stack): IK by
-    ``kinematics.nearest``, joint targets fed in steps small enough for the simulated
+    ``tmsbot.robot.nearest``, joint targets fed in steps small enough for the simulated
     controller's jump check (as a driver would interpolate them), stepped until settled.
     ``hide_board`` hides the calibration board from the camera; ``moves`` counts the moves."""
 
@@ -99,10 +99,10 @@ class SimCalibrationRig:
         """Move the flange to ``T_base_flange`` (4, 4) m; False when unreachable or stopped."""
         import numpy as np
 
-        from tmsbot.services.ik_solver import kinematics
+        from tmsbot.robot import nearest
 
         robot = self.world.robot
-        q_goal = kinematics.nearest(T_base_flange, robot.q(), "ur5")
+        q_goal = nearest(T_base_flange, robot.q(), "ur5")
         if q_goal is None or abs(np.sin(q_goal[4])) < 0.02:
             return False
         self.moves += 1
@@ -118,9 +118,9 @@ class SimCalibrationRig:
 
     async def current_flange(self):
         """T_base_flange (4, 4) m of the arm as it stands."""
-        from tmsbot.services.ik_solver import kinematics
+        from tmsbot.robot import forward
 
-        return kinematics.forward(self.world.robot.q(), "ur5")
+        return forward(self.world.robot.q(), "ur5")
 
     async def grab(self, n_frames: int):
         """(IR (n, H, W), depth mm (n, H, W)) of ``n_frames`` rendered frames."""

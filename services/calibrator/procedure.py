@@ -405,7 +405,7 @@ async def collect_and_calibrate(
         Start pose unreachable or board not seen there, fewer than ``min_poses`` good poses,
         or a solve that rejects the data (reason from handeye.calibrate).
     """
-    from tmsbot.services.ik_solver.kinematics import forward
+    from tmsbot.robot import forward
 
     board = bd.Checkerboard(
         settings.board_cols_inner, settings.board_rows_inner, settings.board_square_m

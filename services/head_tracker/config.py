@@ -29,7 +29,7 @@ class HeadTrackerSettings(BaseSettings):
         -0.20, 0.045, -0.082, 0.082, -0.09, 0.004,
     )  # fmt: skip
     #: The arm's links too (robot_driver/joint_state): capsules of this radius (m) on their
-    #: centre lines from the upper arm to the flange (kinematics.link_segments; a UR5's links
+    #: centre lines from the upper arm to the flange (tmsbot.robot.link_segments; a UR5's links
     #: are 45-60 mm thick; 0 = off). An IK branch can put the elbow beside the head.
     arm_link_radius_m: float = Field(default=0.07, ge=0, le=0.2)
     #: How long to wait for the calibrator's queryable at start (s).

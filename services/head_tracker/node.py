@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 
+from tmsbot.robot import link_segments
 from tmsbot.schemas import (
     CalibrationResult,
     CameraIntrinsics,
@@ -35,7 +36,6 @@ from tmsbot.services.head_tracker.tracker import (
     Exclusion,
     HeadTracker,
 )
-from tmsbot.services.ik_solver.kinematics import link_segments
 from tmsbot.services.service import Service
 
 log = logging.getLogger("tmsbot.head_tracker")

@@ -1,1 +1,1 @@
-"""ik_solver service: closed-form UR3/UR5/UR10 kinematics (kinematics.py), `tmsbot kin` (cli.py)."""
+"""ik_solver service: the node answering coil goals with joints from tmsbot.robot, `tmsbot kin`."""

@@ -42,11 +42,11 @@ def fk(
     import numpy as np
     from scipy.spatial.transform import Rotation
 
-    from tmsbot.services.ik_solver import kinematics
+    from tmsbot import robot
 
     q = [q1, q2, q3, q4, q5, q6]
     try:
-        T = kinematics.forward(np.array(q), model)
+        T = robot.forward(np.array(q), model)
     except ValueError as exc:
         _fail(str(exc))
     out = {
@@ -75,7 +75,7 @@ def ik(
     import numpy as np
     from scipy.spatial.transform import Rotation
 
-    from tmsbot.services.ik_solver import kinematics
+    from tmsbot import robot
 
     x, y, z, *quat = pose
     norm = float(np.linalg.norm(quat))
@@ -86,8 +86,8 @@ def ik(
     T[:3, 3] = (x, y, z)
     q_current = np.zeros(6) if current is None else np.array(current, dtype=float)
     try:
-        solutions = kinematics.inverse(T, model)
-        best = kinematics.nearest(T, q_current, model)
+        solutions = robot.inverse(T, model)
+        best = robot.nearest(T, q_current, model)
     except ValueError as exc:
         _fail(str(exc))
     out = {

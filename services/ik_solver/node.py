@@ -13,9 +13,9 @@ import logging
 
 import numpy as np
 
+from tmsbot import robot
 from tmsbot.schemas import CoilGoal, JointCommand, JointState, Pose, now_ns
 from tmsbot.schemas.geometry import check_transform, invert
-from tmsbot.services.ik_solver import kinematics
 from tmsbot.services.ik_solver.config import IkSolverSettings
 from tmsbot.services.service import Service
 
@@ -84,7 +84,7 @@ class IkSolverService(Service):
         q_current = np.asarray(state.position_rad)
         T_base_flange = goal.T_base_coil.to_matrix() @ self._T_coil_flange(goal.T_flange_coil)
         # One solve gives both the nearest solution and whether there was any.
-        q, n_solutions = kinematics.solve_nearest(
+        q, n_solutions = robot.solve_nearest(
             T_base_flange, q_current, s.model, weights=self._weights, joint_limits=self._limits
         )
         if n_solutions == 0:

@@ -30,6 +30,7 @@ import time
 
 import numpy as np
 
+from tmsbot import robot
 from tmsbot.schemas import (
     EStop,
     JointCommand,
@@ -42,7 +43,6 @@ from tmsbot.schemas import (
     Wrench,
     now_ns,
 )
-from tmsbot.services.ik_solver import kinematics
 from tmsbot.services.motion_compensator.goal import pose_from_vector
 from tmsbot.services.robot_driver.backend_rtde import EXIT_LINK_LOST, LinkLostError
 from tmsbot.services.robot_driver.config import RobotDriverSettings
@@ -69,7 +69,7 @@ class RobotDriverService(Service):
         self.follower = Follower(s.max_joint_speed_rad_s, s.max_joint_acc_rad_s2, self.dt_s)
         self.smoother = CommandSmoother(s.command_smoothing_ms * 1e-3, self.dt_s)
         #: (6, 2) rad: no set-point goes past a joint's limit (see _within_limits).
-        self.joint_limits = kinematics.get_model(s.model).joint_limits_rad.copy()
+        self.joint_limits = robot.get_model(s.model).joint_limits_rad.copy()
         self.T_flange_coil = pose_from_vector(s.T_flange_coil, "T_flange_coil")
         self.latch = SafetyLatch()
         self.estop = False
@@ -245,8 +245,8 @@ class RobotDriverService(Service):
         """
         s = self.settings
         step_m = np.linalg.norm(
-            (kinematics.forward(q, s.model) @ self.T_flange_coil)[:3, 3]
-            - (kinematics.forward(q_before, s.model) @ self.T_flange_coil)[:3, 3]
+            (robot.forward(q, s.model) @ self.T_flange_coil)[:3, 3]
+            - (robot.forward(q_before, s.model) @ self.T_flange_coil)[:3, 3]
         )
         speed = (
             s.max_coil_speed_calibration_m_s
@@ -369,7 +369,7 @@ class RobotDriverService(Service):
                 settled=state.settled,
             )
         )
-        T_base_flange = kinematics.forward(state.q, s.model)
+        T_base_flange = robot.forward(state.q, s.model)
         for pub, child, T in (
             (self.flange_pub, "flange", T_base_flange),
             (self.coil_pub, "coil", T_base_flange @ self.T_flange_coil),

@@ -4,7 +4,7 @@ Both solvers get the same goals and the same starts: every joint of the true con
 by ``+-start_rad`` (random sign, one draw per pose shared by both), one row set per start in
 ``--starts-rad`` (0.05 rad: a servo step away; 0.5 rad: a far start). Per start:
 
-- ours: ``kinematics.nearest`` (all 8 solutions + the one nearest the start) time per solve, and
+- ours: ``tmsbot.robot.nearest`` (all 8 solutions + the one nearest the start) time per solve, and
   the share of poses whose chosen solution reaches the goal within 0.1 mm (and 0.1 deg);
 - PyBullet ``calculateInverseKinematics`` on example-robot-data's ``ur5_robot.urdf`` (tool0
   link), the arm reset to the start before each solve, compared in the URDF base frame via
@@ -32,8 +32,8 @@ import time
 
 import numpy as np
 
+from tmsbot import robot as kin
 from tmsbot.schemas.geometry import pose_error
-from tmsbot.services.ik_solver import kinematics as kin
 
 WITHIN_M = 1e-4
 WITHIN_RAD = math.radians(0.1)
@@ -62,7 +62,7 @@ def _accuracy(pos_err_m: np.ndarray, rot_err_rad: np.ndarray, same_q: np.ndarray
 
 
 def bench_ours_from(Q: np.ndarray, T: np.ndarray, start: np.ndarray) -> dict:
-    """``kinematics.nearest`` from ``start`` (n, 6) rad to goals ``T`` (n, 4, 4): time, accuracy."""
+    """``robot.nearest`` from ``start`` (n, 6) rad to goals ``T`` (n, 4, 4): time, accuracy."""
     for i in range(min(len(Q), 200)):  # warm up
         kin.nearest(T[i], start[i])
     times_ns, pos_err, rot_err, same_q = [], [], [], []
@@ -80,7 +80,7 @@ def bench_ours_from(Q: np.ndarray, T: np.ndarray, start: np.ndarray) -> dict:
         rot_err.append(a)
         same_q.append(bool(np.abs(kin.wrap_angle(q - q_true)).max() < 1e-6))
     return {
-        "solver": "tmsbot kinematics.nearest (closed form, all 8 + nearest)",
+        "solver": "tmsbot robot.nearest (closed form, all 8 + nearest)",
         "poses": len(Q),
         "median_us_per_solve": statistics.median(times_ns) / 1e3,
         "p99_us_per_solve": float(np.percentile(times_ns, 99)) / 1e3,

@@ -61,7 +61,7 @@ def test_servo_command_round_trip():
 @pytest.mark.parametrize("model", ["ur3", "ur5", "ur10"])
 def test_joint_limits_match_the_kinematic_models(model):
     """The schema's limits are the ik-solver's (two tables of one fact must agree)."""
-    from tmsbot.services.ik_solver.kinematics import MODELS
+    from tmsbot.robot import MODELS
 
     np.testing.assert_array_equal(np.array(JOINT_LIMITS_RAD[model]), MODELS[model].joint_limits_rad)
 

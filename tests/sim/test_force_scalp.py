@@ -4,8 +4,8 @@ under the coil and the flange F/T sensor."""
 import numpy as np
 import pytest
 
+from tmsbot.robot import nearest
 from tmsbot.schemas.force import wrench_in_frame
-from tmsbot.services.ik_solver.kinematics import nearest
 from tmsbot.sim.force_sensor import ForceTorqueSensor, SensorSpec
 from tmsbot.sim.scalp import ScalpModel
 

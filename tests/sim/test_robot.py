@@ -120,7 +120,7 @@ def test_link_poses_contain_tool0_and_base_is_world(robot):
 
 @pytest.mark.parametrize("model", ["ur3", "ur5", "ur10"])
 def test_urdf_tool0_matches_dh_forward_kinematics(model):
-    from tmsbot.services.ik_solver import kinematics as kin
+    from tmsbot import robot as kin
 
     rng = np.random.default_rng(42)
     # World = DH base, so T_base_tool0 = inv(T_urdfbase_dhbase) @ T_urdfbase_tool0 = forward(q)
@@ -142,8 +142,8 @@ def test_urdf_tool0_matches_dh_forward_kinematics(model):
 
 @pytest.mark.parametrize("model", ["ur3", "ur5", "ur10"])
 def test_link_segments_run_through_every_urdf_link(model):
-    """kinematics.link_segments (the head tracker's self-filter) against the URDF's links."""
-    from tmsbot.services.ik_solver import kinematics as kin
+    """tmsbot.robot.link_segments (the head tracker's self-filter) against the URDF's links."""
+    from tmsbot import robot as kin
 
     rng = np.random.default_rng(5)
     names = ("upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link")

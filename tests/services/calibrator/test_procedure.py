@@ -5,11 +5,11 @@ import asyncio
 import numpy as np
 import pytest
 
+from tmsbot.robot import forward
 from tmsbot.schemas.geometry import rotation_angle_rad
 from tmsbot.services.calibrator import board as bd
 from tmsbot.services.calibrator import procedure
 from tmsbot.services.calibrator.config import CalibratorSettings
-from tmsbot.services.ik_solver import kinematics
 from tmsbot.sim import world as sim_world
 
 from support import SimCalibrationRig as SimRig
@@ -141,7 +141,7 @@ def test_start_ordering_picks_the_upright_camera_facing_the_print():
     rng = np.random.default_rng(1)
     X = CalibratorSettings().X_guess()
     Y_true = sim_world.T_BASE_CAM
-    M = kinematics.forward(np.array(CalibratorSettings().start_joints_rad), "ur5")
+    M = forward(np.array(CalibratorSettings().start_joints_rad), "ur5")
     N_true = np.linalg.inv(Y_true) @ M @ X
     for name, _, S in procedure.board_symmetries(board):
         # whatever ordering the detector reported, the choice undoes it

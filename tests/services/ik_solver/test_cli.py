@@ -5,7 +5,7 @@ import json
 import numpy as np
 from typer.testing import CliRunner
 
-from tmsbot.services.ik_solver import kinematics as kin
+from tmsbot import robot as kin
 from tmsbot.services.ik_solver.cli import kin_app
 
 runner = CliRunner()

@@ -5,10 +5,10 @@ import time
 
 import numpy as np
 
+from tmsbot.robot import forward
 from tmsbot.schemas import CoilGoal, Header, JointCommand, JointState, Pose
 from tmsbot.services.bus import Bus
 from tmsbot.services.ik_solver.config import IkSolverSettings
-from tmsbot.services.ik_solver.kinematics import forward
 from tmsbot.services.ik_solver.node import IkSolverService
 
 Q_HOME = np.array([0.3, -1.4, 1.6, -1.8, -1.57, 0.2])

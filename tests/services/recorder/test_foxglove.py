@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from tmsbot.robot import forward
 from tmsbot.schemas import (
     CalibrationResult,
     CameraIntrinsics,
@@ -23,7 +24,6 @@ from tmsbot.schemas import (
     SimTruth,
 )
 from tmsbot.schemas.keys import key
-from tmsbot.services.ik_solver.kinematics import forward
 from tmsbot.services.recorder.foxglove import (
     TOPICS,
     FoxgloveConverter,

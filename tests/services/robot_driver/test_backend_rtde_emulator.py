@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 import rtde_control  # noqa: F401 - the ur extra, in .[dev]: a missing one fails
 
+from tmsbot.robot import forward
 from tmsbot.schemas import JointState, SafetyEvent
 from tmsbot.services.bus import Bus
-from tmsbot.services.ik_solver import kinematics
 from tmsbot.services.robot_driver.backend_rtde import (
     EXIT_LINK_LOST,
     RtdeBackend,
@@ -96,7 +96,7 @@ def test_connect_stream_servoj_protective_stop_and_unlock(emulator):
         # The controller's TCP force (actual_TCP_force through ur_rtde), in the flange frame
         # our own kinematics give at Q0 (the emulator's arm is the URDF, not our DH table).
         wrench = backend.read_wrench()
-        R_base_flange = kinematics.forward(Q0, "ur5")[:3, :3]
+        R_base_flange = forward(Q0, "ur5")[:3, :3]
         np.testing.assert_allclose(wrench.force_n, R_base_flange.T @ TCP_FORCE[:3], atol=1e-4)
         np.testing.assert_allclose(wrench.torque_n_m, R_base_flange.T @ TCP_FORCE[3:], atol=1e-4)
         assert wrench.header.stamp_ns == state.stamp_ns

@@ -202,7 +202,7 @@ def test_the_driver_holds_a_set_point_at_the_joint_limits():
     whole process is tested above)."""
     from types import SimpleNamespace
 
-    from tmsbot.services.ik_solver.kinematics import get_model
+    from tmsbot.robot import get_model
     from tmsbot.services.robot_driver.interpolate import CommandSmoother, Follower
     from tmsbot.services.robot_driver.node import RobotDriverService
 

@@ -1,4 +1,4 @@
-"""Tests for tmsbot.services.ik_solver.kinematics: DH forward, closed-form inverse, nearest."""
+"""Tests for tmsbot.robot: DH tables, forward, closed-form inverse, nearest."""
 
 import math
 import pathlib
@@ -6,7 +6,8 @@ import pathlib
 import numpy as np
 import pytest
 
-from tmsbot.services.ik_solver import kinematics as kin
+from tmsbot import robot as kin
+from tmsbot.schemas.geometry import check_transform
 
 PI = math.pi
 UR5 = dict(d1=0.089159, a2=-0.425, a3=-0.39225, d4=0.10915, d5=0.09465, d6=0.0823)
@@ -278,7 +279,7 @@ def test_unreachable_pose_gives_no_solution():
 
 def test_check_transform_rejects_bad_input():
     T = kin.forward(np.ones(6))
-    np.testing.assert_array_equal(kin.check_transform(T), T)
+    np.testing.assert_array_equal(check_transform(T), T)
     with pytest.raises(ValueError, match=r"T_base_flange must be \(4, 4\), got \(3, 4\)"):
         kin.inverse(T[:3])
     bad = T.copy()
