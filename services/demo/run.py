@@ -82,7 +82,7 @@ def robot_sets(robot: str, sets: dict[str, list[str]]) -> dict[str, list[str]]:
             "robot-driver": [*sets.get("robot-driver", []), "command_smoothing_ms=0"],
         }
     if robot == "ur-emulator":
-        from tmsbot.sim.ur_controller import free_loopback_host
+        from tmsbot.services.ports import free_loopback_host
 
         host = free_loopback_host()
         return {

@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pytest
 
+from tmsbot.services.ports import free_loopback_host
 from tmsbot.sim.robot import SimRobot
 from tmsbot.sim.ur_controller import (
     DONE,
@@ -20,7 +21,6 @@ from tmsbot.sim.ur_controller import (
     EmulatedArm,
     URController,
     URServers,
-    free_loopback_host,
     run_cycles,
 )
 

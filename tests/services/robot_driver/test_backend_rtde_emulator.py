@@ -23,12 +23,12 @@ import rtde_control  # noqa: F401 - the ur extra, in .[dev]: a missing one fails
 from tmsbot.robot import forward
 from tmsbot.schemas import JointState, SafetyEvent
 from tmsbot.services.bus import Bus
+from tmsbot.services.ports import free_loopback_host
 from tmsbot.services.robot_driver.backend_rtde import (
     EXIT_LINK_LOST,
     RtdeBackend,
     dashboard_command,
 )
-from tmsbot.sim.ur_controller import free_loopback_host
 
 from support import endpoints, free_port, wait_until
 
