@@ -14,6 +14,7 @@ from typing import Literal
 from tmsbot.schemas.base import Message
 from tmsbot.schemas.force import Wrench
 from tmsbot.schemas.geometry import Transform
+from tmsbot.schemas.navigation import NavigationError, NavigationPlan, NavigationRegistration
 from tmsbot.schemas.robot import JointCommand, JointState, ServoCommand
 from tmsbot.schemas.sensors import CameraIntrinsics, DepthFrame, InfraredFrame
 from tmsbot.schemas.stimulation import Pulse, StimulationRequest, StimulatorState
@@ -59,6 +60,12 @@ class KeySpec:
     subscriber. ``max_age_s``: a message whose ``header.stamp_ns`` is older than this when it
     arrives is refused; None for values that keep the stamp they were made at (a calibration,
     a taught target). Exceptions to the defaults are in ``_LIMITS``.
+
+    ``producers``: ``one`` (every key but a few): only the producer service (the name's first
+    chunk, :attr:`producer`) publishes it, and every consumer locks the key to one publisher
+    session (``services/bus.py``, :class:`~tmsbot.services.bus.PublisherLock`); ``many``: the
+    keys anyone may send (the operator's input and the e-stop: a console, the demo, the
+    router's e-stop relay), where only access control decides who may put.
     """
 
     name: str
@@ -67,9 +74,11 @@ class KeySpec:
     description: str
     max_payload_bytes: int = SMALL_PAYLOAD_BYTES
     max_age_s: float | None = LOOP_MAX_AGE_S
+    producers: Literal["one", "many"] = "one"
 
     @property
     def producer(self) -> str:
+        """The producer's chunk (``head_tracker``): the service that publishes the key."""
         return self.name.split("/", 1)[0]
 
 
@@ -84,6 +93,7 @@ SERVICES = (
     "recorder",
     "supervisor",
     "stimulator",
+    "navigator",
 )
 
 _SPECS = [
@@ -115,6 +125,9 @@ _SPECS = [
     KeySpec("stimulator/pulse", Pulse, "command", "every TMS pulse: time, intensity, coil pose"),
     KeySpec("stimulator/state", StimulatorState, "stream", "the stimulation session's state"),
     KeySpec("operator/stimulation", StimulationRequest, "command", "start/pause/resume/abort"),
+    KeySpec("navigator/plan", NavigationPlan, "stream", "head model and planned coil targets"),
+    KeySpec("navigator/registration", NavigationRegistration, "stream", "T_head_mri, TRE"),
+    KeySpec("navigator/error", NavigationError, "stream", "coil vs plan, on-target flag"),
 ] + [
     KeySpec(f"{service}/health", Health, "stream", f"heartbeat of {service}")
     for service in SERVICES
@@ -147,14 +160,16 @@ _LIMITS: dict[str, dict[str, object]] = {
     },
     "calibrator/result": {"max_age_s": None},
     "motion_compensator/target": {"max_age_s": None},
+    "navigator/plan": {"max_age_s": None},
+    "navigator/registration": {"max_age_s": None},
     "sim/truth/state": _SLOW,
     "sim/truth/wrench": _SLOW,
-    "operator/estop": _SLOW,
-    "operator/request": _SLOW,
+    "operator/estop": _SLOW | {"producers": "many"},
+    "operator/request": _SLOW | {"producers": "many"},
     # A pulse's record waits for the poses after it (<= 0.2 s); the state is a slow stream.
     "stimulator/pulse": _SLOW,
     "stimulator/state": _SLOW,
-    "operator/stimulation": _SLOW,
+    "operator/stimulation": _SLOW | {"producers": "many"},
     **{f"{service}/health": _SLOW for service in SERVICES},
     **{f"{service}/safety": _SLOW for service in SERVICES},
 }

@@ -26,9 +26,11 @@ SafetyKind = Literal[
     "replayed",  # a stream message not newer than its publisher's last (seq did not grow)
     "oversized",  # a payload larger than its key allows, dropped unparsed
     "overflow",  # a bounded queue was full: its oldest message was dropped
+    "second_publisher",  # a key's consumers are locked to another publisher session
     "no_calibration",  # nothing to compute a goal with
     "no_target",
     "camera_moved",  # the static scene moved against its reference: the camera was knocked
+    "slip",  # the MRI registration drifted from re-fits on fresh frames: the head reference moved
 ]
 
 
@@ -89,6 +91,7 @@ class OperatorRequest(Message):
         "mount_tool",  # simulator: the operator swaps the tool; detail "board" or "coil"
         "head_motion",  # simulator: detail = a motion profile name, or "still"
         "sensor_fault",  # simulator: F/T sensor fault; detail "freeze", "bias=<N>" or "clear"
+        "register",  # navigator: register the MRI to the head again (after a slip)
     ]
     detail: str = Field(default="", max_length=256)
     #: For ``teach_target``: the coil pose to hold, in the base frame, at ``header.stamp_ns``

@@ -2,12 +2,16 @@
 
 zenoh-python calls subscriber callbacks on its own threads. A callback here checks the
 payload's size (an oversized one is dropped unparsed), then decodes and checks it
-(:class:`Admission`: validation, stamp, order) and keeps what passed: the newest message of a
-stream, a bounded queue of commands; it wakes the event loop once per batch
+(:class:`Admission`: validation, stamp, publisher, order) and keeps what passed: the newest
+message of a stream, a bounded queue of commands; it wakes the event loop once per batch
 (``loop.call_soon_threadsafe``), or never (the unwoken subscriptions, read by polling). Only
 :class:`LazyStream` decodes in the loop, when a message is taken. A refused message is counted
 by key and kind of refusal, logged once per key and kind, and dropped; the service runtime
 turns the counts into safety events (``services/service.py``).
+
+Every bus declares a liveliness token for its session (``tmsbot/<rig>/<chunk>/alive/<zid>``)
+and follows everybody's (:class:`~tmsbot.services.publisher_lock.LiveSessions`): a key with one
+producer is taken from one publisher session at a time (:class:`PublisherLock`).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import contextlib
 import dataclasses
 import json
 import logging
+import re
 import threading
 import time
 from collections.abc import AsyncIterator, Callable
@@ -40,6 +45,13 @@ from tmsbot.schemas.keys import (
     spec_for_key,
 )
 from tmsbot.schemas.sensors import DepthFrame, InfraredFrame, PointCloud
+from tmsbot.services.publisher_lock import (
+    LiveSessions,
+    PublisherLock,
+    session_of,
+    token_expr,
+    token_key,
+)
 
 log = logging.getLogger("tmsbot.bus")
 
@@ -136,7 +148,9 @@ def zenoh_config(settings: BusSettings) -> zenoh.Config:
 
 
 #: Why the bus refused a message (the ``kind`` of :class:`Counters`' ``refused``).
-Refusal = Literal["invalid", "oversized", "stale", "future", "replayed", "overflow"]
+Refusal = Literal[
+    "invalid", "oversized", "stale", "future", "replayed", "overflow", "second_publisher"
+]
 #: Samples published without zenoh source info (a plain zenoh client, ``put_raw``, playback)
 #: are ordered as one publisher of this name.
 ANONYMOUS = "anonymous"
@@ -226,21 +240,27 @@ class Admission(Generic[M]):
     2. validation: the schema, plausibility included (finite, in range, in the workspace);
     3. stamp: ``header.stamp_ns`` within [arrival - the key's ``max_age_s``,
        arrival + ``clock_skew_allowance_ms``]: a stamp in the future is refused, not fresh;
-    4. order (streams): ``header.seq`` grows per publisher (zenoh source id; samples without
+    4. publisher (keys with one producer, ``KeySpec.producers``): the message comes from the
+       session the key is locked to (:class:`~tmsbot.services.publisher_lock.PublisherLock`:
+       the first heard, while its liveliness token lives); another session's is refused,
+       ``second_publisher``;
+    5. order (streams): ``header.seq`` grows per publisher (zenoh source id; samples without
        one count as one :data:`ANONYMOUS` publisher); a replayed or reordered message is refused,
        and so is a copy: a message stamped as one another publisher sent within the key's max
        age (two publishers do not measure at the same nanosecond; a copier keeps the stamp).
 
     Every refusal is counted by key and kind in :class:`Counters`. With the bus setting
-    ``replay`` (a process fed by ``tmsbot play``) the age bound and the order check are off:
-    recorded stamps are old and a recording holds several runs of a publisher. Messages whose
-    :meth:`~tmsbot.schemas.base.Message.stamp_exempt` says so skip 3 and 4 (an e-stop engage).
-    Thread-safe: unwoken subscriptions admit on zenoh's threads.
+    ``replay`` (a process fed by ``tmsbot play``) the age bound, the publisher lock and the
+    order check are off: recorded stamps are old and a recording holds several runs of a
+    publisher. Messages whose :meth:`~tmsbot.schemas.base.Message.stamp_exempt` says so skip
+    3 and 5 (an e-stop engage). Without ``sessions`` (no liveliness known) there is no lock.
+    Thread-safe: unwoken subscriptions admit on zenoh's threads. The report replays a recording
+    through this same class (``services/recorder/report.py``).
     """
 
     def __init__(
         self, key_expr: str, model: type[M], spec: KeySpec | None, settings: BusSettings,
-        counters: Counters,
+        counters: Counters, sessions: LiveSessions | None = None,
     ) -> None:  # fmt: skip
         self.key_expr = key_expr
         self.model = model
@@ -250,6 +270,12 @@ class Admission(Generic[M]):
         self.skew_ns = int(settings.clock_skew_allowance_ms * 1e6)
         self.sequenced = spec is not None and spec.kind != "command" and not settings.replay
         self._counters = counters
+        locked = spec is not None and spec.producers == "one" and not settings.replay
+        self.lock = (
+            PublisherLock(key_expr, spec.producer, sessions)
+            if locked and sessions is not None
+            else None
+        )
         self._last_seq: collections.OrderedDict[str, int] = collections.OrderedDict()
         #: stamp -> source of the messages taken within the max age (copy check), and the
         #: (arrival, stamp) order they expire in.
@@ -283,7 +309,7 @@ class Admission(Generic[M]):
                 return None
         header = getattr(message, "header", None)
         if not isinstance(header, Header) or message.stamp_exempt():
-            return message
+            return message if self._publisher_ok(source, recv_ns) else None
         ahead_ns = header.stamp_ns - recv_ns
         if ahead_ns > self.skew_ns:
             self._counters.refuse(
@@ -295,9 +321,27 @@ class Admission(Generic[M]):
                 self.key_expr, "stale", f"stamp {-ahead_ns / 1e6:.0f} ms old on arrival"
             )
             return None
+        if not self._publisher_ok(source, recv_ns):
+            return None
         if self.sequenced and not self._in_order(source, header.seq, header.stamp_ns, recv_ns):
             return None
         return message
+
+    def _publisher_ok(self, source: str, recv_ns: int) -> bool:
+        """The publisher check (4): counted ``second_publisher`` when refused."""
+        if self.lock is None:
+            return True
+        verdict = self.lock.check(session_of(source), recv_ns)
+        if verdict.admitted:
+            if verdict.changed:
+                (log.warning if verdict.contested else log.info)(
+                    "event=publisher detail=%r", verdict.detail
+                )
+            return True
+        if verdict.contested:
+            log.warning("event=contested detail=%r", verdict.detail)
+        self._counters.refuse(self.key_expr, "second_publisher", verdict.detail)
+        return False
 
     def _in_order(self, source: str, seq: int, stamp_ns: int, recv_ns: int) -> bool:
         with self._lock:
@@ -820,9 +864,19 @@ class Bus:
         #: shared with the other services of a composed process (None: a process of its own)
         self.exchange = exchange
         self.counters = Counters()
+        #: The liveliness tokens of every session on this rig, as heard (the publisher locks').
+        self.sessions = LiveSessions()
+        #: Called ``(token_key, alive, recv_ns)`` on zenoh's thread for every token change
+        #: (the recorder writes them down): quick, and never calling zenoh.
+        self.liveliness_listeners: list[Callable[[str, bool, int], None]] = []
         self._closables: list[Publisher | Subscription | object] = []
         self.session: zenoh.Session | None = None
         self.loop: asyncio.AbstractEventLoop | None = None
+
+    @property
+    def chunk(self) -> str:
+        """This process's producer chunk in its liveliness token (``head_tracker``)."""
+        return re.sub(r"[^a-z0-9_]", "_", self.service.lower().replace("-", "_")) or "tool"
 
     async def __aenter__(self) -> Bus:
         self.open()
@@ -845,7 +899,30 @@ class Bus:
             self.settings.mode,
             self.session.zid(),
         )
+        self._declare_liveliness()
         return self
+
+    def _declare_liveliness(self) -> None:
+        """This session's token, and a subscriber to everybody's (the ones already there
+        first: ``history``)."""
+        liveliness = self.session.liveliness()
+        rig, zid = self.settings.rig, str(self.session.zid())
+        self._closables.append(liveliness.declare_token(token_key(rig, self.chunk, zid)))
+
+        def on_token(sample: zenoh.Sample) -> None:
+            key_expr, alive = str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT
+            if self.sessions.token(key_expr, alive) is None:
+                return
+            recv_ns = time.time_ns()
+            for listener in tuple(self.liveliness_listeners):
+                try:
+                    listener(key_expr, alive, recv_ns)
+                except Exception:  # noqa: BLE001 - zenoh's thread must go on
+                    log.exception("event=liveliness_listener_error key=%s", key_expr)
+
+        self._closables.append(
+            liveliness.declare_subscriber(token_expr(rig), on_token, history=True)
+        )
 
     def key(self, name: str) -> str:
         return key(name, self.settings.rig)
@@ -890,7 +967,9 @@ class Bus:
         if latest is None:
             latest = spec.kind != "command"
         key_expr = self.key(name)
-        admission = Admission(key_expr, model or spec.model, spec, self.settings, self.counters)
+        admission = Admission(
+            key_expr, model or spec.model, spec, self.settings, self.counters, self.sessions
+        )
         if callback is not None:
             sub = CallbackStream(self, key_expr, admission, callback)
         elif not wake:

@@ -38,6 +38,7 @@ SERVICES: dict[str, str] = {
     "robot-driver": "tmsbot.services.robot_driver.node:RobotDriverService",
     "recorder": "tmsbot.services.recorder.node:RecorderService",
     "stimulator": "tmsbot.services.stimulator.node:StimulatorService",
+    "navigator": "tmsbot.services.navigator.node:NavigatorService",
     "ur-emulator": "tmsbot.sim.ur_controller:UREmulatorService",
 }
 
@@ -92,7 +93,8 @@ class RefusalEvents:
 
     A (key, kind) pair becomes *refused* when its count grows (action ``refuse``, the kind of
     refusal as the event's kind: ``invalid``, ``oversized``, ``stale``, ``future``,
-    ``replayed``, ``overflow``) and *over* once it has not grown for ``quiet_s`` (action
+    ``replayed``, ``overflow``; ``second_publisher``, said "second publisher on KEY") and
+    *over* once it has not grown for ``quiet_s`` (action
     ``resume``). A flood of bad input is one event when it starts and one when it stops.
     """
 
@@ -112,7 +114,7 @@ class RefusalEvents:
                 if n <= before:
                     continue
                 if pair not in self._active:
-                    events.append((kind, "refuse", f"{key_expr}: {kind} input refused"))
+                    events.append((kind, "refuse", _refused_detail(key_expr, kind)))
                     self._active[pair] = (t_ns, before)
                 else:
                     self._active[pair] = (t_ns, self._active[pair][1])
@@ -125,6 +127,12 @@ class RefusalEvents:
                     (kind, "resume", f"{key_expr}: {n} {kind} refused, none for {self.quiet_s} s")
                 )
         return events
+
+
+def _refused_detail(key_expr: str, kind: str) -> str:
+    if kind == "second_publisher":
+        return f"second publisher on {key_expr}"
+    return f"{key_expr}: {kind} input refused"
 
 
 async def _heartbeat(service: Service, bus: Bus, started: float) -> None:

@@ -24,7 +24,7 @@ from tmsbot.schemas.keys import REGISTRY
 from tmsbot.services.bus import MAX_MESSAGE_BYTES, Bus, BusSettings, Counters, zenoh_config
 from tmsbot.services.service import RefusalEvents
 
-from support import connected
+from support import connected, wait_until
 
 
 def target(pub, z: float = 0.1) -> Target:
@@ -374,18 +374,14 @@ def test_replayed_and_reordered_stream_messages_are_refused_per_publisher(
     listen_settings, connect_settings
 ):
     """seq must grow per publisher: a replayed or older message is dropped and counted; another
-    publisher (its own source id) and raw copies (one anonymous publisher) count apart; a copy
-    of another publisher's message (same stamp) is refused whatever its seq."""
+    publisher of the same session (its own source id) counts apart; a copy of another
+    publisher's message (same stamp) is refused whatever its seq."""
 
     async def main():
-        async with (
-            Bus(listen_settings, "a") as a,
-            Bus(connect_settings, "b") as b,
-            Bus(connect_settings, "c") as c,
-        ):
+        async with Bus(listen_settings, "a") as a, Bus(connect_settings, "b") as b:
             sub = b.subscribe("head_tracker/pose")
             pub = a.publisher("head_tracker/pose")
-            other = c.publisher("head_tracker/pose")
+            other = a.publisher("head_tracker/pose")
 
             def pose(p, seq: int, x: float) -> HeadPose:
                 header = p.header(time.time_ns(), "cam")
@@ -395,7 +391,6 @@ def test_replayed_and_reordered_stream_messages_are_refused_per_publisher(
 
             n = iter(range(100, 200))
             await connected(sub, pub, lambda: pose(pub, next(n), 0.0))
-            await other.wait_matched(5)
             seq = next(n) + 10
             pub.put(pose(pub, seq, 0.1))
             assert (await sub.get(timeout=2)).T_cam_head.position_m[0] == 0.1
@@ -405,20 +400,127 @@ def test_replayed_and_reordered_stream_messages_are_refused_per_publisher(
             assert sub.poll() is None and refused(b, sub, "replayed") == 2
             other.put(pose(other, 0, 0.4))  # another publisher starts at 0: its own order
             assert (await sub.get(timeout=2)).T_cam_head.position_m[0] == 0.4
-            raw = pose(pub, seq + 1, 0.5).to_json()
-            pub.put_raw(raw)  # anonymous: first of its publisher, accepted
-            assert (await sub.get(timeout=2)).T_cam_head.position_m[0] == 0.5
-            pub.put_raw(raw)  # the same bytes again: a replay
-            await asyncio.sleep(0.3)
-            assert sub.poll() is None and refused(b, sub, "replayed") == 3
             # A copy of another publisher's message with a new seq: its stamp gives it away.
             sent = pose(other, 1, 0.6)
             other.put(sent)
             assert (await sub.get(timeout=2)).T_cam_head.position_m[0] == 0.6
             copy = sent.model_copy(update={"header": sent.header.model_copy(update={"seq": 10**6})})
-            pub.put_raw(copy.to_json())
+            pub.put(copy)
             await asyncio.sleep(0.3)
-            assert sub.poll() is None and refused(b, sub, "replayed") == 4
+            assert sub.poll() is None and refused(b, sub, "replayed") == 3
+            assert refused(b, sub, "second_publisher") == 0
+
+    asyncio.run(main())
+
+
+def pose_of(pub, x: float) -> HeadPose:
+    T = Pose(position_m=(x, 0.0, 1.0), orientation_xyzw=(0, 0, 0, 1))
+    return HeadPose(header=pub.header(time.time_ns(), "cam"), state="TRACKING", T_cam_head=T)
+
+
+def test_a_key_is_taken_from_one_session_and_a_second_is_refused_and_counted(
+    listen_settings, connect_settings
+):
+    """The first publisher session owns a one-producer key while its token lives: a second
+    session's valid messages, and raw ones without source info, are refused
+    (``second_publisher``), announced once as "second publisher on KEY"; a key with many
+    producers (the operator's requests) is taken from both."""
+
+    async def main():
+        async with (
+            Bus(listen_settings, "head-tracker") as owner,
+            Bus(connect_settings, "consumer") as b,
+            Bus(connect_settings, "intruder") as intruder,
+        ):
+            sub = b.subscribe("head_tracker/pose")
+            pub = owner.publisher("head_tracker/pose")
+            forged = intruder.publisher("head_tracker/pose")
+            await connected(sub, pub, lambda: pose_of(pub, 0.0))
+            await forged.wait_matched(5)
+            for _ in range(5):
+                forged.put(pose_of(forged, 0.9))
+                pub.put_raw(pose_of(pub, 0.8).to_json())  # no source info: anonymous
+            pub.put(pose_of(pub, 0.1))
+            assert (await sub.get(timeout=2)).T_cam_head.position_m[0] == 0.1
+            await asyncio.sleep(0.3)
+            assert sub.poll() is None
+            assert refused(b, sub, "second_publisher") == 10
+            events = RefusalEvents().update(b.counters.snapshot()["refused"], time.time_ns())
+            assert events == [("second_publisher", "refuse", f"second publisher on {sub.key_expr}")]
+            assert sub.admission.lock.owner == str(owner.session.zid())
+
+            requests = b.subscribe("operator/request")
+            mine, theirs = (
+                owner.publisher("operator/request"),
+                forged._bus.publisher("operator/request"),
+            )
+
+            def request(p) -> OperatorRequest:
+                return OperatorRequest(header=p.header(time.time_ns(), "none"), action="hold")
+
+            await connected(requests, mine, lambda: request(mine))
+            theirs.put(request(theirs))
+            assert (await requests.get(timeout=2)).action == "hold"
+            assert refused(b, requests, "second_publisher") == 0
+
+    asyncio.run(main())
+
+
+def test_a_restarted_producer_is_taken_once_its_old_token_is_gone(
+    listen_settings, connect_settings
+):
+    """The owner's session closes (as a killed process's does); a new session of the producer
+    is accepted at its first message, well within 2 s of the old one's end."""
+
+    async def main():
+        async with Bus(listen_settings, "consumer") as b:
+            sub = b.subscribe("robot_driver/joint_state")
+            first = Bus(connect_settings, "robot-driver").open()
+            pub = first.publisher("robot_driver/joint_state")
+            await joints_connected(sub, pub)
+            old_zid = str(first.session.zid())
+            assert wait_until(lambda: b.sessions.has_token(old_zid), 2)
+            first.close()
+            closed = time.monotonic()
+            async with Bus(connect_settings, "robot-driver") as second:
+                pub2 = second.publisher("robot_driver/joint_state")
+                got = await connected(sub, pub2, lambda: joint_state(pub2, q0=0.7))
+                taken_s = time.monotonic() - closed
+            assert got.position_rad[0] == 0.7
+            assert taken_s < 2.0, taken_s
+            assert sub.admission.lock.owner != old_zid and not sub.admission.lock.contested
+
+    asyncio.run(main())
+
+
+def test_a_tokenless_owner_holds_the_key_only_while_it_is_heard(listen_settings, connect_settings):
+    """Raw samples (no source info, no token: one anonymous session) own a key while they come;
+    a publisher that is not the key's producer is refused meanwhile and taken after the
+    anonymous one has been silent for the hold (2 s)."""
+
+    async def main():
+        async with (
+            Bus(listen_settings, "tool") as tool,
+            Bus(connect_settings, "consumer") as b,
+            Bus(connect_settings, "other-tool") as other,
+        ):
+            sub = b.subscribe("robot_driver/joint_state")
+            raw = tool.publisher("robot_driver/joint_state")
+            late = other.publisher("robot_driver/joint_state")
+
+            class Raw:
+                def put(self, message):
+                    raw.put_raw(message.to_json())
+
+            await connected(sub, Raw(), lambda: joint_state(raw))
+            assert sub.admission.lock.owner == "anonymous"
+            await late.wait_matched(5)
+            late.put(joint_state(late, q0=0.3))
+            await asyncio.sleep(0.3)
+            assert sub.poll() is None and refused(b, sub, "second_publisher") == 1
+            await asyncio.sleep(2.1)
+            got = await connected(sub, late, lambda: joint_state(late, q0=0.4))
+            assert got.position_rad[0] == 0.4 and not sub.admission.lock.contested
 
     asyncio.run(main())
 

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from tmsbot.schemas import Pose, Target
+from tmsbot.schemas import OperatorRequest, Pose, Target
 from tmsbot.services.bus import Bus, LocalExchange
 
 from support import connected, tmsbot_command
@@ -50,16 +50,23 @@ def test_composed_services_hand_objects_over_and_other_processes_get_each_once(
             assert (await remote.get(timeout=2)).T_head_coil == sent.T_head_coil
             await asyncio.sleep(0.3)
             assert local.poll() is None and remote.poll() is None  # exactly once each
-            # A message from another process reaches the composed subscription once, via zenoh.
-            out_pub = outside.publisher("motion_compensator/target")
-            first = await connected(local, out_pub, lambda: target(out_pub, z=0.5))
-            assert first.T_head_coil.position_m == (0, 0, 0.5)
-            while local.poll() is not None:
+            # A message from another process reaches the composed subscription once, via zenoh
+            # (a key the composed process does not publish: the target is taken from it).
+            requests = b.subscribe("operator/request")
+            out_pub = outside.publisher("operator/request")
+
+            def request(detail: str) -> OperatorRequest:
+                header = out_pub.header(stamp_ns=time.time_ns(), frame_id="none")
+                return OperatorRequest(header=header, action="hold", detail=detail)
+
+            first = await connected(requests, out_pub, lambda: request("meet"))
+            assert first.detail == "meet"
+            while requests.poll() is not None:
                 pass
-            out_pub.put(target(out_pub, z=0.6))
-            assert (await local.get(timeout=2)).T_head_coil.position_m == (0, 0, 0.6)
+            out_pub.put(request("once"))
+            assert (await requests.get(timeout=2)).detail == "once"
             await asyncio.sleep(0.3)
-            assert local.poll() is None
+            assert requests.poll() is None
             # The stamp and order checks still apply to handed-over objects: a replay is refused.
             pub.put(target(pub, z=0.7, seq_from=0))
             await asyncio.sleep(0.1)
