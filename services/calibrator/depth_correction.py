@@ -511,7 +511,8 @@ def board_depth_samples(
     plane. Measured depths are every non-zero reading inside :func:`board_interior_mask`.
     The pose's depth error grows with distance and shrinks with the board's size in the
     image: a 30 mm-square board gave 1-2 mm at 0.6-0.9 m and 5-10 mm at 1.6 m a view in the
-    simulator, 60 mm squares 0.2-0.7 mm RMS with refined corners (``depth_sim.DEPTH_BOARD``).
+    simulator, 60 mm squares 0.2-0.7 mm RMS with refined corners
+    (``tmsbot.sim.depth_calibration.DEPTH_BOARD``).
 
     Parameters
     ----------

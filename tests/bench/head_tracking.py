@@ -35,8 +35,8 @@ without any sensor error). ``--field-floor`` prints instead the floor the correl
 field sets on any head-only tracker's translation error (``field_floor``).
 ``--depth-correction sim`` applies a per-device depth correction to every frame before any
 method sees it (every method gets the same corrected depth): for each noise profile one is
-fitted in a separate calibration scene (``tmsbot.services.calibrator.depth_sim``: a flat
-board at 0.55-1.65 m, no head, seed ``depth_sim.DEFAULT_SEED``, none of the bench's heads or
+fitted in a separate calibration scene (``tmsbot.sim.depth_calibration``: a flat
+board at 0.55-1.65 m, no head, seed ``depth_calibration.DEFAULT_SEED``, none of the bench's heads or
 seeds), then applied by the camera service's own function (``camera.node.correct_frame``'s
 lookup table). ``--depth-correction nominal=FILE,harsh=FILE`` uses fitted files instead;
 profiles without one are left uncorrected; ``oracle`` uses the simulator's own wiggling curve
@@ -166,7 +166,7 @@ def depth_corrections(spec: str, noises: dict, save_dir: str = "") -> tuple[dict
             reports[name] = {"oracle": True, "fit": corr.fit, "range_m": [0.5, 1.8]}
         return out, reports
     if spec == "sim":
-        from tmsbot.services.calibrator.depth_sim import calibrate_depth_sim
+        from tmsbot.sim.depth_calibration import calibrate_depth_sim
 
         for name, prof_s in noises.items():
             if prof_s.wiggle_amplitude_m == 0.0:

@@ -1,5 +1,6 @@
-"""Tests for services/calibrator/depth_correction.py and depth_sim.py: the fit, the file, the
-out-of-range policy, the dithered lookup table, board samples and a simulated calibration."""
+"""Tests for services/calibrator/depth_correction.py and sim/depth_calibration.py: the fit, the
+file, the out-of-range policy, the dithered lookup table, board samples and a simulated
+calibration."""
 
 import numpy as np
 import pytest
@@ -98,7 +99,7 @@ def test_file_round_trip_keeps_camera_range_and_curve(tmp_path, fitted):
 
 def _board_view(noise, T, seed=5, frames=4):
     from tmsbot.services.calibrator import board as bd
-    from tmsbot.services.calibrator.depth_sim import DEPTH_BOARD
+    from tmsbot.sim.depth_calibration import DEPTH_BOARD
     from tmsbot.sim.kinect import DepthRenderer, Intrinsics
 
     cols, rows, sq, mg = DEPTH_BOARD
@@ -153,7 +154,7 @@ def test_simulated_board_calibration_removes_most_of_the_wiggling():
     """A board rendered with ``nominal`` noise (2 mm wiggling) at 0.55-1.65 m gives a
     correction that, on new views of the board (another seed), leaves a systematic depth
     error far below the wiggling's amplitude."""
-    from tmsbot.services.calibrator.depth_sim import calibrate_depth_sim
+    from tmsbot.sim.depth_calibration import calibrate_depth_sim
     from tmsbot.sim.kinect_noise import sensor_profile
 
     corr, report = calibrate_depth_sim("nominal", n_views=60, frames_per_view=2, seed=77)

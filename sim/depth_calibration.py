@@ -1,5 +1,6 @@
 """Depth calibration in the simulator: a flat board at many distances, rendered with a sensor
-profile, turned into a :class:`depth_correction.DepthCorrection`.
+profile, turned into the product's :class:`depth_correction.DepthCorrection` (the fit and the
+file are the calibrator's; only the rendered collection is the simulator's).
 
 A standalone collection, not the hand-eye procedure: the board stands in front of the camera
 (on a stand, not the arm, whose reach and the hand-eye scheme's 0.6-0.9 m do not span a
