@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tmsbot.schemas.geometry import invert
+from tmsbot.schemas.geometry import check_transform, invert
 from tmsbot.services.motion_compensator import approach, goal, safety
 from tmsbot.services.motion_compensator.config import MotionCompensatorSettings
 from tmsbot.services.motion_compensator.force import ForceLimits, ForceLoop
@@ -250,7 +250,11 @@ class Compensator:
             # The operator's word replaces an automatic re-approach (after a force-limit
             # retract, or a step hold after a pause).
             self._reapproach_ns = self._rejoining = None
-        if action == "teach_target":
+        if action == "teach_target" and self.settings.target_source == "navigator":
+            self._announce(
+                Verdict("no_target", "teach refused: the target is the plan's"), t_now_ns
+            )
+        elif action == "teach_target":
             self._teach(stamp_ns, T_base_coil, t_now_ns)
         elif self.estop:
             self._announce(Verdict("estop", f"{action} refused"), t_now_ns)
@@ -261,6 +265,45 @@ class Compensator:
         elif action in ("approach", "home"):
             self.mode = "approach" if action == "approach" else "retreat"
             self.path = None  # planned on the next tick, from the current coil pose
+        return self._end()
+
+    def on_planned_target(
+        self,
+        T_head_coil: np.ndarray | None,
+        reference_stamp_ns: int,
+        stamp_ns: int,
+        t_now_ns: int,
+        reason: str = "",
+    ) -> Output:
+        """The navigator's target (``target_source`` navigator): ``T_head_coil`` (4, 4) m in the
+        head frame of ``reference_stamp_ns`` (``T_head_mri @ T_mri_coil`` of an accepted
+        registration), or None (refused, slipped, registering): no target, and a coil moving
+        to or with it holds (``reason`` in the event). The approach then runs as for a taught
+        target; a target deeper in the head model than ``max_target_depth_m`` is refused."""
+        self._begin(None)
+        T = None if T_head_coil is None else check_transform(T_head_coil, "T_head_coil")
+        depth_m = 0.0 if T is None else -float(self.head.distance_m(T[None, :3, 3])[0])
+        if T is not None and depth_m > self.settings.max_target_depth_m:
+            reason = f"planned target {depth_m * 1e3:.0f} mm inside the head model: refused"
+            T = None
+        if T is None:
+            moving = self.mode in ("track", "contact", "approach")
+            if self.T_head_coil is not None or moving:
+                self.T_head_coil, self.target_reference_ns = None, None
+                if moving:
+                    self.mode, self.path, self._rejoining = "hold", None, None
+                self._event("no_target", "hold", reason or "no registration in use", t_now_ns)
+            return self._end()
+        if (
+            self.T_head_coil is None
+            or reference_stamp_ns != self.target_reference_ns
+            or not np.array_equal(T, self.T_head_coil)
+        ):
+            self.T_head_coil = T
+            self.target_stamp_ns = stamp_ns
+            self.target_reference_ns = reference_stamp_ns
+            self._out.target_changed = True
+            log.info("event=planned_target reference=%d", reference_stamp_ns)
         return self._end()
 
     def on_head_pose(self, pose: HeadSample, t_now_ns: int, coil: CoilPose | None) -> Output:

@@ -26,6 +26,10 @@ class MotionCompensatorSettings(BaseSettings):
     calibration_query_timeout_s: float = Field(default=2.0, gt=0)
     #: A target given directly in the head frame (else it is taught by operator/request).
     target_T_head_coil: Pose7 | None = None
+    #: Where the target comes from: "taught" (operator/request teach_target, or the setting
+    #: above) or "navigator": ``T_head_mri @ T_mri_coil`` of each accepted
+    #: ``navigator/registration`` (a refused or slipped one: no target, hold; teaching refused).
+    target_source: Literal["taught", "navigator"] = "taught"
     #: Coil in the flange frame, passed on in every goal for the ik-solver.
     T_flange_coil: Pose7 = (0.0, 0.0, 0.075, 0.0, 0.0, 0.0, 1.0)
     #: Mode once calibration and target exist: "hold" waits for an operator request.

@@ -22,6 +22,7 @@ from tmsbot.schemas import (
     Wrench,
     now_ns,
 )
+from tmsbot.schemas.navigation import NavigationRegistration
 from tmsbot.services.motion_compensator.compensator import (
     CoilPose,
     Compensator,
@@ -64,7 +65,12 @@ class MotionCompensatorService(Service):
         # Every reading counts for the force loop's integral: queued, not the newest only.
         wrenches = b.subscribe("robot_driver/wrench", Wrench, latest=False, maxsize=64)
         await self._load_calibration()
+        plan = []
+        if self.settings.target_source == "navigator":
+            registrations = b.subscribe("navigator/registration", NavigationRegistration)
+            plan = [self._serve(registrations, self.on_registration)]
         await asyncio.gather(
+            *plan,
             self._serve(poses, self.on_head_pose),
             self._serve(calib, self.on_calibration),
             self._serve(requests, self.on_request),
@@ -113,6 +119,17 @@ class MotionCompensatorService(Service):
         if self.core.T_base_cam is None or not np.array_equal(T_base_cam, self.core.T_base_cam):
             log.info("event=calibration version=%d method=%s", result.version, result.method)
         return self.core.on_calibration(T_base_cam, t_now_ns)
+
+    def on_registration(self, reg: NavigationRegistration, t_now_ns: int) -> Output:
+        """The navigator's registration: accepted, the target ``T_head_mri @ T_mri_coil``;
+        anything else, no target."""
+        T = None
+        if reg.state == "accepted" and reg.T_head_mri is not None and reg.T_mri_coil is not None:
+            T = reg.T_head_mri.to_matrix() @ reg.T_mri_coil.to_matrix()
+        reason = f"registration {reg.state}: {reg.reason}" if T is None else ""
+        return self.core.on_planned_target(
+            T, reg.reference_stamp_ns, reg.header.stamp_ns, t_now_ns, reason[:200]
+        )
 
     def on_request(self, request: OperatorRequest, t_now_ns: int) -> Output:
         log.info("event=request action=%s", request.action)

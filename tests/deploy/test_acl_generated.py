@@ -39,6 +39,7 @@ SOURCES = {
     "robot-driver": "services/robot_driver",
     "supervisor": "services/supervisor",
     "stimulator": "services/stimulator",
+    "navigator": "services/navigator",
     "ur-emulator": "sim/ur_controller.py",
 }
 
