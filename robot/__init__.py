@@ -3,8 +3,9 @@
 One model of the arm for the whole stack (the ik-solver node, the robot driver, the head
 tracker's arm mask, the calibrator, the recorder's drawing): :mod:`.model` (DH tables, limits,
 the fixed URDF frames), :mod:`.forward`, :mod:`.inverse` (closed form), :mod:`.nearest` (the
-solution nearest the current joints). The public names are re-exported here, so
-``from tmsbot import robot; robot.forward(q, "ur5")``.
+solution nearest the current joints), :mod:`.urdf_links` (the URDF's link frames for drawing,
+from the same DH model) and :mod:`.description` (where the URDF files lie). The public names
+are re-exported here, so ``from tmsbot import robot; robot.forward(q, "ur5")``.
 """
 
 from tmsbot.robot.forward import forward, forward_batch, joint_frames, link_segments
@@ -21,6 +22,7 @@ from tmsbot.robot.model import (
     wrap_angle,
 )
 from tmsbot.robot.nearest import nearest, nearest_batch, solve_nearest
+from tmsbot.robot.urdf_links import urdf_link_frames
 
 __all__ = [
     "LINK_OFFSETS_M",
@@ -40,5 +42,6 @@ __all__ = [
     "nearest",
     "nearest_batch",
     "solve_nearest",
+    "urdf_link_frames",
     "wrap_angle",
 ]

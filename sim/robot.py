@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tmsbot.robot.description import robots_dir, urdf_path
 from tmsbot.schemas.geometry import (
     invert,
     make_transform,
@@ -35,36 +36,11 @@ JOINT_NAMES = (
     "wrist_2_joint",
     "wrist_3_joint",
 )
-_URDF_FILES = {"ur3": "ur3_robot.urdf", "ur5": "ur5_robot.urdf", "ur10": "ur10_robot.urdf"}
-
-
-def ur_description_dir() -> Path:
-    """Folder ``.../example-robot-data/robots/ur_description`` of the installed package.
-
-    example-robot-data is a cmeel wheel: its files live under ``<site-packages>/cmeel.prefix``.
-    """
-    import site
-    import sysconfig
-
-    roots = [sysconfig.get_paths()["purelib"], *site.getsitepackages()]
-    for root in roots:
-        path = Path(root) / "cmeel.prefix/share/example-robot-data/robots/ur_description"
-        if path.is_dir():
-            return path
-    raise FileNotFoundError(f"example-robot-data ur_description not found under {roots}")
-
-
-def robots_dir() -> Path:
-    """Folder ``.../example-robot-data/robots`` that ``package://example-robot-data/robots``
-    names."""
-    return ur_description_dir().parent
 
 
 def resolved_urdf_text(model: str) -> str:
     """The UR URDF text with ``package://`` mesh paths replaced by absolute paths."""
-    if model not in _URDF_FILES:
-        raise ValueError(f"model must be one of {sorted(_URDF_FILES)}, got {model!r}")
-    text = (ur_description_dir() / "urdf" / _URDF_FILES[model]).read_text()
+    text = urdf_path(model).read_text()
     return re.sub(r"package://example-robot-data/robots/", str(robots_dir()) + "/", text)
 
 

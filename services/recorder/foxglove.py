@@ -12,8 +12,9 @@ Frames (``frame_id``; parent -> child), as the loop sees them, then the simulato
 ``base -> camera`` (calibrator/result), ``camera -> head`` (head_tracker/pose, TRACKING only),
 ``head -> target`` (motion_compensator/target), ``base -> flange``, ``base -> coil``
 (robot_driver/flange_pose, coil_pose), ``base -> goal`` (motion_compensator/goal),
-``base -> arm/<link>`` (URDF links from robot_driver/joint_state), ``base -> truth/{camera,
-head, flange, coil, target}`` (sim/truth/state).
+``base -> arm/<link>`` (the URDF's link frames from the robot model, ``tmsbot.robot``, at
+robot_driver/joint_state), ``base -> truth/{camera, head, flange, coil, target}``
+(sim/truth/state).
 """
 
 from __future__ import annotations
@@ -184,13 +185,16 @@ class FoxgloveConverter:
         self._intrinsics = None
         self._last: dict[str, int] = {}
         self._scene_bytes: bytes | None = None
-        self._arm = None
+        #: The arm drawn: its model (link frames from tmsbot.robot) and its URDF's link meshes.
+        self._arm_model: str | None = None
+        self._arm_meshes = []
         self._arm_scene = None
         if robot_model is not None:
             try:
-                from tmsbot.services.recorder.urdf import UrdfArm
+                from tmsbot.services.recorder.urdf import ur_meshes
 
-                self._arm = UrdfArm.ur(robot_model)
+                self._arm_meshes = ur_meshes(robot_model)
+                self._arm_model = robot_model
             except (FileNotFoundError, ValueError) as error:
                 log.warning("event=foxglove_no_arm error=%r", error)
         self._handlers = {
@@ -364,13 +368,12 @@ class FoxgloveConverter:
         )
 
     def _joints(self, state, log_ns: int) -> list[VizMessage]:
-        if self._arm is None:
+        if self._arm_model is None:
             return []
-        links = {
-            link: T
-            for link, T in self._arm.link_transforms(np.asarray(state.position_rad)).items()
-            if link != "base"
-        }
+        from tmsbot.robot.urdf_links import urdf_link_frames
+
+        frames = urdf_link_frames(np.asarray(state.position_rad), self._arm_model)
+        links = {link: T for link, T in frames.items() if link != "base"}
         poses = _poses(np.stack(list(links.values())))
         return self._tf(
             log_ns,
@@ -490,8 +493,8 @@ class FoxgloveConverter:
                 ],
             ),
         ]
-        if self._arm is not None:
-            for mesh in self._arm.meshes:
+        if self._arm_model is not None:
+            for mesh in self._arm_meshes:
                 if not mesh.path.exists():
                     continue
                 entities.append(

@@ -431,7 +431,7 @@ def test_nearest_batch_matches_nearest():
 def _ur5_urdf() -> pathlib.Path:
     """The UR5 URDF of example-robot-data, found as the simulator finds it (a hard dependency:
     a missing file is a failure, not a skip)."""
-    from tmsbot.sim.robot import ur_description_dir
+    from tmsbot.robot.description import ur_description_dir
 
     path = ur_description_dir() / "urdf" / "ur5_robot.urdf"
     assert path.exists(), f"example-robot-data UR5 URDF not found at {path}"

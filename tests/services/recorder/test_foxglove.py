@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import mcap_protobuf  # noqa: F401 - the dev extra; a missing one is a failure
 import numpy as np
-import pytest
 from mcap.reader import make_reader
 
 from tmsbot.robot import forward
@@ -31,7 +30,6 @@ from tmsbot.services.recorder.foxglove import (
     export_foxglove,
 )
 from tmsbot.services.recorder.reader import read_messages
-from tmsbot.services.recorder.urdf import UrdfArm
 from tmsbot.services.recorder.writer import McapRecordWriter
 
 MS = 1_000_000
@@ -194,16 +192,6 @@ def test_export_adds_viz_channels_to_an_old_file_once(tmp_path):
     assert {t: len(v) for t, v in decoded_viz(tmp_path / "again.mcap").items()} == {
         t: len(v) for t, v in viz.items()
     }
-
-
-def test_urdf_links_match_the_dh_model():
-    arm = UrdfArm.ur("ur5")
-    rng = np.random.default_rng(3)
-    for _ in range(20):
-        q = rng.uniform(-np.pi, np.pi, size=6)
-        np.testing.assert_allclose(arm.link_transforms(q)["tool0"], forward(q, "ur5"), atol=1e-9)
-    with pytest.raises(ValueError, match=r"q_rad must be \(6,\)"):
-        arm.link_transforms(np.zeros(5))
 
 
 def test_bad_payloads_are_counted_not_raised():
