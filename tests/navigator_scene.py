@@ -1,6 +1,7 @@
 """A synthetic registration case: a library head's T1 phantom as the MRI, and the same head
-seen by the simulated Kinect v2 (nominal noise, hair the MRI does not see) as the camera cloud,
-with the true ``T_cam_mri``. Shared by the registration tests and tests/bench."""
+seen by the simulated Kinect v2 (nominal noise, hair the MRI does not see: sim/hair.py) as
+the camera cloud, with the true ``T_cam_mri``. Shared by the registration tests and
+tests/bench."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 
 from tmsbot.schemas.geometry import invert
 from tmsbot.services.navigator.head_model import ScalpSurface, scalp_from_volume
+from tmsbot.sim.hair import hair_mesh
 from tmsbot.sim.head_library import HeadShape, head_shape
 from tmsbot.sim.kinect import DepthRenderer
 from tmsbot.sim.kinect_noise import SensorProfile, sensor_profile
@@ -50,26 +52,6 @@ class Case:
         return float(1e3 * np.linalg.norm((T_cam_mri @ q)[:3] - (self.T_cam_mri @ q)[:3]))
 
 
-def camera_mesh(head: HeadShape, rng: np.random.Generator, hair_mm=(3.0, 10.0), forehead=False):
-    """The head as the camera sees it: hair 3-10 mm over the scalp where the head has hair
-    (smoothly varying), 30 % of it IR-absorbing (holes); ``forehead`` covers the forehead too
-    (a fringe), which the MRI's face region expects bare."""
-    v = head.vertices.copy()
-    tri = head.triangles
-    hair = head.ir_absorbing.copy()
-    if forehead:
-        d = head.vertices / np.linalg.norm(head.vertices, axis=1, keepdims=True)
-        fringe = (d[:, 0] > 0.5) & (d[:, 2] > 0.1)
-        hair |= fringe[tri].all(axis=1)
-    hv = np.unique(tri[hair])
-    n = head._vertex_normals()
-    lo, hi = (x * 1e-3 for x in hair_mm)
-    wave = 0.5 + 0.5 * np.sin(40.0 * v[hv, 0] + 3.0) * np.cos(30.0 * v[hv, 1])
-    v[hv] += (lo + (hi - lo) * wave)[:, None] * n[hv]
-    absorbing = hair & (rng.random(len(tri)) < 0.3)
-    return v, tri, absorbing
-
-
 def make_case(
     name: str = "average",
     seed: int = 0,
@@ -91,7 +73,7 @@ def make_case(
     # The camera's head: the same as the MRI's, or another subject's in the same place.
     head = phantom.head if mri_name in (None, name) else head_shape(name)
     rng = np.random.default_rng(seed)
-    v, tri, absorbing = camera_mesh(head, rng, forehead=forehead_hair)
+    v, tri, absorbing = hair_mesh(head, rng, forehead=forehead_hair)
     renderer = DepthRenderer(noise=profile, seed=seed)
     renderer.add_mesh("head", v, tri, ir_absorbing=absorbing)
     renderer.set_pose("head", np.eye(4))
@@ -114,3 +96,31 @@ def make_case(
     target_mri_mm = 1e3 * (invert(phantom.T_head_mri) @ q_head)[:3]
     T_cam_mri = invert(T_world_cam) @ phantom.T_head_mri
     return Case(phantom, scalp, cloud, T_cam_mri, target_mri_mm)
+
+
+def camera_frames(
+    head: HeadShape,
+    n: int = 10,
+    seed: int = 0,
+    profile: str = "nominal",
+    forehead_hair: bool = False,
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """``n`` depth frames of a still ``head`` (hair on, sim/hair.py) as camera-frame clouds
+    (m), each depth-corrected as the camera service does, and the true ``T_cam_head``."""
+    rng = np.random.default_rng(seed)
+    v, tri, absorbing = hair_mesh(head, rng, forehead=forehead_hair)
+    renderer = DepthRenderer(noise=profile, seed=seed)
+    renderer.add_mesh("head", v, tri, ir_absorbing=absorbing)
+    renderer.set_pose("head", np.eye(4))
+    d = np.asarray(VIEW_DIRECTION_HEAD) / np.linalg.norm(VIEW_DIRECTION_HEAD)
+    T_world_cam = look_at(1.15 * d, np.zeros(3))
+    prof = sensor_profile(profile)
+    k = renderer.intrinsics
+    clouds = []
+    for _ in range(n):
+        z = renderer.render(T_world_cam, with_truth=False, with_ir=False).depth_mm
+        w, u = np.nonzero(z > 0)
+        z_m = z[w, u].astype(float) * 1e-3
+        z_m = z_m - prof.wiggle_m(z_m)
+        clouds.append(np.stack([(u - k.cx) / k.fx * z_m, (w - k.cy) / k.fy * z_m, z_m], axis=1))
+    return clouds, invert(T_world_cam)

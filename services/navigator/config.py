@@ -1,6 +1,7 @@
-"""Settings of ``tmsbot plan`` (env prefix ``TMSBOT_NAVIGATOR_``): the head model, the planned
-targets, the checks' side, the coil's offset and the depth of the cortical target. The
-registration's own parameters and limits are ``registration.RegistrationSettings``."""
+"""Settings of ``tmsbot plan`` and of the navigator node (env prefix ``TMSBOT_NAVIGATOR_``):
+the head model, the planned targets, the checks' side, the coil's offset, the depth of the
+cortical target, and the node's registration, slip check and live error. The registration's
+own parameters and limits are ``registration.RegistrationSettings``."""
 
 from __future__ import annotations
 
@@ -26,3 +27,19 @@ class NavigatorSettings(BaseSettings):
     )
     marching_cubes_step: int = Field(1, ge=1, le=4, description="T1 surface step, voxels.")
     tre_depth_mm: float = Field(20.0, gt=0.0, description="Depth of the cortical target, mm.")
+
+    # ---- the node (``tmsbot run navigator``)
+    target_name: str = Field("", description="Target of the plan to go to; empty: the first.")
+    register_frames: int = Field(10, ge=1, le=300, description="Depth frames per registration.")
+    max_tre_mm: float = Field(2.0, gt=0.0, description="Largest predicted TRE accepted, mm.")
+    retry_s: float = Field(5.0, gt=0.0, description="A refused registration is retried after.")
+    crop_radius_m: float = Field(0.15, gt=0.0, description="Head cloud: ball around H, m.")
+    voxel_mm: float = Field(3.0, gt=0.0, description="Head cloud: averaging voxel, mm.")
+    max_axes_deg: float = Field(
+        45.0, gt=0.0, le=180.0, description="Fit's axes from 'faces the camera, head up', deg."
+    )
+    slip_period_s: float = Field(0.45, ge=0.0, description="Re-fit period; 0: no slip check.")
+    slip_frames: int = Field(5, ge=1, le=300, description="Depth frames per slip re-fit.")
+    slip_window: int = Field(4, ge=1, le=100, description="Re-fits a slip is averaged over.")
+    slip_min_mm: float = Field(1.5, gt=0.0, description="Smallest drift called a slip, mm.")
+    error_rate_hz: float = Field(10.0, gt=0.0, le=100.0, description="Live error rate, Hz.")

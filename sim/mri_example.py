@@ -1,0 +1,87 @@
+"""The example plan of the simulator's heads: a small synthetic T1 NIfTI of a head-library head
+and a SimNIBS ``matsimnibs`` target at C3 (the coil 4 mm out, its cortical point 20 mm below
+the scalp), with the truth the simulator needs (``T_head_mri``, the target in the head frame).
+
+``python -m tmsbot.sim.mri_example OUT_DIR [--head NAME]`` writes ``t1_<head>.nii.gz``,
+``target_<head>_c3.json`` and ``truth_<head>.json``. The shipped example
+(``services/navigator/data/``) is this for the ``average`` head; ``tmsbot demo --mri`` makes
+the others on the fly for ``--set sim.head=NAME``.
+
+The target's axes are the simulator's own C3 coil target (``HeadShape.scalp_target``, the
+project's coil frame C) turned into SimNIBS's (``targets.R_SIMNIBS_C``), so the planned coil
+is the pose the simulator's taught demo reaches, and ``T_mri_c_m(plan)`` gives it back.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from tmsbot.schemas.geometry import invert
+from tmsbot.sim.mri_phantom import t1_phantom
+
+#: The example's T1: 2 mm voxels and no noise keep it ~160 kB gzipped (3 % noise: 2.2 MB).
+VOXEL_MM = 2.0
+NOISE = 0.0
+#: The coil centre out from the scalp (SimNIBS's default, hair and casing), mm.
+OFFSET_MM = 4.0
+#: The cortical target's depth below the scalp, mm.
+DEPTH_MM = 20.0
+
+
+def example_target(head, T_head_mri: np.ndarray, site: str = "c3") -> np.ndarray:
+    """(4, 4) the ``matsimnibs`` (RAS mm, SimNIBS axes) of the simulator's coil target at
+    ``site``, ``OFFSET_MM`` out from the scalp."""
+    from tmsbot.services.navigator.targets import R_SIMNIBS_C
+
+    T_head_c = head.scalp_target(site)  # C: z into the head, at the scalp
+    M = invert(T_head_mri) @ T_head_c
+    M[:3, :3] = M[:3, :3] @ R_SIMNIBS_C.T
+    M[:3, 3] = 1e3 * M[:3, 3] - OFFSET_MM * M[:3, 2]
+    return M
+
+
+def write_example(out_dir: str | Path, head: str = "average", head_seed: int = 0) -> dict:
+    """Write the T1, the target and the truth for library head ``head``; their paths."""
+    from tmsbot.services.navigator.target_formats import matsimnibs
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    phantom = t1_phantom(head, seed=head_seed, voxel_mm=VOXEL_MM, noise=NOISE)
+    t1 = phantom.save(out / f"t1_{head}.nii.gz")
+    M = example_target(phantom.head, phantom.T_head_mri)
+    target = out / f"target_{head}_c3.json"
+    matsimnibs.write(target, [("C3", M)])
+    truth = out / f"truth_{head}.json"
+    truth.write_text(
+        json.dumps(
+            {
+                "head": head,
+                "head_seed": head_seed,
+                "T_head_mri": phantom.T_head_mri.tolist(),
+                "what": "MRI world (RAS, m) into the simulator's head frame H (m); the "
+                "target C3, coil 4 mm out, cortical point 20 mm below the scalp",
+            },
+            indent=1,
+        )
+        + "\n"
+    )
+    return {"mri": t1, "target": target, "truth": truth}
+
+
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("out_dir")
+    parser.add_argument("--head", default="average")
+    parser.add_argument("--head-seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    for what, path in write_example(args.out_dir, args.head, args.head_seed).items():
+        print(f"{what}: {path}")
+
+
+if __name__ == "__main__":
+    main()
