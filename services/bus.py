@@ -866,9 +866,8 @@ class Bus:
         self.counters = Counters()
         #: The liveliness tokens of every session on this rig, as heard (the publisher locks').
         self.sessions = LiveSessions()
-        #: Called ``(token_key, alive, recv_ns)`` on zenoh's thread for every token change
-        #: (the recorder writes them down): quick, and never calling zenoh.
-        self.liveliness_listeners: list[Callable[[str, bool, int], None]] = []
+        self._liveliness_listeners: list[Callable[[str, bool, int], None]] = []
+        self._liveliness_lock = threading.Lock()
         self._closables: list[Publisher | Subscription | object] = []
         self.session: zenoh.Session | None = None
         self.loop: asyncio.AbstractEventLoop | None = None
@@ -911,14 +910,15 @@ class Bus:
 
         def on_token(sample: zenoh.Sample) -> None:
             key_expr, alive = str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT
-            if self.sessions.token(key_expr, alive) is None:
-                return
-            recv_ns = time.time_ns()
-            for listener in tuple(self.liveliness_listeners):
-                try:
-                    listener(key_expr, alive, recv_ns)
-                except Exception:  # noqa: BLE001 - zenoh's thread must go on
-                    log.exception("event=liveliness_listener_error key=%s", key_expr)
+            with self._liveliness_lock:
+                if self.sessions.token(key_expr, alive) is None:
+                    return
+                recv_ns = time.time_ns()
+                for listener in self._liveliness_listeners:
+                    try:
+                        listener(key_expr, alive, recv_ns)
+                    except Exception:  # noqa: BLE001 - zenoh's thread must go on
+                        log.exception("event=liveliness_listener_error key=%s", key_expr)
 
         self._closables.append(
             liveliness.declare_subscriber(token_expr(rig), on_token, history=True)
@@ -926,6 +926,16 @@ class Bus:
 
     def key(self, name: str) -> str:
         return key(name, self.settings.rig)
+
+    def add_liveliness_listener(self, listener: Callable[[str, bool, int], None]) -> None:
+        """Call ``listener(token_key, alive, recv_ns)`` on zenoh's thread for every token
+        change from now on, after once for each token alive now (the recorder writes them
+        down). It must be quick and never call zenoh."""
+        with self._liveliness_lock:
+            now = time.time_ns()
+            for token in self.sessions.live_tokens():
+                listener(token, True, now)
+            self._liveliness_listeners.append(listener)
 
     def publisher(self, name: str, model: type[M] | None = None) -> Publisher[M]:
         """Typed publisher for a registered key (``model`` defaults to the registry's)."""

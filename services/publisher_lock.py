@@ -71,6 +71,7 @@ class LiveSessions:
     def __init__(self) -> None:
         self._chunks: dict[str, set[str]] = {}
         self._ever: set[str] = set()
+        self._live: set[str] = set()
         self._lock = threading.Lock()
 
     def token(self, key_expr: str, alive: bool) -> tuple[str, str] | None:
@@ -85,9 +86,16 @@ class LiveSessions:
             if alive:
                 chunks.add(chunk)
                 self._ever.add(zid)
+                self._live.add(key_expr)
             else:
                 chunks.discard(chunk)
+                self._live.discard(key_expr)
         return parsed
+
+    def live_tokens(self) -> list[str]:
+        """The token keys alive now, sorted."""
+        with self._lock:
+            return sorted(self._live)
 
     def has_token(self, zid: str) -> bool:
         """True while session ``zid`` holds any token."""

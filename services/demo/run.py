@@ -37,8 +37,10 @@ SERVICES = [
 ]
 
 #: Exit codes: a stage failed (1), no recording (2), the run completed but missed a target or
-#: had a contact or a protective stop (3; ``--keep-going`` reports it and exits 0).
-EXIT_STAGE_FAILED, EXIT_NO_RECORDING, EXIT_TARGETS_MISSED = 1, 2, 3
+#: had a contact or a protective stop (3; ``--keep-going`` reports it and exits 0), the record
+#: is contested (4: a key had more than one publisher; the report gives no figures, and
+#: ``--keep-going`` does not change that).
+EXIT_STAGE_FAILED, EXIT_NO_RECORDING, EXIT_TARGETS_MISSED, EXIT_CONTESTED = 1, 2, 3, 4
 
 
 @dataclass
@@ -299,6 +301,9 @@ def run_demo(options: DemoOptions) -> int:
     if failure is not None:
         print(f"demo failed: {failure}", file=sys.stderr)
         return EXIT_STAGE_FAILED
+    if report.get("verdict"):
+        print(f"demo failed: {report['verdict']}", file=sys.stderr)
+        return EXIT_CONTESTED
     if missed and not options.keep_going:
         print(
             f"demo missed {len(missed)} target(s): "

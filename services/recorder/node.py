@@ -10,6 +10,7 @@ import socket
 import time
 from pathlib import Path
 
+from tmsbot.services.recorder.admission import LIVELINESS_TOPIC, liveliness_payload
 from tmsbot.services.recorder.config import RecorderSettings
 from tmsbot.services.recorder.foxglove import FoxgloveConverter
 from tmsbot.services.recorder.writer import McapRecordWriter, Recorder
@@ -75,6 +76,13 @@ class RecorderService(Service):
         recorder = self.recorder = Recorder(writer, settings.max_queue_bytes).start()
         log.info("event=recording path=%s key_expr=%s", self.path, settings.key_expr)
         try:
+            # Token changes first, in the order they come among the samples: the report
+            # replays the publisher locks from them (services/recorder/admission.py).
+            self.bus.add_liveliness_listener(
+                lambda token, alive, recv_ns: recorder.on_sample(
+                    LIVELINESS_TOPIC, liveliness_payload(token, alive), recv_ns
+                )
+            )
             self.bus.subscribe_raw(
                 settings.key_expr, recorder.on_sample, in_loop=False, with_source=True
             )

@@ -1,7 +1,10 @@
 """Turns recorded messages into figures: rates, gaps, per-stage latency, head and coil error.
 
-Pure: takes an iterable of ``(key, log_time_ns, payload)`` and returns a JSON-serialisable dict
-(:func:`build_report`); no bus, no clock, no file. Every field is described in
+Pure: takes an iterable of ``(key, log_time_ns, payload[, publisher])`` and returns a
+JSON-serialisable dict (:func:`build_report`); no bus, no clock, no file. Only what a consumer
+would have admitted counts (:mod:`~tmsbot.services.recorder.admission`: the bus's own admission
+replayed over the recording); a record that cannot be attributed to one producer per key gets
+the verdict "record contested: KEY" instead of figures. Every field is described in
 ``REPORT_FIELDS.md`` beside this module. :func:`collect` keeps the time series that
 ``plots.py`` draws.
 """
@@ -16,10 +19,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
 
 from tmsbot.schemas.keys import ROOT, spec_for_key
 from tmsbot.services.recorder import force_report, pulse_report
+from tmsbot.services.recorder.admission import LIVELINESS_TOPIC, RecordAdmission
 from tmsbot.services.recorder.evaluate import fit_head_offset, head_offset, tracking_error
 from tmsbot.services.recorder.writer import header_fields
 
@@ -99,6 +102,10 @@ class ReportData:
     #: rig -> [(relay_p50_ms, relay_p99_ms)] from the camera's heartbeats: its own receive ->
     #: publish time over the last frames (received sources only)
     camera_relay: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+    #: The bus's admission replayed over the recording (what a consumer would have taken).
+    admission: RecordAdmission = field(default_factory=RecordAdmission)
+    #: Liveliness token changes recorded (not bus messages: not in ``n_messages``).
+    n_liveliness: int = 0
 
 
 def _split(key_expr: str) -> tuple[str | None, str | None]:
@@ -108,16 +115,26 @@ def _split(key_expr: str) -> tuple[str | None, str | None]:
     return None, None
 
 
-def collect(messages: Iterable[tuple[str, int, bytes]]) -> ReportData:
-    """Decode and validate every message once, keeping what the report needs.
+def collect(messages: Iterable[tuple]) -> ReportData:
+    """Admit every message once, as a consumer would, keeping what the report needs of those
+    taken (every message counts in its key's count and rate; only admitted ones in figures).
 
     Parameters
     ----------
     messages
-        ``(key, log_time_ns, payload)`` in receive order (as the recorder wrote them).
+        ``(key, log_time_ns, payload)`` or ``(key, log_time_ns, payload, publisher)`` in
+        receive order (as the recorder wrote them; ``publisher`` as its channel names it,
+        ``RecordedMessage.publisher``: without one, every message counts as one anonymous
+        publisher's). Liveliness changes (:data:`LIVELINESS_TOPIC`) in their place.
     """
     data = ReportData()
-    for key_expr, log_ns, payload in messages:
+    for item in messages:
+        key_expr, log_ns, payload = item[:3]
+        publisher = item[3] if len(item) > 3 else ""
+        if key_expr == LIVELINESS_TOPIC:
+            data.n_liveliness += 1
+            data.admission.token(payload)
+            continue
         if key_expr.startswith(VIZ_PREFIX):
             data.n_viz_messages += 1
             continue
@@ -137,10 +154,8 @@ def collect(messages: Iterable[tuple[str, int, bytes]]) -> ReportData:
             if seq is not None:
                 kd.seqs.append(seq)
             continue
-        try:
-            message = spec.model.from_json(payload)
-        except (ValidationError, ValueError):
-            kd.invalid += 1
+        message = data.admission.admit(key_expr, spec, payload, publisher, log_ns)
+        if message is None:
             continue
         header = getattr(message, "header", None)
         if header is None:
@@ -491,8 +506,10 @@ def coil_errors(data: ReportData, rig: str | None = None) -> CoilErrors:
 def summarise(data: ReportData) -> dict[str, Any]:
     """The report dict of :func:`collect`'s data (fields: ``REPORT_FIELDS.md``)."""
     keys: dict[str, Any] = {}
+    refused = data.admission.counters.snapshot()["refused"]
     for key_expr in sorted(data.keys):
         kd = data.keys[key_expr]
+        kd.invalid = refused.get(key_expr, {}).get("invalid", 0)
         log_ns = np.asarray(kd.log_ns, dtype=np.int64)
         gaps, resets = seq_gaps(kd.seqs)
         entry: dict[str, Any] = {
@@ -500,6 +517,7 @@ def summarise(data: ReportData) -> dict[str, Any]:
             "registered": kd.registered,
             "count": len(kd.log_ns),
             "invalid": kd.invalid,
+            "refused": sum(refused.get(key_expr, {}).values()),
             "rate_hz": None,
             "period_ms_mean": None,
             "jitter_ms": None,
@@ -540,7 +558,7 @@ def summarise(data: ReportData) -> dict[str, Any]:
     in_window = tracking_states_in_window(data, coil.window_ns, rig)
     t0 = data.first_log_ns or 0
     span = None if data.first_log_ns is None else _r((data.last_log_ns - data.first_log_ns) / 1e9)
-    return {
+    report = {
         "n_messages": data.n_messages,
         "n_viz_messages": data.n_viz_messages,
         "n_keys": len(data.keys),
@@ -584,7 +602,21 @@ def summarise(data: ReportData) -> dict[str, Any]:
             "by_kind": dict(sorted(data.safety_by_kind.items())),
             "by_key": dict(sorted(data.safety_by_key.items())),
         },
+        "admission": data.admission.summary() | {"liveliness_changes": data.n_liveliness},
     }
+    contested = data.admission.contested()
+    if contested:
+        # Figures of a record no one can attribute would be anybody's: none are given.
+        report["verdict"] = CONTESTED + ", ".join(contested)
+        for section in CONTESTED_SECTIONS:
+            report[section] = None
+    return report
+
+
+#: The verdict of a record with a contested key (followed by the keys).
+CONTESTED = "record contested: "
+#: The figures a contested record does not give.
+CONTESTED_SECTIONS = ("latency", "head_error", "coil_error", "force", "phases")
 
 
 def build_report(messages: Iterable[tuple[str, int, bytes]]) -> dict[str, Any]:
@@ -634,6 +666,8 @@ class TargetCheck:
         return self.value is not None and self.value <= self.limit
 
     def describe(self) -> str:
+        if self.name.startswith(CONTESTED):
+            return f"{self.name} (more than one publisher: no figures)"
         if self.value is None:
             return f"{self.name}: no figure (target <= {self.limit:g} {self.unit})"
         return f"{self.name} {self.value:.3g} {self.unit} > {self.limit:g} {self.unit}"
@@ -649,6 +683,10 @@ def check_targets(report: dict[str, Any]) -> list[TargetCheck]:
         return None if node is None else float(node)
 
     kinds = (report.get("safety") or {}).get("by_kind") or {}
+    contested = (report.get("admission") or {}).get("contested") or []
+    if contested:
+        # No figure of a contested record is judged: the record itself fails.
+        return [TargetCheck(CONTESTED + ", ".join(contested), float(len(contested)), 0.0, "keys")]
     checks = [
         TargetCheck(
             "coil error RMS", get("coil_error", "position", "rms_mm"), TARGETS["coil_rms_mm"], "mm"
@@ -714,6 +752,8 @@ def summary_rows(report: dict[str, Any]) -> list[tuple[str, str, str]]:
         deg = (section.get("orientation") or {}).get(b + "_deg")
         return f"{num(mm, '.2f')} mm / {num(deg, '.2f')} deg"
 
+    if report.get("verdict"):
+        return [("verdict", report["verdict"], "no figures: a key had more than one publisher")]
     fitted = head.get("fitted_offset") or {}
     phase = head.get("tracking_phase") or {}
     kinds = safety.get("by_kind") or {}

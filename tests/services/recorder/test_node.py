@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from tmsbot.schemas import DepthFrame
+from tmsbot.services.recorder.admission import LIVELINESS_TOPIC
 from tmsbot.services.recorder.reader import RecordingReader
 from tmsbot.services.recorder.report import build_report
 
@@ -79,6 +80,13 @@ def test_records_a_multi_process_run(tmp_path, processes):
     assert reader.metadata["tmsbot"]["tmsbot_version"]
     ours = [m for m in recorded if not m.key.endswith("/health")]
     report = build_report((m.key, m.log_time_ns, m.payload) for m in ours)
+    # The sessions' liveliness tokens are recorded among the samples; with them and the
+    # publishers, the report takes every valid message (one session per key, no contest).
+    tokens = [json.loads(m.payload) for m in recorded if m.key == LIVELINESS_TOPIC]
+    assert any(t["alive"] and "/alive/" in t["token"] for t in tokens), tokens
+    attributed = build_report((m.key, m.log_time_ns, m.payload, m.publisher) for m in ours)
+    assert attributed["admission"]["refused_by_kind"] == {"invalid": 1}
+    assert attributed["admission"]["contested"] == [] and "verdict" not in attributed
 
     # Counts per key, as the publisher sent them (the invalid one included).
     expected: dict[str, int] = {}

@@ -55,7 +55,7 @@ def test_counts_rates_and_gaps_from_seq_jumps():
     # 30 Hz depth with seq 3 and 7..8 missing: gaps 1 + 2 = 3; one invalid payload.
     seqs = [0, 1, 2, 4, 5, 6, 9, 10]
     messages = [
-        (key("camera/depth"), T0 + i * 33 * MS, depth(s, T0 + s * 33 * MS, T0 + s * 33 * MS))
+        (key("camera/depth"), T0 + i * 33 * MS, depth(s, T0 + s * 33 * MS - 400 * MS, T0))
         for i, s in enumerate(seqs)
     ]
     messages.append((key("camera/depth"), T0 + 8 * 33 * MS, b'{"header": 3}'))
