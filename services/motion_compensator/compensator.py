@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tmsbot.schemas.geometry import check_transform, invert
+from tmsbot.schemas.geometry import check_transform, invert, pose_from_vector
 from tmsbot.services.motion_compensator import approach, goal, safety
 from tmsbot.services.motion_compensator.config import MotionCompensatorSettings
 from tmsbot.services.motion_compensator.force import ForceLimits, ForceLoop
@@ -154,11 +154,11 @@ class Compensator:
 
     def __init__(self, settings: MotionCompensatorSettings, t_now_ns: int) -> None:
         s = self.settings = settings
-        self.T_flange_coil = goal.pose_from_vector(s.T_flange_coil, "T_flange_coil")
+        self.T_flange_coil = pose_from_vector(s.T_flange_coil, "T_flange_coil")
         self.T_head_coil: np.ndarray | None = (
             None
             if s.target_T_head_coil is None
-            else goal.pose_from_vector(s.target_T_head_coil, "target_T_head_coil")
+            else pose_from_vector(s.target_T_head_coil, "target_T_head_coil")
         )
         self.target_stamp_ns = t_now_ns
         #: reference_stamp_ns of the head frame the target was taught in (None: not taught).

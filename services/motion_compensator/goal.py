@@ -9,14 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from tmsbot.schemas.geometry import (
-    check_transform,
-    invert,
-    quaternion_from_rotation,
-    rotation_from_quaternion,
-)
+from tmsbot.schemas.geometry import check_transform, invert
 
-__all__ = ["coil_goal", "pose_from_vector", "teach_target", "vector_from_pose"]
+__all__ = ["coil_goal", "teach_target"]
 
 
 def teach_target(T_base_cam: np.ndarray, T_cam_head: np.ndarray, T_base_coil: np.ndarray):
@@ -51,31 +46,3 @@ def coil_goal(T_base_cam: np.ndarray, T_cam_head: np.ndarray, T_head_coil: np.nd
         @ check_transform(T_cam_head, "T_cam_head")
         @ check_transform(T_head_coil, "T_head_coil")
     )
-
-
-def pose_from_vector(values: object, name: str = "pose") -> np.ndarray:
-    """(4, 4) transform from 7 numbers ``(x, y, z, qx, qy, qz, qw)`` (metres, unit quaternion).
-
-    Raises
-    ------
-    ValueError
-        If there are not 7 finite numbers or the quaternion norm is off 1 by more than 1e-3.
-    """
-    v = np.asarray(values, dtype=np.float64)
-    if v.shape != (7,):
-        raise ValueError(f"{name} must be 7 numbers (x, y, z, qx, qy, qz, qw), got {v.shape}")
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} must be finite")
-    norm = np.linalg.norm(v[3:])
-    if abs(norm - 1.0) > 1e-3:
-        raise ValueError(f"{name} quaternion must have norm 1, got {norm:.6g}")
-    T = np.eye(4)
-    T[:3, :3] = rotation_from_quaternion(v[3:] / norm)
-    T[:3, 3] = v[:3]
-    return T
-
-
-def vector_from_pose(T: np.ndarray) -> tuple[float, ...]:
-    """Inverse of :func:`pose_from_vector`: 7 numbers ``(x, y, z, qx, qy, qz, qw)``."""
-    T = check_transform(T)
-    return tuple(float(x) for x in (*T[:3, 3], *quaternion_from_rotation(T[:3, :3])))

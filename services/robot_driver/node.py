@@ -43,7 +43,7 @@ from tmsbot.schemas import (
     Wrench,
     now_ns,
 )
-from tmsbot.services.motion_compensator.goal import pose_from_vector
+from tmsbot.schemas.geometry import pose_from_vector
 from tmsbot.services.robot_driver.backend_rtde import EXIT_LINK_LOST, LinkLostError
 from tmsbot.services.robot_driver.config import RobotDriverSettings
 from tmsbot.services.robot_driver.interpolate import CommandSmoother, Follower

@@ -13,12 +13,14 @@ from tmsbot.schemas.geometry import (
     check_transforms,
     invert,
     pose_error,
+    pose_from_vector,
     project_to_so3,
     quaternion_from_rotation,
     rotation_angle_rad,
     rotation_from_quaternion,
     rotation_from_vector,
     rotation_vector,
+    vector_from_pose,
 )
 
 
@@ -201,3 +203,14 @@ def test_fast_rotation_conversions_match_scipy():
         quaternion_from_rotation(np.diag([1.0, 1.0, -1.0]))
     T = random_T(rng)
     np.testing.assert_allclose(invert(T), invert(T[None])[0], atol=1e-15)
+
+
+def test_pose_vectors_round_trip_and_reject():
+    T = random_T(np.random.default_rng(1))
+    np.testing.assert_allclose(pose_from_vector(vector_from_pose(T)), T, atol=1e-12)
+    with pytest.raises(ValueError, match="must be 7 numbers"):
+        pose_from_vector([0, 0, 0])
+    with pytest.raises(ValueError, match="quaternion must have norm 1"):
+        pose_from_vector([0, 0, 0, 0, 0, 0, 2])
+    with pytest.raises(ValueError, match="T_flange_coil must be finite"):
+        pose_from_vector([0, 0, float("nan"), 0, 0, 0, 1], "T_flange_coil")

@@ -4,12 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tmsbot.services.motion_compensator.goal import (
-    coil_goal,
-    pose_from_vector,
-    teach_target,
-    vector_from_pose,
-)
+from tmsbot.services.motion_compensator.goal import coil_goal, teach_target
 
 
 def random_pose(rng):
@@ -34,12 +29,6 @@ def test_teach_then_goal_gives_back_the_taught_coil_pose():
     )
 
 
-def test_pose_vectors_round_trip_and_reject():
-    T = random_pose(np.random.default_rng(1))
-    np.testing.assert_allclose(pose_from_vector(vector_from_pose(T)), T, atol=1e-12)
-    with pytest.raises(ValueError, match="must be 7 numbers"):
-        pose_from_vector([0, 0, 0])
-    with pytest.raises(ValueError, match="quaternion must have norm 1"):
-        pose_from_vector([0, 0, 0, 0, 0, 0, 2])
+def test_goal_rejects_a_non_transform():
     with pytest.raises(ValueError, match=r"T_cam_head must be \(4, 4\)"):
         coil_goal(np.eye(4), np.eye(3), np.eye(4))

@@ -16,8 +16,8 @@ from tmsbot.schemas import (
     Target,
     Transform,
 )
+from tmsbot.schemas.geometry import pose_from_vector
 from tmsbot.services.bus import Bus
-from tmsbot.services.motion_compensator.goal import pose_from_vector
 
 from support import fixed_calibration
 
