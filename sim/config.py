@@ -64,6 +64,13 @@ class SimSettings(BaseSettings):
     #: cabinet at the depth band's far edge, a cart), laid out by scene_seed.
     scene: Literal["empty", "clinic"] = "empty"
     scene_seed: int = 0
+    #: What the camera casts and measures afresh each frame in the clinic: ``head``, the view
+    #: within ``clinic_view_margin_m`` of the head's bounding sphere (the head, coil, headrest,
+    #: shoulders and the wall behind; the static room around it from one of the first 8 whole
+    #: frames of the camera's pose: 6 ms of CPU a frame instead of 17), or ``full``, the whole
+    #: image every frame.
+    clinic_view: Literal["head", "full"] = "head"
+    clinic_view_margin_m: float = Field(default=0.15, ge=0.0, le=2.0)
     #: Non-rigid face motion of a library head: none, talk, yawn, twitch.
     face_motion: str = "none"
     seed: int = 0

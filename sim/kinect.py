@@ -126,6 +126,12 @@ class Frame:
     truth_absorbing: np.ndarray | None = None
 
 
+def _intersect(a, b) -> tuple[int, int, int, int] | None:
+    """The overlap of pixel rectangles ``a`` and ``b`` (u0, u1, v0, v1), None if empty."""
+    u0, u1, v0, v1 = max(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), min(a[3], b[3])
+    return None if u0 >= u1 or v0 >= v1 else (u0, u1, v0, v1)
+
+
 def _box_corners(vertices: np.ndarray) -> np.ndarray:
     lo, hi = vertices.min(0), vertices.max(0)
     return np.array(
@@ -267,6 +273,14 @@ class DepthRenderer:
         self.ir_gain = float(ir_gain)
         self._objects: dict[str, _Mesh | _Board] = {}
         self._frame_index = 0
+        #: Pixel rectangle (u0, u1, v0, v1), exclusive ends, outside which nothing is cast or
+        #: measured, or None for the whole image: the clinic's view around the head
+        #: (``SimWorld(view_margin_m=...)``). Outside it the depth reads 0, or, with
+        #: ``outside_clip_frames`` > 0, one of the last that many whole frames rendered from
+        #: this camera pose (see :meth:`render`).
+        self.clip: tuple[int, int, int, int] | None = None
+        self.outside_clip_frames = 0
+        self._outside: tuple[tuple, list[np.ndarray]] | None = None
         k = intrinsics
         u, v = np.meshgrid(np.arange(k.width), np.arange(k.height))
         d = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u, dtype=float)], -1)
@@ -497,19 +511,58 @@ class DepthRenderer:
 
         ``with_ir=False`` skips the infrared image (left all zeros), a third of the cost.
 
+        With a ``clip`` and ``outside_clip_frames`` = K > 0, the first K frames from a camera
+        pose (and clip and static scene) are rendered whole and kept; after them only the clip
+        is cast and measured, and the depth outside it is that of one of the K kept frames,
+        drawn at random (the room around the clinic's head view: static, so a whole frame's
+        cost, ~17 ms of CPU, is paid K times per camera pose instead of every frame). The
+        sensor's noise there is then one of K draws, and its slowly varying field does not
+        drift; IR, truth and ids are of the clip only.
+
         Returns
         -------
         Frame
             Noisy ``depth_mm`` and ``ir``; ``truth_depth_m`` and ``object_ids`` when
             ``with_truth``.
         """
+        T_world_cam = check_transform(T_world_cam, "T_world_cam")
+        clip, K = self.clip, int(self.outside_clip_frames)
+        if clip is None or K <= 0:
+            return self._render(T_world_cam, with_truth, with_ir)
+        static = [o for o in self._objects.values() if getattr(o, "static", False)]
+        key = (T_world_cam.tobytes(), tuple(clip),
+               *((o.T_world_obj.tobytes(), o.visible) for o in static))  # fmt: skip
+        if self._outside is None or self._outside[0] != key:
+            self._outside = (key, [])
+        kept = self._outside[1]
+        if len(kept) < K:
+            self.clip = None
+            try:
+                frame = self._render(T_world_cam, with_truth, with_ir)
+            finally:
+                self.clip = clip
+            kept.append(frame.depth_mm.copy())
+            return frame
+        frame = self._render(T_world_cam, with_truth, with_ir)
+        pick = np.random.default_rng([self.seed, self._frame_index, 0x0C17]).integers(K)
+        depth = kept[pick].copy()
+        u0, u1, v0, v1 = clip
+        depth[v0:v1, u0:u1] = frame.depth_mm[v0:v1, u0:u1]
+        frame.depth_mm = depth
+        return frame
+
+    def _render(self, T_world_cam: np.ndarray, with_truth: bool, with_ir: bool) -> Frame:
+        """:meth:`render` of the current clip only (the whole image without one)."""
         import open3d as o3d
 
-        T_world_cam = check_transform(T_world_cam, "T_world_cam")
         k = self.intrinsics
         H, W = k.height, k.width
         T_cam_world = np.linalg.inv(T_world_cam)
+        clip = self.clip
         background = self._background(o3d, T_world_cam, T_cam_world)
+        if background is not None and clip is not None:
+            rect = _intersect(background[0], clip)
+            background = None if rect is None else (rect, *background[1:])
         depth, normal_cam, albedo, ids, absorbing = self._scratch(H, W, background)
         any_absorbing = background is not None and background[1]
         # pixel rectangle holding every hit
@@ -529,6 +582,8 @@ class DepthRenderer:
                 if box == "sphere":
                     centre_cam = T_cam_obj[:3, :3] @ obj.centre + T_cam_obj[:3, 3]
                     box = self._bbox(centre_cam, obj.radius)
+            if box is not None and clip is not None:
+                box = _intersect(box, clip)
             if box is None:
                 continue
             placed.append((index, obj, T_cam_obj, box))

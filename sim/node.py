@@ -114,6 +114,7 @@ class SimService(Service):
             scene=s.scene,
             scene_seed=s.scene_seed,
             T_base_seat=T_base_seat,
+            view_margin_m=s.clinic_view_margin_m if s.clinic_view == "head" else None,
             control_period_s=s.control_period_s,
             delay_cycles=s.delay_cycles,
             max_joint_speed_rad_s=(s.max_joint_speed_rad_s,) * 6,

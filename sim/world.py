@@ -123,6 +123,23 @@ def _link_collision_meshes(model: str) -> dict[str, tuple[np.ndarray, np.ndarray
     return meshes
 
 
+def view_box(k: Intrinsics, centre_cam: np.ndarray, radius_m: float) -> tuple[int, int, int, int]:
+    """Pixel rectangle (u0, u1, v0, v1), exclusive ends, of a disc of ``radius_m`` (m) facing
+    the camera at ``centre_cam`` (3,) (m, camera frame), cut to the image of ``k``: what lies
+    beside the head at its depth. (0, 0, 0, 0) when the disc is out of the image."""
+    z = max(float(centre_cam[2]), 0.1)
+    u, v = k.fx * centre_cam[0] / z + k.cx, k.fy * centre_cam[1] / z + k.cy
+    hu, hv = k.fx * radius_m / z, k.fy * radius_m / z
+    u0, u1 = max(int(np.floor(u - hu)), 0), min(int(np.ceil(u + hu)) + 1, k.width)
+    v0, v1 = max(int(np.floor(v - hv)), 0), min(int(np.ceil(v + hv)) + 1, k.height)
+    return (u0, u1, v0, v1) if u0 < u1 and v0 < v1 else (0, 0, 0, 0)
+
+
+def _inside(a, b) -> bool:
+    """Pixel rectangle ``a`` (u0, u1, v0, v1) lies within ``b``."""
+    return b[0] <= a[0] and a[1] <= b[1] and b[2] <= a[2] and a[3] <= b[3]
+
+
 class SimWorld:
     """Robot + head + camera, stepped in time, with rendering and ground truth.
 
@@ -159,6 +176,17 @@ class SimWorld:
         cabinet, a cart), laid out by ``scene_seed`` around ``T_base_seat``.
     scene_seed : int
         The clinic's layout seed (``sim.clinic.clinic_layout``).
+    view_margin_m : float, optional
+        In the clinic, cast and measure only the pixels within this margin of the head's
+        bounding sphere (around the seat; moved with the head when the head nears its edge):
+        the head, the headrest and chair, the shoulders and the wall behind; the rest of the
+        image from ``view_fill_frames`` whole frames (``sim.kinect.DepthRenderer.render``).
+        None: every frame whole (~17 ms of CPU a frame on this machine). Not while the board
+        is on (the calibration sees all of it).
+    view_fill_frames : int
+        With a view: outside it, the depth of one of this many whole frames rendered from the
+        camera's pose, drawn at random each frame, so the frame still shows the room; 0 leaves
+        it 0.
     T_base_seat : (4, 4), optional
         Where the patient sits: the head at rest the clinic is laid out around (default
         ``T_base_head0``; a rebuilt world passes the first world's, so the room stays put).
@@ -191,6 +219,8 @@ class SimWorld:
         scene: str = "empty",
         scene_seed: int = 0,
         T_base_seat: np.ndarray | None = None,
+        view_margin_m: float | None = None,
+        view_fill_frames: int = 8,
         **robot_kw,
     ) -> None:
         from tmsbot.sim.clinic import check_scene
@@ -262,6 +292,14 @@ class SimWorld:
                 intrinsics,
             )
             self.clinic.add_to(self.renderer)
+        if view_margin_m is not None and not view_margin_m >= 0.0:
+            raise ValueError(f"view_margin_m must be >= 0 or None, got {view_margin_m}")
+        #: Margin of the clinic's view around the head (m), None for the whole image (and
+        #: while the board is on: the calibration needs all of it).
+        self.view_margin_m = None if self.clinic is None or tool == "board" else view_margin_m
+        if self.view_margin_m is not None:
+            self.renderer.outside_clip_frames = view_fill_frames
+        self._head_radius_m = float(np.linalg.norm(self.head_vertices, axis=1).max())
         self._link_names: list[str] = []
         if render_robot:
             for name, (v, f) in _link_collision_meshes(model).items():
@@ -310,6 +348,8 @@ class SimWorld:
         r.set_pose("head", self.T_base_head)
         if self.clinic is not None:
             self.clinic.place(r, self.t_s, self.T_base_head)
+            if self.view_margin_m is not None:
+                r.clip = self._view_clip(r.clip)
         if self.face_motion != "none":
             r.set_vertices("head", self.head.face_vertices(self.face_motion, self.t_s))
         T_base_flange = self.robot.T_base_tool0()
@@ -321,6 +361,24 @@ class SimWorld:
             poses = self.robot.link_poses()
             for name in self._link_names:
                 r.set_pose(f"link:{name}", poses[name])
+
+    def _view_clip(self, clip):
+        """The clinic's view rectangle: ``clip`` kept while the head (its sphere plus 0.1 m)
+        stays inside it, else the head's sphere plus ``view_margin_m`` around the seat, or
+        around the head itself when the head has left that. A rectangle that stays put keeps
+        the sensor model's cached terms valid (kinect_noise: recomputed only where the scene
+        changed)."""
+        T_cam_base = invert(self.T_base_cam)
+        centre = (T_cam_base @ self.T_base_head)[:3, 3]
+        near = self._view_box(centre, self._head_radius_m + 0.1)
+        if clip is not None and _inside(near, clip):
+            return clip
+        radius = self._head_radius_m + self.view_margin_m
+        seat = self._view_box((T_cam_base @ self.T_base_seat)[:3, 3], radius)
+        return seat if _inside(near, seat) else self._view_box(centre, radius)
+
+    def _view_box(self, centre_cam: np.ndarray, radius_m: float) -> tuple[int, int, int, int]:
+        return view_box(self.renderer.intrinsics, centre_cam, radius_m)
 
     def contact(self) -> Contact:
         """Coil-versus-head clearance from signed distances of coil face/rim points."""

@@ -181,17 +181,31 @@ def camera_bump() -> np.ndarray:
 
 
 def render_clinic(
-    head_name="average", noise="nominal", seed=1, n_frames=None, bump_at=None, blank_body=False
+    head_name="average",
+    noise="nominal",
+    seed=1,
+    n_frames=None,
+    bump_at=None,
+    blank_body=False,
+    view_margin_m=None,
 ):
     """The same head motion in the simulator's clinic (``sim.clinic.ClinicRig``, layout
     ``seed``): torso breathing and drifting, the neck bending with the head, chair, headrest,
     walls, cabinet, cart; same output as :func:`render_seated` (the truth in the camera that
     saw the frame). ``bump_at``: from this frame on the camera is knocked by
-    :func:`camera_bump`; ``blank_body`` as in :func:`render_seated` (the frame's head mask)."""
+    :func:`camera_bump`; ``blank_body`` as in :func:`render_seated` (the frame's head mask);
+    ``view_margin_m``: only the view around the seated head is cast and measured, as the
+    simulator's clinic does (``sim.world.SimWorld(view_margin_m=...)``), None the whole image."""
     from tmsbot.sim.clinic import ClinicRig
+    from tmsbot.sim.world import view_box
 
     rig = ClinicRig(seed, head_name, noise)
     T_world_cam0 = rig.T_world_cam.copy()
+    if view_margin_m is not None:
+        radius = float(np.linalg.norm(rig.head_vertices, axis=1).max()) + view_margin_m
+        seat_cam = (np.linalg.inv(T_world_cam0) @ rig.T_world_head0)[:3, 3]
+        rig.renderer.clip = view_box(rig.intrinsics, seat_cam, radius)
+        rig.renderer.outside_clip_frames = 8  # the rest of the image as SimWorld fills it
     n = n_frames or HOLD + int(DURATION_S * FPS)
     out = []
     for k in range(n):
@@ -278,10 +292,18 @@ def main(argv=None) -> None:
         "--blank-body", action="store_true",
         help="the body's frames with every non-head pixel blanked (the head alone, same noise)",
     )  # fmt: skip
+    ap.add_argument(
+        "--view-margin", type=float, default=None, metavar="M",
+        help="with --clinic: only the view within M metres of the head (the simulator's clinic "
+        "view), not the whole image",
+    )  # fmt: skip
     ap.add_argument("--legacy", action="store_true", help="no body segmentation")
     a = ap.parse_args(argv)
     if a.clinic:
-        frames = render_clinic(a.head, a.noise, a.seed, bump_at=a.bump_at, blank_body=a.blank_body)
+        frames = render_clinic(
+            a.head, a.noise, a.seed, bump_at=a.bump_at, blank_body=a.blank_body,
+            view_margin_m=a.view_margin,
+        )  # fmt: skip
     else:
         frames = render_seated(a.head, a.noise, a.seed, not a.no_body, blank_body=a.blank_body)
     settings = tracker_settings(a.noise, a.legacy)
@@ -298,6 +320,7 @@ def main(argv=None) -> None:
         "noise": a.noise,
         "seed": a.seed,
         "legacy": a.legacy,
+        "view_margin_m": a.view_margin,
         "frames": len(frames),
         **score(poses, frames),
         "median_ms": round(float(np.median(wall)), 3),

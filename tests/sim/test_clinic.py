@@ -241,6 +241,43 @@ def test_world_with_the_clinic_renders_the_arm_head_and_room_with_head_truth():
     np.testing.assert_allclose(seat, T_BASE_HEAD0)
 
 
+def test_world_view_around_the_head_keeps_the_room_and_follows_a_head_that_leaves_it():
+    # The clinic's view (view_margin_m): the head, coil and headrest inside it, the whole
+    # frame still showing the room (from the kept whole frames), the view moved with a head
+    # that leaves it, none while the board is on.
+    w = SimWorld(noise="nominal", scene="clinic", scene_seed=2, view_margin_m=0.15,
+                 view_fill_frames=2)  # fmt: skip
+    try:
+        names = w.renderer.names
+        for _ in range(4):
+            f = w.render()
+        u0, u1, v0, v1 = clip = w.renderer.clip
+        inside = np.zeros(f.depth_mm.shape, dtype=bool)
+        inside[v0:v1, u0:u1] = True
+        for name in ("head", "coil"):
+            assert (f.object_ids == names.index(name)).sum() > 100, name
+        assert not (f.object_ids[~inside] >= 0).any()  # cast inside the view only
+        headrest = [names.index(PREFIX + p) for p in ELEMENTS["headrest"]]
+        assert np.isin(f.object_ids, headrest).sum() > 100
+        assert (f.depth_mm[~inside] > 0).mean() > 0.9  # the room is still there
+        assert inside.mean() < 0.2
+        T_away = w.T_base_head.copy()
+        T_away[:3, 3] += [0.15, 0.0, 0.0]
+        w.T_base_head = T_away
+        f = w.render()
+        assert w.renderer.clip != clip
+        assert (f.object_ids == names.index("head")).sum() > 100
+    finally:
+        w.close()
+    board = SimWorld(tool="board", scene="clinic", view_margin_m=0.15)
+    try:
+        assert board.view_margin_m is None and board.renderer.clip is None
+    finally:
+        board.close()
+    with pytest.raises(ValueError, match="view_margin_m must be >= 0"):
+        SimWorld(scene="clinic", view_margin_m=-0.1)
+
+
 def test_scene_setting_defaults_to_empty_and_takes_the_env(monkeypatch):
     assert SimSettings().scene == "empty"
     monkeypatch.setenv("TMSBOT_SIM_SCENE", "clinic")

@@ -263,3 +263,55 @@ def test_static_meshes_render_as_the_same_meshes_cast_each_frame(head):
         assert (out[1].object_ids == 0).sum() > 100000
     with pytest.raises(ValueError, match="static mesh cannot have deformable"):
         rs[1].add_mesh("other", v, f, static=True, deformable=np.ones(len(v), dtype=bool))
+
+
+def _wall_and_head(head, noise, K=0):
+    v, f = head
+    box_v = np.array([[x, y, 0.0] for x in (-2.0, 2.0) for y in (-2.0, 2.0)])
+    r = DepthRenderer(KINECT_V2, noise, seed=5)
+    r.add_mesh("wall", box_v, np.array([[0, 1, 3], [0, 3, 2]]), static=True)
+    r.add_mesh("head", v, f)
+    T_wall = np.eye(4)
+    T_wall[2, 3] = 1.8
+    r.set_pose("wall", T_wall)
+    r.set_pose("head", T_cam_head(1.0))
+    r.outside_clip_frames = K
+    return r
+
+
+def test_clip_casts_and_measures_only_inside_it(head):
+    # An exact sensor: inside the clip the same depth as the whole image, outside it 0.
+    whole = _wall_and_head(head, KinectNoise.off()).render(np.eye(4), with_ir=False)
+    r = _wall_and_head(head, KinectNoise.off())
+    r.clip = (200, 320, 150, 280)
+    f = r.render(np.eye(4), with_ir=False)
+    inside = np.zeros(f.depth_mm.shape, dtype=bool)
+    inside[150:280, 200:320] = True
+    assert np.array_equal(f.depth_mm[inside], whole.depth_mm[inside])
+    assert not f.depth_mm[~inside].any()
+    assert (f.object_ids[inside] == 1).sum() > 3000  # the head is in it
+
+
+def test_outside_the_clip_comes_from_the_last_whole_frames_of_this_camera_pose(head):
+    # K whole frames per camera pose, then the clip only, the rest from one of the K.
+    r = _wall_and_head(head, "nominal", K=3)
+    r.clip = clip = (200, 320, 150, 280)
+    outside = np.ones((KINECT_V2.height, KINECT_V2.width), dtype=bool)
+    outside[150:280, 200:320] = False
+    T_cam = np.eye(4)
+    kept = [r.render(T_cam, with_ir=False).depth_mm for _ in range(3)]
+    assert all((k[outside] > 0).mean() > 0.95 for k in kept)  # whole frames: the wall
+    assert not np.array_equal(kept[0], kept[1])  # each its own noise
+    picks = set()
+    for _ in range(12):
+        d = r.render(T_cam, with_ir=False).depth_mm
+        same = [i for i, k in enumerate(kept) if np.array_equal(d[outside], k[outside])]
+        assert len(same) == 1
+        picks.add(same[0])
+        assert not any(np.array_equal(d[~outside], k[~outside]) for k in kept)  # fresh inside
+    assert len(picks) > 1
+    T_cam[0, 3] = 0.01  # the camera moved: whole frames again, none of the old ones
+    d = r.render(T_cam, with_ir=False).depth_mm
+    assert not any(np.array_equal(d[outside], k[outside]) for k in kept)
+    assert (d[outside] > 0).mean() > 0.95
+    assert r.clip == clip
