@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from tmsbot.services.calibrator import depth_correction as dc
+from tmsbot.services.common.depth_correction import DepthCorrection, Outside
 
 #: (squares across, squares down, square m, white margin m): 8 x 6 inner corners, 60 mm.
 DEPTH_BOARD = (9, 7, 0.06, 0.03)
@@ -74,9 +75,9 @@ def calibrate_depth_sim(
     camera_id: str = "sim-kinect-v2",
     board_geometry: tuple[int, int, float, float] = DEPTH_BOARD,
     knot_spacing_m: float = 0.08,
-    outside: dc.Outside = "clamp",
+    outside: Outside = "clamp",
     frame_period_s: float | None = CAPTURE_PERIOD_S,
-) -> tuple[dc.DepthCorrection, dict]:
+) -> tuple[DepthCorrection, dict]:
     """Render the board at ``n_views`` poses with sensor profile ``noise`` and fit a correction.
 
     Parameters

@@ -447,9 +447,9 @@ def depth_cmd(
 
 def _save_and_echo(out: Path, corr, extra: dict) -> None:
     """Write a depth correction to ``out`` and print its summary (JSON) with ``extra``."""
-    from tmsbot.services.calibrator import depth_correction as dc
+    from tmsbot.services.common.depth_correction import save
 
-    dc.save(out, corr)
+    save(out, corr)
     summary = {
         "file": str(out),
         "camera_id": corr.camera_id,

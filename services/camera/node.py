@@ -17,11 +17,11 @@ import threading
 import numpy as np
 
 from tmsbot.schemas import CameraIntrinsics, DepthFrame, InfraredFrame
-from tmsbot.services.calibrator.depth_correction import DepthCorrection
-from tmsbot.services.calibrator.depth_correction import load as load_depth_correction
 from tmsbot.services.camera.config import CameraSettings
 from tmsbot.services.camera.filters import DepthFilter
 from tmsbot.services.camera.sources import DeviceSource, ReplaySource, RosbagSource, SimSource
+from tmsbot.services.common.depth_correction import DepthCorrection
+from tmsbot.services.common.depth_correction import load as load_depth_correction
 from tmsbot.services.service import Service
 
 log = logging.getLogger("tmsbot.camera")

@@ -151,6 +151,7 @@ def depth_corrections(spec: str, noises: dict, save_dir: str = "") -> tuple[dict
     can give; not a calibration); "name=FILE,...": read from files.
     """
     from tmsbot.services.calibrator import depth_correction as dc
+    from tmsbot.services.common import depth_correction as correction_file
 
     out, reports = {}, {}
     if spec == "oracle":  # the simulator's own wiggling curve: what a perfect fit would give
@@ -175,11 +176,11 @@ def depth_corrections(spec: str, noises: dict, save_dir: str = "") -> tuple[dict
             out[name] = corr
             reports[name] = {"fit": corr.fit, "range_m": [corr.z_min_m, corr.z_max_m]} | rep
             if save_dir:
-                dc.save(os.path.join(save_dir, f"depth_correction_{name}.json"), corr)
+                correction_file.save(os.path.join(save_dir, f"depth_correction_{name}.json"), corr)
     else:
         for item in spec.split(","):
             name, path = item.split("=", 1)
-            corr = dc.load(path)
+            corr = correction_file.load(path)
             out[name] = corr
             reports[name] = {"file": path, "fit": corr.fit, "range_m": [corr.z_min_m, corr.z_max_m]}
     return out, reports

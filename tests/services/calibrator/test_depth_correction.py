@@ -1,12 +1,13 @@
-"""Tests for services/calibrator/depth_correction.py and sim/depth_calibration.py: the fit, the
-file, the out-of-range policy, the dithered lookup table, board samples and a simulated
-calibration."""
+"""Tests for services/calibrator/depth_correction.py, services/common/depth_correction.py and
+sim/depth_calibration.py: the fit, the file, the out-of-range policy, the dithered lookup
+table, board samples and a simulated calibration."""
 
 import numpy as np
 import pytest
 
 from tmsbot.services.calibrator import depth_correction as dc
 from tmsbot.services.calibrator.board import find_corners
+from tmsbot.services.common.depth_correction import load, save
 
 A, P, PHI = 0.002, 0.47, 0.3  # a known wiggling curve: 2 mm, 0.47 m period
 
@@ -87,14 +88,14 @@ def test_lookup_table_is_dithered_so_a_patch_averages_to_the_exact_correction(fi
 
 
 def test_file_round_trip_keeps_camera_range_and_curve(tmp_path, fitted):
-    path = dc.save(tmp_path / "sub" / "depth.json", fitted)
-    back = dc.load(path)
+    path = save(tmp_path / "sub" / "depth.json", fitted)
+    back = load(path)
     assert back.camera_id == "cam-7" and back.outside == "clamp" and back.fit == fitted.fit
     z = np.linspace(0.6, 1.6, 101)
     np.testing.assert_array_equal(back.bias_m(z), fitted.bias_m(z))
     (tmp_path / "other.json").write_text('{"format": "tmsbot-calibration", "format_version": 1}')
     with pytest.raises(ValueError, match="not a tmsbot-depth-correction"):
-        dc.load(tmp_path / "other.json")
+        load(tmp_path / "other.json")
 
 
 def _board_view(noise, T, seed=5, frames=4):
@@ -248,7 +249,7 @@ def test_live_depth_command_calibrates_from_camera_frames(
     assert proc.wait(timeout=10) == 0, log
     summary = json.loads(log[log.index("{") :])
     assert summary["camera_id"] == "live-k2" and summary["views_used"] == 6
-    corr = dc.load(out)
+    corr = load(out)
     assert corr.z_max_m - corr.z_min_m > 0.25  # 6 views of 6 distances (a few seen twice)
     z = np.linspace(corr.z_min_m, corr.z_max_m, 41)
     err = corr.bias_m(z) - sensor_profile("nominal").wiggle_m(z)

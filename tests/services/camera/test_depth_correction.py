@@ -11,6 +11,7 @@ from tmsbot.services.bus import Bus
 from tmsbot.services.calibrator import depth_correction as dc
 from tmsbot.services.camera.config import CameraSettings
 from tmsbot.services.camera.node import correct_frame, load_correction
+from tmsbot.services.common.depth_correction import save
 
 from support import beat_where, endpoints, ready
 
@@ -65,7 +66,7 @@ def test_correct_frame_corrects_the_roi_of_a_real_frame(correction):
 def test_setting_loads_the_file_and_refuses_a_bad_one(tmp_path, correction, monkeypatch):
     assert CameraSettings().depth_correction_file is None
     assert load_correction(None) is None
-    path = dc.save(tmp_path / "depth.json", correction)
+    path = save(tmp_path / "depth.json", correction)
     monkeypatch.setenv("TMSBOT_CAMERA_DEPTH_CORRECTION_FILE", str(path))
     loaded = load_correction(CameraSettings().depth_correction_file)
     assert loaded.camera_id == "bench-cam" and loaded.z_max_m == 1.6
@@ -79,7 +80,7 @@ def test_setting_loads_the_file_and_refuses_a_bad_one(tmp_path, correction, monk
 def test_camera_process_publishes_corrected_depth(
     tmp_path, correction, listen_settings, port, processes
 ):
-    path = dc.save(tmp_path / "depth.json", correction)
+    path = save(tmp_path / "depth.json", correction)
     img = image(5)
 
     async def main():
