@@ -1,4 +1,7 @@
-"""Procedural figure-of-eight TMS coil mesh in the coil frame C.
+"""The TMS coil the arm carries: a procedural figure-of-eight mesh in the coil frame C.
+
+The tool of the robot model (hung off the flange by ``T_flange_coil``): the simulator renders
+and collides it, the recorder draws it in Foxglove.
 
 Coil frame C: origin at the centre of the coil's bottom face (the face that touches the
 scalp), +z out of that face toward the head, +y along the line through the two wing centres,

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tmsbot.robot.coil import coil_face_points, coil_mesh
 from tmsbot.schemas.geometry import invert, rotation_angle_rad
-from tmsbot.sim.coil_model import coil_face_points, coil_mesh
 from tmsbot.sim.distance_field import SurfaceDistance, head_distance
 from tmsbot.sim.head_library import HeadShape, head_shape
 from tmsbot.sim.head_model import head_mesh, scalp_target

@@ -431,7 +431,7 @@ class FoxgloveConverter:
         """
         if self._scene_bytes is not None:
             return self._scene_bytes
-        from tmsbot.sim.coil_model import coil_mesh
+        from tmsbot.robot.coil import coil_mesh
         from tmsbot.sim.head_model import head_mesh
 
         fm = self.fm

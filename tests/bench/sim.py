@@ -122,7 +122,7 @@ def same_scene(samples: int) -> dict:
     import pybullet as pb
     from scipy.spatial.transform import Rotation
 
-    from tmsbot.sim.coil_model import coil_mesh
+    from tmsbot.robot.coil import coil_mesh
     from tmsbot.sim.kinect import KINECT_V2, DepthRenderer, KinectNoise
     from tmsbot.sim.motion import make_profile
     from tmsbot.sim.world import SimWorld, _link_collision_meshes
