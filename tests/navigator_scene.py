@@ -98,6 +98,33 @@ def make_case(
     return Case(phantom, scalp, cloud, T_cam_mri, target_mri_mm)
 
 
+def depth_images(
+    head: HeadShape,
+    n: int = 10,
+    seed: int = 0,
+    profile: str = "nominal",
+    forehead_hair: bool = False,
+):
+    """``n`` depth images (H, W) uint16 mm of a still ``head`` (hair on, sim/hair.py),
+    depth-corrected as the camera service does, the renderer's intrinsics and the true
+    ``T_cam_head``."""
+    rng = np.random.default_rng(seed)
+    v, tri, absorbing = hair_mesh(head, rng, forehead=forehead_hair)
+    renderer = DepthRenderer(noise=profile, seed=seed)
+    renderer.add_mesh("head", v, tri, ir_absorbing=absorbing)
+    renderer.set_pose("head", np.eye(4))
+    d = np.asarray(VIEW_DIRECTION_HEAD) / np.linalg.norm(VIEW_DIRECTION_HEAD)
+    T_world_cam = look_at(1.15 * d, np.zeros(3))
+    prof = sensor_profile(profile)
+    images = []
+    for _ in range(n):
+        z = renderer.render(T_world_cam, with_truth=False, with_ir=False).depth_mm
+        z_m = z.astype(float) * 1e-3
+        corrected = np.where(z > 0, z_m - prof.wiggle_m(z_m), 0.0)
+        images.append(np.rint(corrected * 1e3).astype(np.uint16))
+    return images, renderer.intrinsics, invert(T_world_cam)
+
+
 def camera_frames(
     head: HeadShape,
     n: int = 10,

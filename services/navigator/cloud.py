@@ -2,12 +2,13 @@
 what the MRI face is registered to.
 
 Each frame is back-projected, cropped to a ball around H's origin (the tracker puts it at the
-head's centre) and mapped into H by its head pose; the points of every frame are then averaged
-on a voxel grid in H. One frame's depth noise (~1 mm on the face) is too much to tell subjects
-apart or to predict a TRE from; the mean of ~10 frames in a voxel a pixel wide (~3 mm at 1 m)
-averages it as a still camera's per-pixel mean would, and a head that moved between frames is
-averaged in its own frame. A voxel that fewer than ``min_share`` of the frames reached is
-dropped (the edges of the view, a blink).
+head's centre), mapped into H by its head pose and from there into the newest frame's camera,
+where the points landing on one pixel are averaged. One frame's depth noise (~1 mm on the
+face) is too much to tell subjects apart or to predict a TRE from; the mean of ~10 frames is
+a still camera's per-pixel mean, and a head that moved between frames is averaged in its own
+frame. A 3 mm voxel grid in H instead split a pixel's samples between voxels along the ray:
+on the example head either too few voxels kept (79 % of the face fitted, refused) or too
+little averaged (face RMS 0.85 mm against 0.49 per pixel).
 
 Pure: arrays in, arrays out.
 """
@@ -57,11 +58,16 @@ class HeadCloud:
 def fuse_frames(
     clouds_cam_m: list[np.ndarray],
     T_cam_heads: list[np.ndarray],
+    intrinsics: tuple[float, float, float, float, int, int],
     radius_m: float = 0.15,
-    voxel_m: float = 0.003,
-    min_share: float = 0.5,
+    min_share: float = 0.8,
 ) -> HeadCloud:
-    """Average camera-frame clouds of one head on a voxel grid in its frame H.
+    """Average camera-frame clouds of one head, pixel by pixel of the newest frame, in H.
+
+    Every frame's points go into H by their own head pose and back into the newest frame's
+    camera, where each lands on a pixel; a pixel's points are averaged. For a still head this
+    is the per-pixel mean of the depth images; a head that moved is averaged in its own frame
+    (a point lands within half a pixel of where the newest view saw it).
 
     Parameters
     ----------
@@ -69,12 +75,13 @@ def fuse_frames(
         Each frame's points (m), camera frame.
     T_cam_heads : list of (4, 4)
         Each frame's head pose (H in the camera, m).
+    intrinsics : (fx, fy, cx, cy, width, height)
+        The camera's pinhole model (px).
     radius_m : float
         Points farther than this from H's origin are not the head.
-    voxel_m : float
-        Voxel edge (m).
     min_share : float
-        A voxel's points must come from at least this share of the frames (by count).
+        A pixel must be measured in at least this share of the frames (holes, the view's
+        edges and a blink are dropped).
 
     Raises
     ------
@@ -86,30 +93,32 @@ def fuse_frames(
             f"need as many clouds as head poses (>= 1), got {len(clouds_cam_m)} and "
             f"{len(T_cam_heads)}"
         )
-    if radius_m <= 0.0 or voxel_m <= 0.0 or not 0.0 <= min_share <= 1.0:
-        raise ValueError(
-            f"need radius_m > 0, voxel_m > 0, 0 <= min_share <= 1; got {radius_m}, {voxel_m}, "
-            f"{min_share}"
-        )
-    parts, eyes = [], []
-    T = None
+    if radius_m <= 0.0 or not 0.0 <= min_share <= 1.0:
+        raise ValueError(f"need radius_m > 0, 0 <= min_share <= 1; got {radius_m}, {min_share}")
+    fx, fy, cx, cy, width, height = intrinsics
+    width, height = int(width), int(height)
+    T_ref = check_transform(T_cam_heads[-1], "T_cam_head")
+    R_ref, t_ref = T_ref[:3, :3], T_ref[:3, 3]
+    sums = np.zeros((height * width, 3))
+    counts = np.zeros(height * width)
+    eyes = []
     for p, T_cam_head in zip(clouds_cam_m, T_cam_heads, strict=True):
         T = check_transform(T_cam_head, "T_cam_head")
-        R, t = T[:3, :3], T[:3, 3]
-        q = (np.asarray(p, dtype=np.float64) - t) @ R  # camera -> H
-        parts.append(q[np.einsum("ij,ij->i", q, q) < radius_m * radius_m])
-        eyes.append(-R.T @ t)
-    pts = np.concatenate(parts) if parts else np.empty((0, 3))
-    if len(pts) == 0:
-        return HeadCloud(np.empty((0, 3)), np.mean(eyes, axis=0), len(parts), T[:3, :3].T)
-    keys = np.floor(pts / voxel_m).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.ravel()
-    sums = np.zeros((len(counts), 3))
-    np.add.at(sums, inverse, pts)
-    keep = counts >= max(1.0, min_share * len(parts))
-    means = sums[keep] / counts[keep, None]
-    return HeadCloud(means, np.mean(eyes, axis=0), len(parts), T[:3, :3].T)
+        q = (np.asarray(p, dtype=np.float64) - T[:3, 3]) @ T[:3, :3]  # camera -> H
+        q = q[np.einsum("ij,ij->i", q, q) < radius_m * radius_m]
+        eyes.append(-T[:3, :3].T @ T[:3, 3])
+        c = q @ R_ref.T + t_ref  # H -> the newest frame's camera
+        c = c[c[:, 2] > 1e-3]
+        u = np.rint(fx * c[:, 0] / c[:, 2] + cx).astype(np.int64)
+        v = np.rint(fy * c[:, 1] / c[:, 2] + cy).astype(np.int64)
+        inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+        idx = v[inside] * width + u[inside]
+        np.add.at(sums, idx, c[inside])
+        np.add.at(counts, idx, 1.0)
+    keep = counts >= max(1.0, min_share * len(clouds_cam_m))
+    mean_cam = sums[keep] / counts[keep, None]
+    points_h = (mean_cam - t_ref) @ R_ref
+    return HeadCloud(points_h, np.mean(eyes, axis=0), len(clouds_cam_m), R_ref.T)
 
 
 def expected_R_head_ras(

@@ -34,7 +34,6 @@ class NavigatorSettings(BaseSettings):
     max_tre_mm: float = Field(2.0, gt=0.0, description="Largest predicted TRE accepted, mm.")
     retry_s: float = Field(5.0, gt=0.0, description="A refused registration is retried after.")
     crop_radius_m: float = Field(0.15, gt=0.0, description="Head cloud: ball around H, m.")
-    voxel_mm: float = Field(3.0, gt=0.0, description="Head cloud: averaging voxel, mm.")
     max_axes_deg: float = Field(
         45.0, gt=0.0, le=180.0, description="Fit's axes from 'faces the camera, head up', deg."
     )

@@ -69,7 +69,6 @@ class NavigationSession:
         frames: int = 10,
         slip_frames: int = 5,
         crop_radius_m: float = 0.15,
-        voxel_mm: float = 3.0,
         max_axes_deg: float = 45.0,
         slip_window: int = 4,
         slip_min_mm: float = 1.5,
@@ -79,13 +78,13 @@ class NavigationSession:
         self.depth_mm = float(depth_mm)
         self.max_tre_mm = float(max_tre_mm)
         self.frames, self.slip_frames = int(frames), int(slip_frames)
-        self.crop_radius_m, self.voxel_m = float(crop_radius_m), 1e-3 * float(voxel_mm)
+        self.crop_radius_m = float(crop_radius_m)
         self.max_axes_deg = float(max_axes_deg)
         self.slip_window, self.slip_min_mm = int(slip_window), float(slip_min_mm)
         self.settings = RegistrationSettings() if settings is None else settings
         self.T_mri_coil = T_mri_c_m(target.matsimnibs)
         self.cortex_mm = target_depth_point(target.matsimnibs, self.depth_mm)
-        #: (stamp_ns, points cam (n, 3), T_cam_head, reference_stamp_ns), newest last.
+        #: (stamp_ns, points cam (n, 3), T_cam_head, intrinsics), newest last.
         self._pairs: collections.deque = collections.deque(maxlen=max(frames, slip_frames) * 3)
         self.reference_stamp_ns: int | None = None
         self.in_use: Verdict | None = None
@@ -98,10 +97,16 @@ class NavigationSession:
 
     # ----------------------------------------------------------------- frames in
     def add_frame(
-        self, stamp_ns: int, points_cam_m: np.ndarray, T_cam_head: np.ndarray, reference_ns: int
+        self,
+        stamp_ns: int,
+        points_cam_m: np.ndarray,
+        T_cam_head: np.ndarray,
+        reference_ns: int,
+        intrinsics: tuple[float, float, float, float, int, int],
     ) -> bool:
-        """A depth frame's points with the head pose of the same stamp. True when the head
-        reference changed (the registration in use, if any, was dropped)."""
+        """A depth frame's points (camera frame, m) with the head pose of the same stamp and
+        the camera's ``(fx, fy, cx, cy, width, height)``. True when the head reference changed
+        (the registration in use, if any, was dropped)."""
         previous = self.reference_stamp_ns
         changed = reference_ns != previous
         if changed:
@@ -109,7 +114,7 @@ class NavigationSession:
             self.reference_stamp_ns = reference_ns
             self.in_use, self.slip, self.slipped = None, None, None
             self.on_target.reset()
-        self._pairs.append((int(stamp_ns), points_cam_m, np.asarray(T_cam_head), reference_ns))
+        self._pairs.append((int(stamp_ns), points_cam_m, np.asarray(T_cam_head), intrinsics))
         return changed and previous is not None
 
     def set_up_from_calibration(self, T_base_cam: np.ndarray) -> None:
@@ -121,7 +126,7 @@ class NavigationSession:
         if len(pairs) < n:
             return None
         return fuse_frames(
-            [p[1] for p in pairs], [p[2] for p in pairs], self.crop_radius_m, self.voxel_m
+            [p[1] for p in pairs], [p[2] for p in pairs], pairs[-1][3], self.crop_radius_m
         )
 
     def cloud_for_registration(self, after_ns: int = 0) -> HeadCloud | None:

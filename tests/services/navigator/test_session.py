@@ -11,6 +11,7 @@ from tmsbot.services.navigator.head_model import scalp_from_volume
 from tmsbot.services.navigator.registration import register_face
 from tmsbot.services.navigator.session import NavigationSession
 from tmsbot.services.navigator.targets import PlannedTarget, T_mri_c_m
+from tmsbot.sim.kinect import KINECT_V2
 from tmsbot.sim.mri_example import example_target
 from tmsbot.sim.mri_phantom import t1_phantom
 
@@ -44,9 +45,13 @@ def session_for(case, **kw):
     return s
 
 
+#: The simulated Kinect v2's (fx, fy, cx, cy, width, height).
+K = (KINECT_V2.fx, KINECT_V2.fy, KINECT_V2.cx, KINECT_V2.cy, KINECT_V2.width, KINECT_V2.height)
+
+
 def feed(s, clouds, T_cam_head, ref=11, t0=1_000):
     for k, c in enumerate(clouds):
-        s.add_frame(t0 + k, c, T_cam_head, ref)
+        s.add_frame(t0 + k, c, T_cam_head, ref, K)
 
 
 @pytest.mark.slow
@@ -86,7 +91,7 @@ def test_the_mri_registers_to_the_trackers_frame_within_its_predicted_tre(case):
     events = []
     for k in range(4):
         for j in range(2):
-            s2.add_frame(10_000 + 2 * k + j, clouds[10 + (2 * k + j) % 4], shifted, 11)
+            s2.add_frame(10_000 + 2 * k + j, clouds[10 + (2 * k + j) % 4], shifted, 11, K)
         fresh = s2.cloud_for_refit()
         assert fresh.frames == 2
         refit = register_face(
@@ -114,7 +119,7 @@ def test_a_new_head_reference_drops_the_registration(case):
             return np.full(len(np.atleast_2d(p)), 0.3)
 
     assert s.judge(_Fit(), cloud).state == "accepted" and s.T_head_mri is not None
-    assert s.add_frame(9_999, clouds[0], T_cam_htrack, reference_ns=12) is True
+    assert s.add_frame(9_999, clouds[0], T_cam_htrack, 12, K) is True
     assert s.T_head_mri is None and s.cloud_for_registration() is None
 
 
