@@ -460,22 +460,6 @@ def _save_and_echo(out: Path, corr, extra: dict) -> None:
     typer.echo(json.dumps(summary | extra, indent=1))
 
 
-def _simulator_function(module: str, name: str):
-    """``tmsbot.sim.<module>.<name>``, looked up by name when the command runs.
-
-    The product imports no simulator module (the dependency points from the simulator to the
-    product, as ``SERVICES`` in ``services/service.py`` names the sim service): an install
-    without the simulator's libraries runs every other command and says so here.
-    """
-    import importlib
-
-    try:
-        return getattr(importlib.import_module(f"tmsbot.sim.{module}"), name)
-    except ImportError as error:
-        typer.echo(f"this command needs the simulator (tmsbot.sim): {error}", err=True)
-        raise typer.Exit(1) from error
-
-
 @calibrate_app.command("depth-sim")
 def depth_sim_cmd(
     out: Annotated[Path, typer.Argument(help="Depth-correction JSON file to write.")],
@@ -498,7 +482,13 @@ def depth_sim_cmd(
     live hand-eye procedure; the file it writes is what the camera's
     ``depth_correction_file`` reads.
     """
-    calibrate_depth_sim = _simulator_function("depth_calibration", "calibrate_depth_sim")
+    from tmsbot.services.common.simulator import SimulatorMissingError, simulator_attr
+
+    try:
+        calibrate_depth_sim = simulator_attr("depth_calibration", "calibrate_depth_sim")
+    except SimulatorMissingError as error:
+        typer.echo(f"this command needs the simulator: {error}", err=True)
+        raise typer.Exit(1) from error
     try:
         corr, report = calibrate_depth_sim(
             noise, n_views=views, frames_per_view=frames, z_range_m=(z_min_m, z_max_m),

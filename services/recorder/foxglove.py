@@ -154,6 +154,19 @@ def frame_cloud_points(frame, K: np.ndarray) -> np.ndarray:
     return depth_cloud_points(depth_m, K, (x0, y0))
 
 
+def _simulated_head() -> tuple[np.ndarray, np.ndarray] | None:
+    """The simulator's default head mesh ((V, 3) m, (F, 3) faces) drawn on ``truth/head``, or
+    None where the simulator is not installed (a real rig's recording has no truth frames).
+    Looked up by name: the recorder does not import the simulator."""
+    from tmsbot.services.common.simulator import SimulatorMissingError, simulator_attr
+
+    try:
+        return simulator_attr("head_model", "head_mesh")(3)
+    except SimulatorMissingError as error:
+        log.info("event=foxglove_no_simulated_head error=%r", error)
+        return None
+
+
 class FoxgloveConverter:
     """Our bus messages in, Foxglove messages out (see the module docstring for the frames).
 
@@ -426,13 +439,13 @@ class FoxgloveConverter:
         """The encoded ``SceneUpdate`` of the static models (built once, then reused).
 
         Entities are frame-locked, so they move with their frames: the simulated head mesh on
-        ``truth/head``, the coil mesh on ``coil`` and ``truth/coil``, an arrow along the coil's
-        +z on ``target``, the arm's URDF meshes (STL, embedded) on ``arm/<link>``.
+        ``truth/head`` (when the simulator is installed: :func:`_simulated_head`), the coil mesh
+        on ``coil`` and ``truth/coil``, an arrow along the coil's +z on ``target``, the arm's
+        URDF meshes (STL, embedded) on ``arm/<link>``.
         """
         if self._scene_bytes is not None:
             return self._scene_bytes
         from tmsbot.robot.coil import coil_mesh
-        from tmsbot.sim.head_model import head_mesh
 
         fm = self.fm
         ts = _stamp(fm, stamp_ns)
@@ -446,16 +459,20 @@ class FoxgloveConverter:
                 indices=np.asarray(faces, dtype=np.int64).ravel().tolist(),
             )
 
-        head_v, head_f = head_mesh(3)
         coil_v, coil_f = coil_mesh(24)
-        entities = [
-            fm.SceneEntity(
-                timestamp=ts,
-                frame_id="truth/head",
-                id="head",
-                frame_locked=True,
-                triangles=[triangles(head_v, head_f, (0.95, 0.80, 0.70, 0.6))],
-            ),
+        entities = []
+        head = _simulated_head()
+        if head is not None:
+            entities.append(
+                fm.SceneEntity(
+                    timestamp=ts,
+                    frame_id="truth/head",
+                    id="head",
+                    frame_locked=True,
+                    triangles=[triangles(*head, (0.95, 0.80, 0.70, 0.6))],
+                )
+            )
+        entities += [
             fm.SceneEntity(
                 timestamp=ts,
                 frame_id="coil",

@@ -200,3 +200,17 @@ def test_bad_payloads_are_counted_not_raised():
     assert converter.convert(key("head_tracker/pose", "demo"), b"{}", T0) == []
     assert converter.errors == 2
     assert converter.convert("other/key", b"x", T0) == []
+
+
+def test_scene_without_the_simulator_draws_no_head(tmp_path, monkeypatch):
+    """Where the simulator is not installed the scene keeps the coil, the target and the arm."""
+    from tmsbot.services.common import simulator
+
+    def missing(module, name):
+        raise simulator.SimulatorMissingError(f"tmsbot.sim.{module} cannot be imported")
+
+    monkeypatch.setattr(simulator, "simulator_attr", missing)
+    write(tmp_path / "viz.mcap", synthetic_run(np.random.default_rng(2)), FoxgloveConverter())
+    ids = {e.id for e in decoded_viz(tmp_path / "viz.mcap")["/viz/scene"][0].entities}
+    assert "head" not in ids
+    assert {"coil", "truth/coil", "target", "arm/base_link", "arm/wrist_3_link"} <= ids
