@@ -874,8 +874,10 @@ class Bus:
 
     @property
     def chunk(self) -> str:
-        """This process's producer chunk in its liveliness token (``head_tracker``)."""
-        return re.sub(r"[^a-z0-9_]", "_", self.service.lower().replace("-", "_")) or "tool"
+        """This process's producer chunk in its liveliness token (``head_tracker``): its bus
+        user's on the secured bus (the access control lets a user declare only its own)."""
+        name = self.settings.user or self.service
+        return re.sub(r"[^a-z0-9_]", "_", name.lower().replace("-", "_")) or "tool"
 
     async def __aenter__(self) -> Bus:
         self.open()

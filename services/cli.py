@@ -219,6 +219,12 @@ def router(
         conf.insert_json5("listen/endpoints", json.dumps(listen or ["tcp/127.0.0.1:7447"]))
     if not config:
         conf.insert_json5("scouting/multicast/enabled", "false")
+    from tmsbot.services.security.lab import refuse_example_passwords
+
+    refused = refuse_example_passwords(conf.get_json("transport/auth/usrpwd"))
+    if refused:  # the committed example dictionary must never guard a real router
+        typer.echo(f"event=router_refused reason={refused!r}", err=True)
+        raise typer.Exit(2)
     stop = {"flag": False}
 
     def on_signal(*_: object) -> None:
@@ -382,8 +388,14 @@ def demo(
         str, typer.Option(help="Arm: sim, servoj (sim arm as UR's servoJ) or ur-emulator.")
     ] = "sim",
     secured: Annotated[
-        bool, typer.Option(help="Secured bus: a user per process, access control, e-stop relay.")
-    ] = False,
+        bool,
+        typer.Option(
+            "--secured/--open",
+            help="Secured bus (the default): a user per process, passwords made at the first "
+            "start and kept in the user's state folder, access control, e-stop relay. --open: "
+            "no passwords, anyone on the router may put any key.",
+        ),
+    ] = True,
     contact_force: Annotated[
         float | None,
         typer.Option(help="Contact mode: hold the coil on the scalp at this force (N)."),

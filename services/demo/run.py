@@ -55,8 +55,9 @@ class DemoOptions:
     prediction: bool = True
     rig: str = "demo"
     seed: int = 0
-    #: Secured bus (services/security): every process a client with its own user.
-    secured: bool = False
+    #: Secured bus (services/security): every process a client with its own user, passwords
+    #: from the user's state folder (made at the first start). False: the open bus.
+    secured: bool = True
     #: The arm: "sim" (follows set-point and velocity), "servoj" (the simulated arm as
     #: UR's servoJ: positions only), "ur-emulator" (robot-driver's ur-rtde backend, the real
     #: ur_rtde library, to the emulated controller in the simulator).
@@ -222,10 +223,17 @@ def run_demo(options: DemoOptions) -> int:
     stack = demo_stack(options, port)
     operator_bus = None
     if options.secured:
-        from tmsbot.services.security.lab import secure_demo_stack
+        from tmsbot.services.security.lab import secure_demo_stack, state_dir
 
-        operator_bus = secure_demo_stack(stack, out, port)
-        progress(f"secured bus: a user per process, configs in {out / 'zenoh'}")
+        try:
+            operator_bus = secure_demo_stack(stack, out, port)
+        except ValueError as error:
+            print(f"demo failed: {error}", file=sys.stderr)
+            return EXIT_STAGE_FAILED
+        progress(
+            f"secured bus: a user per process, configs in {out / 'zenoh'}, passwords in "
+            f"{state_dir() / 'secrets'} (--open: no passwords)"
+        )
     supervisor_log = (out / "logs" / "supervisor.log").open("w")
     supervisor = Supervisor(stack, log_dir=out / "logs", out=supervisor_log, tty=False)
     codes: list[int] = []

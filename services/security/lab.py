@@ -1,10 +1,18 @@
 """Rolling the secured bus out: passwords, per-user env files, configs with a lab's paths, and
-the secured demo's stack (every process a client of the secured router, each with its user).
+the secured stack of ``tmsbot demo`` and ``tmsbot up`` (every process a client of the secured
+router, each with its user).
+
+The passwords are made at the first secured start and kept outside the repository, in this
+user's state folder (:func:`state_dir`: ``$TMSBOT_STATE_DIR``, else
+``$XDG_STATE_HOME/tmsbot``, else ``~/.local/state/tmsbot``; folder mode 700, files 600), so a
+fresh clone runs secured with no set-up and an external tool finds the observer's password in
+``<state>/secrets/observer.env``.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import secrets
 from pathlib import Path
 
@@ -45,22 +53,81 @@ def read_passwords(users_file: Path) -> dict[str, str]:
     return dict(line.split(":", 1) for line in lines if line.strip())
 
 
+#: The prefix of the committed example passwords (deploy/zenoh/secured/users.txt).
+EXAMPLE_PASSWORD_PREFIX = "change-me"
+#: Set to 1 to let a router start on the example passwords anyway (tests of those files).
+ALLOW_EXAMPLE_ENV = "TMSBOT_ALLOW_EXAMPLE_PASSWORDS"
+
+
+def state_dir() -> Path:
+    """This user's tmsbot state folder (see the module's docstring); not created here."""
+    if os.environ.get("TMSBOT_STATE_DIR"):
+        return Path(os.environ["TMSBOT_STATE_DIR"])
+    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base) / "tmsbot"
+
+
+def lab_passwords(folder: Path | None = None) -> tuple[dict[str, str], Path]:
+    """The passwords kept in ``folder`` (default ``<state_dir>/secrets``), made now (and
+    written, :func:`write_secrets`) when there are none yet or a user is missing; returns
+    them and the router's dictionary file."""
+    folder = (folder or state_dir() / "secrets").resolve()
+    users_file = folder / "users.txt"
+    wanted = {u.name for u in USERS}
+    kept = read_passwords(users_file) if users_file.exists() else {}
+    if set(kept) >= wanted and not example_passwords(kept):
+        return kept, users_file
+    passwords = {**new_passwords(), **{n: p for n, p in kept.items() if n in wanted}}
+    if example_passwords(passwords):
+        passwords = new_passwords()
+    write_secrets(folder, passwords)
+    return passwords, users_file
+
+
+def example_passwords(passwords: dict[str, str]) -> list[str]:
+    """The users whose password is one of the committed examples (``change-me-*``)."""
+    return sorted(n for n, p in passwords.items() if p.startswith(EXAMPLE_PASSWORD_PREFIX))
+
+
+def refuse_example_passwords(conf_json: str | None) -> str | None:
+    """Why a router with this ``transport/auth/usrpwd`` section (zenoh's JSON of it) must not
+    start: its dictionary holds an example password; None when it may (no dictionary, fresh
+    passwords, or ``TMSBOT_ALLOW_EXAMPLE_PASSWORDS=1`` in a test)."""
+    if os.environ.get(ALLOW_EXAMPLE_ENV) == "1" or not conf_json:
+        return None
+    usrpwd = json.loads(conf_json) or {}
+    path = usrpwd.get("dictionary_file") if isinstance(usrpwd, dict) else None
+    if not path or not Path(path).exists():
+        return None
+    users = example_passwords(read_passwords(Path(path)))
+    if not users:
+        return None
+    return (
+        f"{path} holds the example passwords ({', '.join(users[:3])}"
+        f"{', ...' if len(users) > 3 else ''}): make fresh ones (tmsbot acl passwords --out DIR, "
+        f"then point the router's dictionary_file there); {ALLOW_EXAMPLE_ENV}=1 only in tests"
+    )
+
+
 def write_json5(path: Path, config: dict) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(config, indent=2) + "\n")
     return path
 
 
-def secure_demo_stack(stack, out: Path, port: int) -> dict[str, object]:
-    """Put the demo's ``stack`` on a secured router: fresh passwords in ``out/secrets``, the
-    router config in ``out/zenoh``, every process a client with its own user.
+def secure_demo_stack(
+    stack, out: Path, port: int, secrets_dir: Path | None = None
+) -> dict[str, object]:
+    """Put ``stack`` (the demo's, or ``tmsbot up``'s) on a secured router: the passwords of
+    :func:`lab_passwords` (``secrets_dir``, default the user's state folder: made at the
+    first start, then kept), the router config in ``out/zenoh``, every process a client with
+    its own user.
 
     Returns the bus settings overrides of the demo's own session (the operator's).
     """
     out = out.resolve()
-    passwords = new_passwords()
-    write_secrets(out / "secrets", passwords)
-    layout = Layout(port=port, users_file=str(out / "secrets" / "users.txt"))
+    passwords, users_file = lab_passwords(secrets_dir)
+    layout = Layout(port=port, users_file=str(users_file))
     config = write_json5(out / "zenoh" / "router.json5", router_config(layout, tls=False))
     # The client config waits for the router (the supervisor's monitor and the demo's own
     # session open while it is still starting) and logs in as the supervisor: the supervisor's
@@ -83,6 +150,11 @@ def secure_demo_stack(stack, out: Path, port: int) -> dict[str, object]:
         if spec.name == "router":
             spec.command = ["tmsbot", "router", "-c", str(config), "-l", endpoint]
             continue
+        if len(spec.services()) > 1:
+            raise ValueError(
+                f"stack process {spec.name!r} runs several services in one session, which "
+                "the secured bus cannot tell apart (one user a process): run it --open"
+            )
         name = PROCESS_USERS.get(spec.heartbeat or spec.name)
         if name is None:
             raise ValueError(f"stack process {spec.name!r} has no bus user (services/security)")

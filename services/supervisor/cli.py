@@ -30,6 +30,15 @@ def register(app: typer.Typer) -> None:
             bool, typer.Option("--plain", help="Log lines even on a terminal (no table).")
         ] = False,
         log_level: Annotated[str, typer.Option(help="DEBUG, INFO, WARNING.")] = "WARNING",
+        secured: Annotated[
+            bool,
+            typer.Option(
+                "--secured/--open",
+                help="Secured bus (the default): a user per process, passwords made at the "
+                "first start and kept in the user's state folder, access control. --open: no "
+                "passwords.",
+            ),
+        ] = True,
     ) -> None:
         """Start every stack process in its own process group; restart crashed ones with
         back-off; show live status; on Ctrl-C/SIGTERM stop them all (SIGTERM, then SIGKILL)."""
@@ -44,6 +53,8 @@ def register(app: typer.Typer) -> None:
         settings = SupervisorSettings()
         try:
             spec = load_stack(stack or settings.stack_file)
+            if secured:
+                secure_stack(spec)
             supervisor = Supervisor(
                 spec,
                 only=only or None,
@@ -59,6 +70,30 @@ def register(app: typer.Typer) -> None:
         code = supervisor.run(duration)
         sys.stdout.flush()
         raise typer.Exit(code)
+
+
+def router_port(stack) -> int | None:
+    """The port of the stack's plain (not yet secured) router on this machine, or None."""
+    for spec in stack.process:
+        if spec.name == "router" and "-c" not in spec.command and spec.ready_tcp:
+            return int(spec.ready_tcp.rsplit(":", 1)[1])
+    return None
+
+
+def secure_stack(stack) -> None:
+    """Put ``stack`` on the secured bus (services/security/lab.py), its configs in the user's
+    state folder (``<state>/up/zenoh``); a stack whose router is configured already (``-c``)
+    or that has none is left as it is."""
+    from tmsbot.services.security.lab import secure_demo_stack, state_dir
+
+    port = router_port(stack)
+    if port is None:
+        return
+    secure_demo_stack(stack, state_dir() / "up", port)
+    typer.echo(
+        f"secured bus: a user per process, passwords in {state_dir() / 'secrets'} (--open: none)",
+        err=True,
+    )
 
 
 def make_app() -> typer.Typer:

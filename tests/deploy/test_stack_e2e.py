@@ -1,5 +1,8 @@
 """The whole default stack under ``tmsbot up``: a SIGKILLed service comes back, nothing is left.
 
+``tmsbot up`` runs the secured bus by default: the test watches the heartbeats as the observer,
+with the password the first start made in the (test's own) state folder.
+
 Every service module of the stack must import: a broken one fails here (quickly, in
 ``test_every_service_of_the_stack_loads``, and again before the stack starts), never a skip.
 """
@@ -18,6 +21,7 @@ import zenoh
 
 from tmsbot.schemas.system import Health
 from tmsbot.services.bus import BusSettings, zenoh_config
+from tmsbot.services.security.lab import read_passwords
 from tmsbot.services.supervisor.config import default_stack_file
 from tmsbot.services.supervisor.stack import load_stack
 
@@ -68,6 +72,7 @@ def test_full_stack_restarts_a_killed_service_and_leaves_no_process(processes, t
             "--plain",
         ],
         cwd=tmp_path,
+        env={"TMSBOT_STATE_DIR": str(tmp_path / "state")},
     )
     beats: dict[str, Health] = {}
     lock = threading.Lock()
@@ -77,12 +82,18 @@ def test_full_stack_restarts_a_killed_service_and_leaves_no_process(processes, t
         with lock:
             beats[str(sample.key_expr).split("/")[2]] = (health, time.monotonic())
 
-    settings = BusSettings(
-        mode="client", connect=[f"tcp/127.0.0.1:{port}"], listen=[], multicast_scouting=False
-    )
     session = None
     try:
         assert wait_until(lambda: up.poll() is None and _port_open(port), 30), "no router"
+        users = tmp_path / "state" / "secrets" / "users.txt"
+        settings = BusSettings(
+            mode="client",
+            connect=[f"tcp/127.0.0.1:{port}"],
+            listen=[],
+            multicast_scouting=False,
+            user="observer",
+            password=read_passwords(users)["observer"],
+        )
         session = zenoh.open(zenoh_config(settings))
         session.declare_subscriber("tmsbot/bench/*/health", on_health)
 
