@@ -435,3 +435,33 @@ def vector_from_pose(T: np.ndarray) -> tuple[float, ...]:
     """Inverse of :func:`pose_from_vector`: 7 numbers ``(x, y, z, qx, qy, qz, qw)``."""
     T = check_transform(T)
     return tuple(float(x) for x in (*T[:3, 3], *quaternion_from_rotation(T[:3, :3])))
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """Camera pose ``T_world_cam`` (OpenCV: z forward, y down) at ``eye`` looking at ``target``.
+
+    Parameters
+    ----------
+    eye, target, up : (3,) array_like
+        Metres, world frame; ``up`` maps to image-up (-y).
+
+    Returns
+    -------
+    (4, 4) ndarray
+        ``T_world_cam``: z from ``eye`` toward ``target``, x = z x up, y = z x x.
+
+    Raises
+    ------
+    ValueError
+        If ``eye`` and ``target`` coincide or ``up`` is parallel to the viewing direction.
+    """
+    eye, target, up = (np.asarray(a, dtype=np.float64) for a in (eye, target, up))
+    z = target - eye
+    if np.linalg.norm(z) < 1e-9:
+        raise ValueError("eye and target must differ")
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("up must not be parallel to the viewing direction")
+    x /= np.linalg.norm(x)
+    return make_transform(np.column_stack([x, np.cross(z, x), z]), eye)

@@ -206,3 +206,26 @@ def fixed_calibration(T_base_cam, header=None):
         rss=0.0,
         n_poses=1,
     )
+
+
+def random_T(rng, scale_m: float = 1.0, scale_rad: float | None = None):
+    """A random rigid transform (4, 4) from ``rng`` (a seeded ``np.random.Generator``).
+
+    The rotation is uniform over all rotations (a normalised Gaussian quaternion), or, with
+    ``scale_rad``, a rotation vector drawn N(0, scale_rad) per axis (a small turn about a random
+    axis); the translation is N(0, scale_m) per axis (m).
+    """
+    import numpy as np
+
+    from tmsbot.schemas.geometry import (
+        make_transform,
+        rotation_from_quaternion,
+        rotation_from_vector,
+    )
+
+    if scale_rad is None:
+        q = rng.normal(size=4)
+        R = rotation_from_quaternion(q / np.linalg.norm(q))
+    else:
+        R = rotation_from_vector(rng.normal(scale=scale_rad, size=3))
+    return make_transform(R, rng.normal(scale=scale_m, size=3))

@@ -39,7 +39,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from tmsbot.schemas.geometry import invert, make_transform, pose_error  # noqa: E402
+from tmsbot.schemas.geometry import invert, look_at, make_transform, pose_error  # noqa: E402
 from tmsbot.services.calibrator import board as bd  # noqa: E402
 from tmsbot.services.calibrator import handeye as he  # noqa: E402
 from tmsbot.services.calibrator import pose_schemes as ps  # noqa: E402
@@ -57,15 +57,6 @@ OPENCV = {
         for m in ("TSAI", "PARK", "HORAUD", "ANDREFF", "DANIILIDIS")
     },
 }
-
-
-def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return make_transform(np.column_stack([x, y, z]), eye)
 
 
 def geometry():

@@ -12,6 +12,7 @@ from tmsbot.schemas.geometry import (
     check_transform,
     check_transforms,
     invert,
+    look_at,
     pose_error,
     pose_from_vector,
     project_to_so3,
@@ -23,12 +24,7 @@ from tmsbot.schemas.geometry import (
     vector_from_pose,
 )
 
-
-def random_T(rng):
-    T = np.eye(4)
-    T[:3, :3] = Rotation.random(random_state=rng.integers(1 << 31)).as_matrix()
-    T[:3, 3] = rng.uniform(-1, 1, 3)
-    return T
+from support import random_T
 
 
 def test_pose_matrix_round_trip():
@@ -214,3 +210,18 @@ def test_pose_vectors_round_trip_and_reject():
         pose_from_vector([0, 0, 0, 0, 0, 0, 2])
     with pytest.raises(ValueError, match="T_flange_coil must be finite"):
         pose_from_vector([0, 0, float("nan"), 0, 0, 0, 1], "T_flange_coil")
+
+
+def test_look_at_points_z_at_the_target_and_keeps_up_in_the_image():
+    eye, target = np.array([1.0, 0.35, 0.75]), np.array([0.45, 0.0, 0.35])
+    T = look_at(eye, target)
+    check_transform(T)
+    np.testing.assert_allclose(T[:3, 3], eye, atol=1e-15)
+    z = (target - eye) / np.linalg.norm(target - eye)
+    np.testing.assert_allclose(T[:3, 2], z, atol=1e-12)
+    assert T[:3, 0] @ [0.0, 0.0, 1.0] == pytest.approx(0.0, abs=1e-12)  # x level
+    assert T[:3, 1] @ [0.0, 0.0, 1.0] < 0.0  # image y (down) points down
+    with pytest.raises(ValueError, match="eye and target must differ"):
+        look_at(eye, eye)
+    with pytest.raises(ValueError, match="up must not be parallel"):
+        look_at(np.zeros(3), np.array([0.0, 0.0, 1.0]))

@@ -4,21 +4,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tmsbot.schemas.geometry import invert, make_transform
+from tmsbot.schemas.geometry import invert, look_at, make_transform
 from tmsbot.services.calibrator import handeye as he
 from tmsbot.services.calibrator import pose_schemes as ps
 
 
-def _look_at(eye, target):
-    z = target - eye
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    return make_transform(np.column_stack([x, np.cross(z, x), z]), eye)
-
-
 def _geometry():
-    Y = _look_at(np.array([1.0, 0.35, 0.75]), np.array([0.45, 0.0, 0.35]))
+    Y = look_at(np.array([1.0, 0.35, 0.75]), np.array([0.45, 0.0, 0.35]))
     z = Y[:3, 3] - np.array([0.45, 0.0, 0.35])
     z /= np.linalg.norm(z)
     x = np.cross([0.0, 0.0, 1.0], z)

@@ -6,16 +6,12 @@ from scipy.spatial.transform import Rotation
 from tmsbot.schemas.geometry import make_transform
 from tmsbot.services.recorder.evaluate import fit_head_offset, head_offset, tracking_error
 
-
-def random_T(rng, scale_rad=1.0):
-    return make_transform(
-        Rotation.from_rotvec(rng.normal(scale=scale_rad, size=3)).as_matrix(), rng.normal(size=3)
-    )
+from support import random_T
 
 
 def test_error_of_offset_and_perturbation():
     rng = np.random.default_rng(0)
-    T_true = random_T(rng)
+    T_true = random_T(rng, scale_rad=1.0)
     X = make_transform(np.eye(3), [0.01, 0.02, -0.03])
     np.testing.assert_allclose(tracking_error(T_true @ X, T_true, X), (0.0, 0.0), atol=1e-6)
     D = make_transform(Rotation.from_rotvec([0.0, 0.0, np.radians(0.5)]).as_matrix(), [0.001, 0, 0])
@@ -26,8 +22,8 @@ def test_error_of_offset_and_perturbation():
 
 def test_first_frame_offset_carries_its_error_and_the_fit_removes_it():
     rng = np.random.default_rng(1)
-    X = random_T(rng, 0.3)
-    T_true = np.stack([random_T(rng) for _ in range(50)])
+    X = random_T(rng, scale_rad=0.3)
+    T_true = np.stack([random_T(rng, scale_rad=1.0) for _ in range(50)])
     # A tracker whose every frame is right but for zero-mean noise, and whose first frame is
     # 2 mm off: fixing X at that frame puts 2 mm into every later error, fitting it does not.
     noise = np.stack([make_transform(np.eye(3), rng.normal(scale=1e-4, size=3)) for _ in range(50)])
@@ -42,7 +38,7 @@ def test_first_frame_offset_carries_its_error_and_the_fit_removes_it():
 
 def test_stacks_give_arrays_and_singles_give_floats():
     rng = np.random.default_rng(2)
-    T = np.stack([random_T(rng) for _ in range(4)])
+    T = np.stack([random_T(rng, scale_rad=1.0) for _ in range(4)])
     mm, deg = tracking_error(T, T)
     assert mm.shape == (4,) and deg.shape == (4,)
     one = tracking_error(T[0], T[1])

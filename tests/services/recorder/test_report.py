@@ -28,17 +28,11 @@ from tmsbot.services.recorder.report import (
     seq_gaps,
 )
 
+from support import random_T
+
 MS = 1_000_000
 SEC = 1000 * MS
 T0 = 1_700_000_000_000_000_000
-
-
-def random_T(rng: np.random.Generator, scale_m: float = 0.1) -> np.ndarray:
-    """A random rigid transform (rotation from a random unit quaternion)."""
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    T = Pose(position_m=tuple(rng.normal(size=3) * scale_m), orientation_xyzw=tuple(q)).to_matrix()
-    return T
 
 
 def header(seq: int, stamp: int, source: int = 0, sent: int = 0, frame: str = "cam") -> Header:
@@ -165,11 +159,11 @@ def truth_message(seq: int, stamp: int, T_cam_head, T_base_coil, err_mm=None, er
 
 def test_head_error_is_zero_for_track_equal_truth_up_to_constant_offset():
     rng = np.random.default_rng(2)
-    X = random_T(rng)  # the tracker's head frame sits X away from the simulator's
+    X = random_T(rng, scale_m=0.1)  # the tracker's head frame sits X away from the simulator's
     messages = []
     for i in range(50):
         stamp = T0 + i * 33 * MS
-        T_true = random_T(rng, 0.3)
+        T_true = random_T(rng, scale_m=0.3)
         messages.append((key("sim/truth/state"), stamp, truth_message(i, stamp, T_true, np.eye(4))))
         pose = HeadPose(
             header=header(i, stamp, stamp, stamp + MS),
@@ -191,7 +185,7 @@ def test_head_error_measures_a_known_perturbation():
     messages = []
     for i in range(20):
         stamp = T0 + i * 33 * MS
-        T_true = random_T(rng, 0.3)
+        T_true = random_T(rng, scale_m=0.3)
         T_track = T_true.copy()
         if i == 10:  # 2 mm off along the head's x axis, at the nearest truth 1 ms away
             T_track = T_true @ np.array(
@@ -308,11 +302,11 @@ def test_head_error_with_two_references_first_frame_and_fitted_offsets():
     1 mm off: the first-frame figure carries that 1 mm into every frame of the reference, the
     fitted one removes it; a LOST pose inside the tracking phase is counted as such."""
     rng = np.random.default_rng(7)
-    X = {1: random_T(rng), 2: random_T(rng)}
+    X = {1: random_T(rng, scale_m=0.1), 2: random_T(rng, scale_m=0.1)}
     messages = []
     for i in range(40):
         stamp = T0 + i * 33 * MS
-        T_true = random_T(rng, 0.3)
+        T_true = random_T(rng, scale_m=0.3)
         messages.append((key("sim/truth/state"), stamp, truth_message(i, stamp, T_true, np.eye(4))))
         reference = 1 if i < 20 else 2
         T_track = T_true @ X[reference]
