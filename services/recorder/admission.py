@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import collections
 import json
+import re
 
 from tmsbot.schemas.base import Message
 from tmsbot.schemas.keys import KeySpec
@@ -23,6 +24,20 @@ from tmsbot.services.publisher_lock import LiveSessions
 
 #: The recording's topic of liveliness token changes (payload :func:`liveliness_payload`).
 LIVELINESS_TOPIC = "/bus/liveliness"
+#: ``header.sent_ns`` in the head of a payload (pydantic writes the header first).
+_SENT = re.compile(rb'"header"\s*:\s*\{[^{}]*?"sent_ns"\s*:\s*(\d+)')
+_HEAD_BYTES = 1024
+
+
+def consumer_receive_ns(payload: bytes, log_ns: int) -> int:
+    """When a consumer would have received a recorded sample: when it was sent
+    (``header.sent_ns``), if that is before the recorder's own receive time ``log_ns``, else
+    ``log_ns``. The recorder runs below the loop's priority and may take a sample hundreds of
+    ms after the loop did (a demo's arm states 370-620 ms late at the recorder, judged by the
+    arm keys' 250 ms bound): its receive time would make stale what no consumer found stale."""
+    match = _SENT.search(payload[:_HEAD_BYTES])
+    sent_ns = int(match.group(1)) if match else 0
+    return sent_ns if 0 < sent_ns <= log_ns else log_ns
 
 
 def liveliness_payload(token_key: str, alive: bool) -> bytes:
@@ -67,7 +82,8 @@ class RecordAdmission:
             )
         if not admission.size_ok(len(payload)):
             return None
-        message = admission.admit(payload, publisher or ANONYMOUS, log_ns)
+        recv_ns = consumer_receive_ns(payload, log_ns)
+        message = admission.admit(payload, publisher or ANONYMOUS, recv_ns)
         if message is not None:
             owner = admission.lock.owner if admission.lock is not None else publisher
             self.admitted.setdefault(key_expr, collections.Counter())[owner or ANONYMOUS] += 1

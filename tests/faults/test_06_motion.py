@@ -21,9 +21,12 @@ pytestmark = [pytest.mark.faults, pytest.mark.slow]
 REPEAT = int(os.environ.get("TMSBOT_FAULT_REPEAT", "1"))
 
 
-def test_unreachable_goal_holds_with_unreachable(stack, record):
-    """Goals 1.4 m from the base (the UR5 reaches 0.85 m), published on the ik-solver's input."""
-    row, t0 = stack.begin("unreachable goal (ik input)")
+def test_unreachable_goal_from_a_second_session_is_refused(stack, record):
+    """Goals 1.4 m from the base (the UR5 reaches 0.85 m), published on the ik-solver's input
+    from the suite's own session: the key is the compensator's (one producer per key), so the
+    ik-solver refuses every one as a second publisher and the arm never reaches for them (its
+    unreachable hold is tests/services/ik_solver's)."""
+    row, t0 = stack.begin("unreachable goal (ik input, second publisher)")
     pub = stack.publisher("motion_compensator/goal")
     T = np.eye(4)
     T[:3, 3] = (0.95, 0.6, 0.85)
@@ -34,7 +37,8 @@ def test_unreachable_goal_holds_with_unreachable(stack, record):
                          mode="track"))  # fmt: skip
         time.sleep(0.02)
     row = record(stack.finish(row, t0, now_ns()))
-    assert "unreachable" in row.kinds, f"safety kinds seen: {row.kinds}"
+    assert "second_publisher" in row.kinds, f"safety kinds seen: {row.kinds}"
+    assert "unreachable" not in row.kinds, f"a forged goal reached the IK: {row.kinds}"
     assert row.survived, row.note
     assert row.coil_jump_mm < MAX_JUMP_MM and not stack.contacts(t0)
 

@@ -175,7 +175,9 @@ def test_hostile_flood_on_every_input_key(stack, record):
     # ... and announced as safety events (source: the service), once per change: a few per
     # (service, key, kind), not one per message.
     announced = Counter(
-        (e.source, e.detail.split(":")[0], e.kind) for _, e in events if e.action == "refuse"
+        (e.source, e.detail.removeprefix("second publisher on ").split(":")[0], e.kind)
+        for _, e in events
+        if e.action == "refuse"
     )
     unannounced = [
         (service, name, kind)

@@ -135,3 +135,20 @@ def test_two_sessions_holding_the_producer_token_make_the_record_contested():
     checks = check_targets(report)
     assert [c.met for c in checks] == [False]
     assert checks[0].describe().startswith(f"record contested: {truth_key}")
+
+
+def test_a_sample_the_recorder_took_late_is_judged_when_it_was_sent():
+    """The recorder (below the loop's priority) logs an arm state 400 ms after it was sent:
+    consumers took it at once, so the report does too; one sent 400 ms after its stamp
+    (stale when sent) is refused."""
+    from tmsbot.schemas import JointState
+
+    def state(seq: int, stamp: int, sent: int) -> bytes:
+        header = Header(stamp_ns=stamp, seq=seq, frame_id="joints", sent_ns=sent)
+        return JointState(header=header, position_rad=(0.1, 0, 0, 0, 0, 0)).to_json()
+
+    name = key("robot_driver/joint_state")
+    on_time = (name, T0 + 401 * MS, state(0, T0, T0 + MS), source(MC))
+    late = (name, T0 + 900 * MS, state(1, T0 + 100 * MS, T0 + 500 * MS), source(MC))
+    admission = build_report([on_time, late])["admission"]
+    assert admission["refused"] == {name: {"stale": 1}}
