@@ -13,7 +13,7 @@ from typing import Annotated
 
 import typer
 
-from tmsbot.services.cli_options import ConfigOpt, ConnectOpt, ListenOpt, ModeOpt, RigOpt
+from tmsbot.services.cli_options import bus_options
 
 calibrate_app = typer.Typer(
     help="Calibrate the camera (intrinsics) and the robot-camera transform (hand-eye).",
@@ -114,6 +114,7 @@ def _print_prediction(result) -> None:
 
 
 @calibrate_app.command()
+@bus_options()
 def handeye(
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Calibration file (default: setting).")
@@ -125,11 +126,7 @@ def handeye(
     want_mm: WantMm = None,
     want_deg: WantDeg = None,
     set_: SetOpt = None,
-    rig: RigOpt = None,
-    mode: ModeOpt = None,
-    connect: ConnectOpt = None,
-    listen: ListenOpt = None,
-    config: ConfigOpt = None,
+    bus_config=None,
 ) -> None:
     """Collect poses on the live rig over the bus, solve, print and save the calibration.
 
@@ -141,7 +138,6 @@ def handeye(
     from tmsbot.services.calibrator.node import run_and_save
     from tmsbot.services.calibrator.result_file import load
     from tmsbot.services.calibrator.rig_bus import BusRig
-    from tmsbot.services.cli import bus_settings
     from tmsbot.services.service import configure_logging
 
     configure_logging("INFO")
@@ -152,7 +148,7 @@ def handeye(
             version = load(settings.calibration_path())[0].version + 1
 
     async def main():
-        async with Bus(bus_settings(rig, mode, connect, listen, config), "calibrate") as bus:
+        async with Bus(bus_config, "calibrate") as bus:
             bus_rig = BusRig(bus, settings)
             await asyncio.sleep(0.5)  # let subscriptions meet their publishers
             return await run_and_save(
@@ -270,6 +266,7 @@ def solve(
 
 
 @calibrate_app.command("intrinsics")
+@bus_options(mode=False, listen=False)
 def intrinsics_cmd(
     images: Annotated[
         list[Path] | None, typer.Argument(help="PNG images of the board; none: live camera/ir.")
@@ -277,9 +274,7 @@ def intrinsics_cmd(
     views: Annotated[int, typer.Option(help="Live: views to collect.")] = 15,
     interval_s: Annotated[float, typer.Option(help="Live: seconds between views.")] = 1.0,
     set_: SetOpt = None,
-    rig: RigOpt = None,
-    connect: ConnectOpt = None,
-    config: ConfigOpt = None,
+    bus_config=None,
 ) -> None:
     """Camera intrinsics (Zhang) from board images: PNG files, or views of the live IR key.
 
@@ -315,11 +310,10 @@ def intrinsics_cmd(
     else:
         from tmsbot.schemas import InfraredFrame
         from tmsbot.services.bus import Bus
-        from tmsbot.services.cli import bus_settings
 
         async def collect():
             nonlocal size
-            async with Bus(bus_settings(rig, None, connect, None, config), "calibrate") as bus:
+            async with Bus(bus_config, "calibrate") as bus:
                 sub = bus.subscribe("camera/ir", InfraredFrame)
                 while len(found) < views:
                     frame = await sub.get(timeout=settings.frame_timeout_s)
@@ -360,6 +354,7 @@ def intrinsics_cmd(
 
 
 @calibrate_app.command("depth")
+@bus_options(mode=False, listen=False)
 def depth_cmd(
     out: Annotated[Path, typer.Argument(help="Depth-correction JSON file to write.")],
     views: Annotated[int, typer.Option(help="Board views to collect.")] = 40,
@@ -368,9 +363,7 @@ def depth_cmd(
     knot_spacing_m: Annotated[float, typer.Option(help="B-spline knot spacing, m.")] = 0.08,
     outside: Annotated[str, typer.Option(help="Beyond the range: clamp, raw or drop.")] = "clamp",
     set_: SetOpt = None,
-    rig: RigOpt = None,
-    connect: ConnectOpt = None,
-    config: ConfigOpt = None,
+    bus_config=None,
 ) -> None:
     """Depth correction of the live camera from views of a flat board on camera/ir and
     camera/depth.
@@ -399,9 +392,8 @@ def depth_cmd(
         nonlocal camera_id
         from tmsbot.schemas import DepthFrame, InfraredFrame
         from tmsbot.services.bus import Bus
-        from tmsbot.services.cli import bus_settings
 
-        async with Bus(bus_settings(rig, None, connect, None, config), "calibrate") as bus:
+        async with Bus(bus_config, "calibrate") as bus:
             # Newest frame wins: a view is the frames after the wait, not those queued in it.
             ir_sub = bus.subscribe("camera/ir", InfraredFrame, latest=True)
             depth_sub = bus.subscribe("camera/depth", DepthFrame, latest=True)

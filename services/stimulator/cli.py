@@ -8,29 +8,25 @@ from typing import Annotated
 
 import typer
 
-from tmsbot.services.cli_options import ConfigOpt, ConnectOpt, ListenOpt, ModeOpt, RigOpt
+from tmsbot.services.cli_options import bus_options
 
 stimulator_app = typer.Typer(no_args_is_help=True, add_completion=False)
 
 
 @stimulator_app.command("run")
+@bus_options()
 def run(
     set_: Annotated[
         list[str] | None, typer.Option("--set", "-s", help="Setting override name=value.")
     ] = None,
-    rig: RigOpt = None,
-    mode: ModeOpt = None,
-    connect: ConnectOpt = None,
-    listen: ListenOpt = None,
-    config: ConfigOpt = None,
+    bus_config=None,
     log_level: Annotated[str, typer.Option(help="DEBUG, INFO, WARNING.")] = "INFO",
 ) -> None:
     """Run the stimulator service until SIGINT/SIGTERM (settings: TMSBOT_STIMULATOR_*)."""
-    from tmsbot.services.cli import bus_settings, parse_sets, serve_as_process
+    from tmsbot.services.cli import parse_sets, serve_as_process
     from tmsbot.services.stimulator.node import StimulatorService
 
-    bus = bus_settings(rig, mode, connect, listen, config)
-    serve_as_process(StimulatorService, parse_sets(set_), bus, log_level)
+    serve_as_process(StimulatorService, parse_sets(set_), bus_config, log_level)
 
 
 @stimulator_app.command("check")
