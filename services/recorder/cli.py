@@ -51,10 +51,11 @@ def report_file(file: Path, plots: Path | None = None, html: Path | None = None)
 
 def register(app: typer.Typer) -> None:
     """Add ``record``, ``play`` and ``report`` to the main ``tmsbot`` app."""
-    from tmsbot.services.cli import bus_settings, parse_sets, serve_as_process
-    from tmsbot.services.cli_options import ConfigOpt, ConnectOpt, ListenOpt, ModeOpt, RigOpt
+    from tmsbot.services.cli import parse_sets, serve_as_process
+    from tmsbot.services.cli_options import bus_options
 
     @app.command()
+    @bus_options()
     def record(
         out: Annotated[
             Path | None, typer.Option("--out", "-o", help="Output .mcap (default: recordings/).")
@@ -65,11 +66,7 @@ def register(app: typer.Typer) -> None:
         set_: Annotated[
             list[str] | None, typer.Option("--set", "-s", help="Recorder setting name=value.")
         ] = None,
-        rig: RigOpt = None,
-        mode: ModeOpt = None,
-        connect: ConnectOpt = None,
-        listen: ListenOpt = None,
-        config: ConfigOpt = None,
+        bus_config=None,
         log_level: Annotated[str, typer.Option(help="DEBUG, INFO, WARNING.")] = "INFO",
     ) -> None:
         """Record every key (tmsbot/**) to an MCAP file until SIGINT/SIGTERM or --duration."""
@@ -80,10 +77,10 @@ def register(app: typer.Typer) -> None:
             overrides["path"] = out
         if duration is not None:
             overrides["duration_s"] = duration
-        bus = bus_settings(rig, mode, connect, listen, config)
-        serve_as_process(RecorderService, overrides, bus, log_level)
+        serve_as_process(RecorderService, overrides, bus_config, log_level)
 
     @app.command()
+    @bus_options()
     def play(
         file: Annotated[Path, typer.Argument(help="Recording (.mcap).", exists=True)],
         rate: Annotated[float, typer.Option(help="Speed factor; 0 = as fast as possible.")] = 1.0,
@@ -97,11 +94,7 @@ def register(app: typer.Typer) -> None:
         remap_rig: Annotated[
             str | None, typer.Option("--remap-rig", help="Publish under this rig.")
         ] = None,
-        rig: RigOpt = None,
-        mode: ModeOpt = None,
-        connect: ConnectOpt = None,
-        listen: ListenOpt = None,
-        config: ConfigOpt = None,
+        bus_config=None,
     ) -> None:
         """Republish a recording on the bus with its original timing (scaled by --rate)."""
         from tmsbot.services.bus import Bus
@@ -109,10 +102,9 @@ def register(app: typer.Typer) -> None:
         from tmsbot.services.service import configure_logging
 
         configure_logging("INFO")
-        settings = bus_settings(rig, mode, connect, listen, config)
 
         async def main():
-            async with Bus(settings, service="play") as bus:
+            async with Bus(bus_config, service="play") as bus:
                 return await play_file(file, bus, rate, keys, skip_truth=skip_truth, rig=remap_rig)
 
         stats = asyncio.run(main())

@@ -11,10 +11,10 @@ import typer
 
 def register(app: typer.Typer) -> None:
     """Add ``view`` to the main ``tmsbot`` app."""
-    from tmsbot.services.cli import bus_settings
-    from tmsbot.services.cli_options import ConfigOpt, ConnectOpt, ListenOpt, ModeOpt, RigOpt
+    from tmsbot.services.cli_options import bus_options
 
     @app.command()
+    @bus_options()
     def view(
         port: Annotated[int, typer.Option(help="Foxglove WebSocket port.")] = 8765,
         host: Annotated[
@@ -29,11 +29,7 @@ def register(app: typer.Typer) -> None:
         seconds: Annotated[
             float | None, typer.Option(help="Stop after this long (default: SIGINT/SIGTERM).")
         ] = None,
-        rig: RigOpt = None,
-        mode: ModeOpt = None,
-        connect: ConnectOpt = None,
-        listen: ListenOpt = None,
-        config: ConfigOpt = None,
+        bus_config=None,
     ) -> None:
         """Bridge the bus to Foxglove: 3D scene (frames, arm, head, coil, depth cloud), depth
         and IR images, safety log. Open Foxglove (or Lichtblick), connect to ws://HOST:PORT,
@@ -50,7 +46,6 @@ def register(app: typer.Typer) -> None:
         from tmsbot.services.view.ws_server import FoxgloveV1Server
 
         configure_logging("INFO")
-        settings = bus_settings(rig, mode, connect, listen, config)
         context = foxglove.Context()
         # Both servers listen on loopback only; the front alone binds the address asked for.
         sdk_server = foxglove.start_server(name="tmsbot", host="127.0.0.1", port=0, context=context)
@@ -68,14 +63,14 @@ def register(app: typer.Typer) -> None:
             )
             bound_port = await front.start(host, port)
             converter = FoxgloveConverter(
-                cloud_hz=cloud_hz, image_hz=image_hz, robot_model=robot, rig=settings.rig
+                cloud_hz=cloud_hz, image_hz=image_hz, robot_model=robot, rig=bus_config.rig
             )
             bridge = ViewBridge(converter, context, mirror=v1_server)
             try:
-                async with Bus(settings, service="view") as bus:
-                    bus.subscribe_raw(f"tmsbot/{settings.rig}/**", bridge.on_sample)
+                async with Bus(bus_config, service="view") as bus:
+                    bus.subscribe_raw(f"tmsbot/{bus_config.rig}/**", bridge.on_sample)
                     typer.echo(
-                        f"event=view_up url=ws://{host}:{bound_port} rig={settings.rig} "
+                        f"event=view_up url=ws://{host}:{bound_port} rig={bus_config.rig} "
                         "subprotocols=foxglove.sdk.v1,foxglove.websocket.v1",
                         err=True,
                     )
