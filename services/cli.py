@@ -407,6 +407,17 @@ def demo(
             "rtms, itbs or a protocol file; the run lasts until it is done."
         ),
     ] = None,
+    mri: Annotated[
+        str | None,
+        typer.Option(
+            help="On a planned target: the MRI head model (NIfTI, .msh, STL, ...), or 'example' "
+            "(the shipped plan of the simulator's head); the navigator registers it, no teach.",
+        ),
+    ] = None,
+    target: Annotated[
+        Path | None,
+        typer.Option(help="The planned target file for --mri FILE (any format tmsbot plan reads)."),
+    ] = None,
     stack: Annotated[
         Path | None,
         typer.Option(
@@ -446,6 +457,8 @@ def demo(
         secured=secured,
         contact_force_n=contact_force,
         protocol=protocol,
+        mri=mri,
+        target=target,
         stack_file=stack,
         extra_sets=extra_sets,
     )

@@ -38,6 +38,7 @@ SERVICES: dict[str, str] = {
     "robot-driver": "tmsbot.services.robot_driver.node:RobotDriverService",
     "recorder": "tmsbot.services.recorder.node:RecorderService",
     "stimulator": "tmsbot.services.stimulator.node:StimulatorService",
+    "navigator": "tmsbot.services.navigator.node:NavigatorService",
     "ur-emulator": "tmsbot.sim.ur_controller:UREmulatorService",
 }
 

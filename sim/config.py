@@ -41,6 +41,15 @@ class SimSettings(BaseSettings):
     #: Stimulation target on the scalp (10-20 name) and the gap kept above it (hair, EEG cap).
     target: str = "c3"
     target_gap_mm: float = Field(default=5.0, ge=0)
+    #: A planned target instead (the navigator's demo): the first target of this file (any
+    #: format ``tmsbot plan`` reads) mapped into the head frame by ``mri_truth_file``'s
+    #: ``T_head_mri`` (sim/mri_example.py writes both), so the truth's coil error is the
+    #: coil-to-plan error.
+    target_file: str = ""
+    mri_truth_file: str = ""
+    #: Hair the camera sees and an MRI does not (sim/hair.py: 3-10 mm over the scalp where
+    #: the head has hair, with holes) on a library or mesh head without face motion.
+    hair: bool = False
     #: Ray-cast the arm's links too, so the arm occludes the head as a real camera sees it.
     render_robot: bool = True
     #: Depth errors: true (the simple i.i.d. model, default), false (exact depth, for

@@ -71,6 +71,25 @@ def write_example(out_dir: str | Path, head: str = "average", head_seed: int = 0
     return {"mri": t1, "target": target, "truth": truth}
 
 
+def load_truth(path: str | Path) -> np.ndarray:
+    """(4, 4) ``T_head_mri`` (MRI metres into the head frame H) of a ``truth_<head>.json``."""
+    T = np.array(json.loads(Path(path).read_text())["T_head_mri"], dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{path}: T_head_mri must be (4, 4), got {T.shape}")
+    return T
+
+
+def planned_target_in_head(target_file: str | Path, truth_file: str | Path) -> np.ndarray:
+    """(4, 4) the first planned target of ``target_file`` as the coil frame C in the head
+    frame H: ``T_head_mri @ T_mri_c_m(matsimnibs)``, the truth the planned coil aims at."""
+    from tmsbot.services.navigator.targets import T_mri_c_m, load_targets
+
+    if not truth_file:
+        raise ValueError("a planned target in the simulator needs mri_truth_file (T_head_mri)")
+    M = load_targets(target_file)[0].matsimnibs
+    return load_truth(truth_file) @ T_mri_c_m(M)
+
+
 def main(argv: list[str] | None = None) -> None:
     import argparse
 

@@ -61,6 +61,10 @@ class SimService(Service):
 
     # ----- world -------------------------------------------------------------------------
     def _target(self) -> np.ndarray:
+        if self.settings.target_file:
+            from tmsbot.sim.mri_example import planned_target_in_head
+
+            return planned_target_in_head(self.settings.target_file, self.settings.mri_truth_file)
         T_head_target = self._head_shape().scalp_target(self.settings.target)
         T_gap = np.eye(4)
         T_gap[2, 3] = -self.settings.target_gap_mm / 1000.0  # target z points into the head
@@ -98,7 +102,7 @@ class SimService(Service):
         else:
             noise = KinectNoise() if s.noise else KinectNoise.off()
         # The default head without face motion stays head_model's mesh, as before.
-        plain = not s.head_mesh and s.head == "default" and s.face_motion == "none"
+        plain = not s.head_mesh and s.head == "default" and s.face_motion == "none" and not s.hair
         return SimWorld(
             model=s.model,
             tool=tool,
@@ -110,6 +114,7 @@ class SimService(Service):
             nthreads=s.render_threads,
             q0=q0,
             head=None if plain else self._head_shape(),
+            hair=s.hair,
             face_motion=s.face_motion,
             scene=s.scene,
             scene_seed=s.scene_seed,

@@ -187,6 +187,9 @@ class SimWorld:
         With a view: outside it, the depth of one of this many whole frames rendered from the
         camera's pose, drawn at random each frame, so the frame still shows the room; 0 leaves
         it 0.
+    hair : bool
+        The camera sees hair over a library or mesh head (``sim.hair.hair_mesh``, seeded by
+        ``seed``); the head's truth, contact and distance stay the scalp's.
     T_base_seat : (4, 4), optional
         Where the patient sits: the head at rest the clinic is laid out around (default
         ``T_base_head0``; a rebuilt world passes the first world's, so the room stays put).
@@ -221,6 +224,7 @@ class SimWorld:
         T_base_seat: np.ndarray | None = None,
         view_margin_m: float | None = None,
         view_fill_frames: int = 8,
+        hair: bool = False,
         **robot_kw,
     ) -> None:
         from tmsbot.sim.clinic import check_scene
@@ -264,12 +268,20 @@ class SimWorld:
         else:
             self.head_vertices, self.head_triangles = head.vertices, head.triangles
             moving = head.deformable if self.face_motion != "none" else None
+            seen, absorbing = head.vertices, head.ir_absorbing
+            if hair:
+                # The camera sees the hair; the truth, the contact and the clinic the scalp.
+                if moving is not None:
+                    raise ValueError("hair with face motion is not supported")
+                from tmsbot.sim.hair import hair_mesh
+
+                seen, _, absorbing = hair_mesh(head, np.random.default_rng([seed, 7]))
             self.renderer.add_mesh(
                 "head",
-                head.vertices,
+                seen,
                 head.triangles,
                 albedo=0.6,
-                ir_absorbing=head.ir_absorbing,
+                ir_absorbing=absorbing,
                 deformable=moving,
             )
         if tool == "coil":

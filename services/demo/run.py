@@ -71,6 +71,11 @@ class DemoOptions:
     #: A stimulation session while tracking: a protocol the stimulator knows (single, rtms,
     #: itbs) or a protocol file; tracking lasts until the session ends (at least duration_s).
     protocol: str | None = None
+    #: On a planned target (services/demo/navigation.py): the MRI head model ("example": the
+    #: shipped plan of the simulator's head) and the target file; the navigator registers,
+    #: the compensator follows the plan, nothing is taught.
+    mri: Path | str | None = None
+    target: Path | None = None
 
 
 def robot_sets(robot: str, sets: dict[str, list[str]]) -> dict[str, list[str]]:
@@ -130,6 +135,14 @@ def demo_stack(options: DemoOptions, port: int):
         ]
     if options.protocol is not None:
         sets.setdefault("stimulator", []).append(f"protocol={options.protocol}")
+    if options.mri is not None:
+        from tmsbot.services.demo import navigation
+
+        plan = navigation.plan_files(options.mri, options.target, options.extra_sets, options.out)
+        for name, extra in navigation.navigation_sets(plan).items():
+            sets.setdefault(name, []).extend(extra)
+        if not any(spec.name == "navigator" for spec in stack.process):
+            stack.process.append(navigation.navigator_process(["router", "head-tracker"]))
     for name, extra in options.extra_sets.items():
         sets.setdefault(name, []).extend(extra)
     for spec in stack.process:
@@ -180,6 +193,7 @@ async def run_stages(options: DemoOptions, port: int, progress, bus: dict | None
             bus, progress, calibrator_log=options.out / "logs" / "calibrator.log"
         )
         services = SERVICES + (["stimulator"] if options.protocol is not None else [])
+        services += ["navigator"] if options.mri is not None else []
         await operator.wait_for_services(services, timeout_s=90)
         if options.calibration_file is None:
             await operator.calibrate(options.calibration_timeout_s)
@@ -188,7 +202,12 @@ async def run_stages(options: DemoOptions, port: int, progress, bus: dict | None
         await operator.mount_coil()
         await operator.wait_for_tracking(timeout_s=30)
         await asyncio.sleep(1.0)  # a few frames of a settled reference before teaching
-        await operator.teach_target()
+        if options.mri is None:
+            await operator.teach_target()
+        else:  # the target is the plan's once the navigator has registered the MRI
+            from tmsbot.services.demo.navigation import wait_for_registration
+
+            await wait_for_registration(bus, progress)
         await operator.approach(timeout_s=60)
         if options.protocol is None:
             await operator.track(options.duration_s, options.profile)
@@ -301,6 +320,11 @@ def run_demo(options: DemoOptions) -> int:
         f"recording: {recording} (opens in Foxglove as a 3D scene)"
     )
     missed = print_summary(report)
+    if options.mri is not None:
+        from tmsbot.services.demo import navigation
+
+        missed += navigation.report_navigation(report, options, recording)
+        (out / "report.json").write_text(report_json(report) + "\n")
     print(
         f"whole stack peak memory: {peak_pss_mb:.0f} MB PSS, shared pages counted once "
         f"(target <= {TARGETS['stack_pss_mb']:.0f} MB; the RSS of every process summed, "

@@ -66,6 +66,10 @@ def load_plan(s: NavigatorSettings):
     names = [t.name for t in targets]
     if s.target_name and s.target_name not in names:
         raise ValueError(f"target {s.target_name!r} is not in the plan ({', '.join(names)})")
+    # Warm up while no head is seen yet: open3d's import and first ICP cost ~1-2 s, which the
+    # first registration would otherwise wait for.
+    import open3d  # noqa: F401
+
     return scalp, targets, names.index(s.target_name) if s.target_name else 0
 
 
