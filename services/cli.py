@@ -24,33 +24,13 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import typer  # noqa: E402
 
-from tmsbot.services.cli_options import ConfigOpt, ConnectOpt, ListenOpt, ModeOpt, RigOpt
+from tmsbot.services.cli_options import ConfigOpt, ListenOpt, RigOpt, bus_options, bus_settings
 
 app = typer.Typer(
     help="tmsbot: keep a TMS coil on target while the head moves.",
     no_args_is_help=True,
     add_completion=False,
 )
-
-
-def bus_settings(
-    rig: str | None = None,
-    mode: str | None = None,
-    connect: list[str] | None = None,
-    listen: list[str] | None = None,
-    config: Path | None = None,
-):
-    """BusSettings from env, with any flag given overriding it."""
-    from tmsbot.services.bus import BusSettings
-
-    overrides = {
-        "rig": rig,
-        "mode": mode,
-        "connect": connect or None,
-        "listen": listen or None,
-        "config_file": config,
-    }
-    return BusSettings(**{k: v for k, v in overrides.items() if v is not None})
 
 
 def parse_sets(pairs: list[str] | None) -> dict[str, object]:
@@ -79,6 +59,7 @@ def resolve_key(name_or_key: str, rig: str | None) -> str:
 
 
 @app.command()
+@bus_options()
 def run(
     services: Annotated[
         list[str],
@@ -90,11 +71,7 @@ def run(
     set_: Annotated[
         list[str] | None, typer.Option("--set", "-s", help="Setting override name=value.")
     ] = None,
-    rig: RigOpt = None,
-    mode: ModeOpt = None,
-    connect: ConnectOpt = None,
-    listen: ListenOpt = None,
-    config: ConfigOpt = None,
+    bus_config=None,
     log_level: Annotated[str, typer.Option(help="DEBUG, INFO, WARNING.")] = "INFO",
 ) -> None:
     """Run one service as this process until SIGINT/SIGTERM; or several, composed.
@@ -109,11 +86,10 @@ def run(
         classes = [load_service(name) for name in services]
     except ValueError as error:
         raise typer.BadParameter(str(error)) from error
-    bus = bus_settings(rig, mode, connect, listen, config)
     if len(classes) == 1:
-        serve_as_process(classes[0], parse_sets(set_), bus, log_level)
+        serve_as_process(classes[0], parse_sets(set_), bus_config, log_level)
         return
-    serve_composed_as_process(classes, composed_sets(services, set_), bus, log_level)
+    serve_composed_as_process(classes, composed_sets(services, set_), bus_config, log_level)
 
 
 def composed_sets(services: list[str], pairs: list[str] | None) -> dict[str, dict[str, object]]:
@@ -272,16 +248,15 @@ def _watch(key_expr: str, settings, on_sample, seconds: float | None, count: int
 
 
 @app.command("list")
+@bus_options(mode=False, listen=False)
 def list_keys(
     seconds: Annotated[float, typer.Option(help="How long to listen.")] = 2.0,
-    rig: RigOpt = None,
-    connect: ConnectOpt = None,
-    config: ConfigOpt = None,
+    bus_config=None,
 ) -> None:
     """List the keys seen on the bus (``tmsbot/**``) with count and rate."""
     from tmsbot.schemas.keys import spec_for_key
 
-    settings = bus_settings(rig, None, connect, None, config)
+    settings = bus_config
     seen: dict[str, int] = {}
     _watch(
         "tmsbot/**",
@@ -305,19 +280,18 @@ def list_keys(
 
 
 @app.command()
+@bus_options(mode=False, listen=False)
 def echo(
     key_name: Annotated[str, typer.Argument(metavar="KEY", help="Registered name or key expr.")],
     count: Annotated[int | None, typer.Option("--count", "-n")] = None,
     seconds: Annotated[float | None, typer.Option()] = None,
     bulk: Annotated[bool, typer.Option(help="Print bulk data fields (base64) too.")] = False,
-    rig: RigOpt = None,
-    connect: ConnectOpt = None,
-    config: ConfigOpt = None,
+    bus_config=None,
 ) -> None:
     """Print decoded messages on KEY, one JSON line each (bulk ``data`` elided unless --bulk)."""
     from tmsbot.schemas.keys import spec_for_key
 
-    settings = bus_settings(rig, None, connect, None, config)
+    settings = bus_config
 
     def on_sample(k: str, payload: bytes, recv_ns: int) -> None:
         spec = spec_for_key(k)
@@ -333,24 +307,24 @@ def echo(
         typer.echo(json.dumps({"key": k, "recv_ns": recv_ns, "valid": valid, "message": obj}))
         sys.stdout.flush()
 
-    _watch(resolve_key(key_name, rig), settings, on_sample, seconds, count)
+    _watch(resolve_key(key_name, settings.rig), settings, on_sample, seconds, count)
 
 
 @app.command()
+@bus_options(mode=False, listen=False)
 def hz(
     key_name: Annotated[str, typer.Argument(metavar="KEY")],
     seconds: Annotated[float, typer.Option(help="Measuring window.")] = 5.0,
-    rig: RigOpt = None,
-    connect: ConnectOpt = None,
-    config: ConfigOpt = None,
+    bus_config=None,
 ) -> None:
     """Measure the rate and jitter of KEY over a window; prints one JSON object."""
     import numpy as np
 
-    settings = bus_settings(rig, None, connect, None, config)
+    settings = bus_config
     stamps: list[int] = []
-    _watch(resolve_key(key_name, rig), settings, lambda k, p, t: stamps.append(t), seconds, None)
-    result: dict[str, object] = {"key": resolve_key(key_name, rig), "count": len(stamps)}
+    key_expr = resolve_key(key_name, settings.rig)
+    _watch(key_expr, settings, lambda k, p, t: stamps.append(t), seconds, None)
+    result: dict[str, object] = {"key": key_expr, "count": len(stamps)}
     if len(stamps) >= 2:
         dt = np.diff(np.asarray(stamps, dtype=np.int64)) / 1e6
         result |= {
