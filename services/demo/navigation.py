@@ -71,9 +71,10 @@ def plan_files(
         made = PlanFiles(out / "plan" / f"t1_{head}.nii.gz", out / "plan" /
                          f"target_{head}_c3.json", out / "plan" / f"truth_{head}.json")  # fmt: skip
         if not all(p.is_file() for p in (made.mri, made.target, made.truth)):
-            from tmsbot.sim.mri_example import write_example
+            from tmsbot.services.common.simulator import simulator_attr
 
-            write_example(out / "plan", head, seed)
+            # The simulator's head made into an MRI (looked up by name: no sim import).
+            simulator_attr("mri_example", "write_example")(out / "plan", head, seed)
         return made
     for path in (mri, target):
         if not Path(path).is_file():
@@ -199,9 +200,9 @@ def navigation_report(recording: Path, truth: Path | None, depth_mm: float = 20.
     if truth is None:
         out["tre_mm"] = "no truth for this MRI (truth_<head>.json)"
     else:
-        from tmsbot.sim.mri_example import load_truth
+        from tmsbot.services.common.simulator import simulator_attr
 
-        T_htrue_mri = load_truth(truth)
+        T_htrue_mri = simulator_attr("mri_example", "load_truth")(truth)
         T_htrack_mri = _pose(reg["T_head_mri"])
         M_c = _pose(reg["T_mri_coil"])  # the planned coil (C) in MRI metres
         q = np.append(M_c[:3, 3] + 1e-3 * depth_mm * M_c[:3, 2], 1.0)  # C's z into the head
