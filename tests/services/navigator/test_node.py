@@ -154,3 +154,60 @@ def test_the_navigator_registers_reports_the_error_and_flags_a_slip(scene, liste
                 streamer.cancel()
 
     asyncio.run(main())
+
+
+@pytest.mark.slow
+def test_another_subjects_mri_is_refused_and_never_gives_a_target(scene, tmp_path,
+                                                                  listen_settings, port,
+                                                                  processes):  # fmt: skip
+    _, images, k, T_cam_htrue = scene
+    other = write_example(tmp_path, "small_round")
+    intrinsics = CameraIntrinsics(width=k.width, height=k.height, fx=k.fx, fy=k.fy, cx=k.cx,
+                                  cy=k.cy)  # fmt: skip
+
+    async def main():
+        async with Bus(listen_settings, "test") as bus:
+            regs = bus.subscribe("navigator/registration", NavigationRegistration, latest=False)
+            errors = bus.subscribe("navigator/error", NavigationError)
+            health = bus.subscribe("navigator/health")
+            depth_pub = bus.publisher("camera/depth", DepthFrame)
+            pose_pub = bus.publisher("head_tracker/pose", HeadPose)
+            processes.tmsbot(
+                "run", "navigator",
+                "--set", f"head_model={other['mri']}", "--set", f"target_file={other['target']}",
+                "--set", "retry_s=1", *endpoints(port),
+            )  # fmt: skip
+            await health.get(timeout=30)
+            await asyncio.gather(depth_pub.wait_matched(10), pose_pub.wait_matched(10))
+            states = []
+            end = time.monotonic() + 25.0
+            i = 0
+            while time.monotonic() < end and states.count("refused") < 2:
+                stamp = time.time_ns()
+                header = depth_pub.header(stamp, "cam", stamp)
+                depth_pub.put(DepthFrame.from_array(header, images[i % len(images)],
+                                                    intrinsics=intrinsics))  # fmt: skip
+                i += 1
+                await asyncio.sleep(0.004)
+                pose_pub.put(
+                    HeadPose(
+                        header=pose_pub.header(stamp, "cam", source_stamp_ns=stamp),
+                        state="TRACKING",
+                        T_cam_head=Pose.from_matrix(T_cam_htrue),
+                        reference_stamp_ns=REFERENCE_NS,
+                    )
+                )
+                await asyncio.sleep(0.029)
+                try:
+                    reg = await regs.get(timeout=0.001)
+                except TimeoutError:
+                    continue
+                states.append(reg.state)
+                assert reg.T_head_mri is None
+                if reg.state == "refused":
+                    print(reg.reason)
+                    assert "poor registration" in reg.reason or "mirrored" in reg.reason
+            assert states.count("refused") >= 2 and "accepted" not in states, states
+            assert errors.peek() is None  # no live error without a registration in use
+
+    asyncio.run(main())
