@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import random
 import re
 import signal
 import socket
@@ -958,20 +957,6 @@ class URServers:
         self.drop_connections()
         for thread in self._threads:
             thread.join(timeout=1.0)
-
-
-def free_loopback_host(ports=(RTDE_PORT, SCRIPT_PORT, DASHBOARD_PORT), tries: int = 50) -> str:
-    """A ``127.x.y.z`` address on which all of ``ports`` are free (for one more emulator)."""
-    for _ in range(tries):
-        host = f"127.{random.randint(1, 254)}.{random.randint(1, 254)}.{random.randint(2, 254)}"
-        try:
-            for port in ports:
-                with socket.create_server((host, port)):
-                    pass
-        except OSError:
-            continue
-        return host
-    raise RuntimeError(f"no loopback address with ports {ports} free after {tries} tries")
 
 
 def run_cycles(arm: EmulatedArm, stop: threading.Event) -> None:

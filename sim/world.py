@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from tmsbot.robot.coil import coil_face_points, coil_mesh
-from tmsbot.schemas.geometry import invert, rotation_angle_rad
+from tmsbot.schemas.geometry import invert, look_at, rotation_angle_rad
 from tmsbot.sim.distance_field import SurfaceDistance, head_distance
 from tmsbot.sim.head_library import HeadShape, head_shape
 from tmsbot.sim.head_model import head_mesh, scalp_target
@@ -51,28 +51,6 @@ T_FLANGE_MARKER = np.array(
 BOARD = (8, 6, 0.030, 0.015)
 #: UR5 joint angles (rad) holding the coil 50 mm above C3 at the default head pose.
 Q_HOME = np.array([2.685, -1.889, 1.887, 0.443, 1.160, -0.189])
-
-
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:
-    """Camera pose ``T_world_cam`` (OpenCV: z forward, y down) at ``eye`` looking at ``target``.
-
-    Parameters
-    ----------
-    eye, target, up : (3,) arrays, metres, world frame; ``up`` maps to image-up (-y).
-    """
-    eye, target, up = (np.asarray(a, dtype=np.float64) for a in (eye, target, up))
-    z = target - eye
-    if np.linalg.norm(z) < 1e-9:
-        raise ValueError("eye and target must differ")
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-9:
-        raise ValueError("up must not be parallel to the viewing direction")
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
-    return T
 
 
 #: Camera 1.15 m from the head centre, in front of the face, toward the robot and above.
