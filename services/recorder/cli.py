@@ -18,8 +18,8 @@ def report_file(file: Path, plots: Path | None = None, html: Path | None = None)
     reader = RecordingReader(file)
     stimulation = pulse_report.PulseCollector()
     data = collect(
-        (*stimulation.passing(m.key, m.log_time_ns, m.payload), m.publisher)
-        for m in reader.messages()
+        ((m.key, m.log_time_ns, m.payload, m.publisher) for m in reader.messages()),
+        on_admitted=stimulation.passing,
     )
     result = summarise(data)
     pulses, states, truth = stimulation.messages()

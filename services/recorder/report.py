@@ -14,7 +14,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import json
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -115,7 +115,9 @@ def _split(key_expr: str) -> tuple[str | None, str | None]:
     return None, None
 
 
-def collect(messages: Iterable[tuple]) -> ReportData:
+def collect(
+    messages: Iterable[tuple], on_admitted: Callable[[str, int, bytes], object] | None = None
+) -> ReportData:
     """Admit every message once, as a consumer would, keeping what the report needs of those
     taken (every message counts in its key's count and rate; only admitted ones in figures).
 
@@ -126,6 +128,9 @@ def collect(messages: Iterable[tuple]) -> ReportData:
         receive order (as the recorder wrote them; ``publisher`` as its channel names it,
         ``RecordedMessage.publisher``: without one, every message counts as one anonymous
         publisher's). Liveliness changes (:data:`LIVELINESS_TOPIC`) in their place.
+    on_admitted
+        Called ``(key, log_time_ns, payload)`` for every registered message admitted (the
+        pulse section's collector: it sees only what a consumer would have taken).
     """
     data = ReportData()
     for item in messages:
@@ -157,6 +162,8 @@ def collect(messages: Iterable[tuple]) -> ReportData:
         message = data.admission.admit(key_expr, spec, payload, publisher, log_ns)
         if message is None:
             continue
+        if on_admitted is not None:
+            on_admitted(key_expr, log_ns, payload)
         header = getattr(message, "header", None)
         if header is None:
             continue

@@ -152,3 +152,35 @@ def test_a_sample_the_recorder_took_late_is_judged_when_it_was_sent():
     late = (name, T0 + 900 * MS, state(1, T0 + 100 * MS, T0 + 500 * MS), source(MC))
     admission = build_report([on_time, late])["admission"]
     assert admission["refused"] == {name: {"stale": 1}}
+
+
+def test_the_pulse_section_counts_only_the_stimulators_own_pulses(tmp_path):
+    """A recording (the recorder's writer) with the stimulator's 5 pulses and 3 forged ones
+    from another session: ``tmsbot report`` counts 5 and refuses 3 as second publisher."""
+    from tmsbot.schemas.stimulation import Pulse
+    from tmsbot.services.recorder.cli import report_file
+    from tmsbot.services.recorder.writer import McapRecordWriter
+
+    def pulse(i: int) -> Pulse:
+        due = T0 + i * 20 * MS
+        return Pulse(
+            header=Header(stamp_ns=due, seq=i, frame_id="head"), index=i, protocol="itbs",
+            backend="sim", intensity_pct_mso=50, planned_index=i, train=0, due_ns=due,
+            planned_ns=due, enabled=True, on_target=True, tracking_state="TRACKING",
+        )  # fmt: skip
+
+    stim, forger = source("9555"), source(FORGER)
+    writer = McapRecordWriter(tmp_path / "run.mcap")
+    token_msg = token("stimulator", "9555", True, T0 - 10 * MS)
+    writer.write(token_msg[0], token_msg[2], token_msg[1])
+    name = key("stimulator/pulse")
+    for i in range(5):
+        p = pulse(i)
+        writer.write(name, p.to_json(), p.header.stamp_ns + MS, stim)
+        if i < 3:
+            forged_pulse = p.model_copy(update={"index": 100 + i, "intensity_pct_mso": 90})
+            writer.write(name, forged_pulse.to_json(), p.header.stamp_ns + 2 * MS, forger)
+    writer.close()
+    report = report_file(tmp_path / "run.mcap")
+    assert report["pulses"]["count"] == 5
+    assert report["admission"]["refused"] == {name: {"second_publisher": 3}}
