@@ -154,19 +154,6 @@ def frame_cloud_points(frame, K: np.ndarray) -> np.ndarray:
     return depth_cloud_points(depth_m, K, (x0, y0))
 
 
-def _simulated_head() -> tuple[np.ndarray, np.ndarray] | None:
-    """The simulator's default head mesh ((V, 3) m, (F, 3) faces) drawn on ``truth/head``, or
-    None where the simulator is not installed (a real rig's recording has no truth frames).
-    Looked up by name: the recorder does not import the simulator."""
-    from tmsbot.services.common.simulator import SimulatorMissingError, simulator_attr
-
-    try:
-        return simulator_attr("head_model", "head_mesh")(3)
-    except SimulatorMissingError as error:
-        log.info("event=foxglove_no_simulated_head error=%r", error)
-        return None
-
-
 class FoxgloveConverter:
     """Our bus messages in, Foxglove messages out (see the module docstring for the frames).
 
@@ -438,101 +425,17 @@ class FoxgloveConverter:
     def scene_update(self, stamp_ns: int = 0) -> bytes:
         """The encoded ``SceneUpdate`` of the static models (built once, then reused).
 
-        Entities are frame-locked, so they move with their frames: the simulated head mesh on
-        ``truth/head`` (when the simulator is installed: :func:`_simulated_head`), the coil mesh
+        Entities are frame-locked, so they move with their frames (``foxglove_scene.py``): the
+        simulated head mesh on ``truth/head`` (when the simulator is installed), the coil mesh
         on ``coil`` and ``truth/coil``, an arrow along the coil's +z on ``target``, the arm's
         URDF meshes (STL, embedded) on ``arm/<link>``.
         """
-        if self._scene_bytes is not None:
-            return self._scene_bytes
-        from tmsbot.robot.coil import coil_mesh
+        if self._scene_bytes is None:
+            from tmsbot.services.recorder.foxglove_scene import scene_entities
 
-        fm = self.fm
-        ts = _stamp(fm, stamp_ns)
-        eye = _pose(fm, np.eye(4))
-
-        def triangles(vertices, faces, rgba):
-            return fm.TriangleListPrimitive(
-                pose=eye,
-                points=[fm.Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in vertices],
-                color=fm.Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]),
-                indices=np.asarray(faces, dtype=np.int64).ravel().tolist(),
-            )
-
-        coil_v, coil_f = coil_mesh(24)
-        entities = []
-        head = _simulated_head()
-        if head is not None:
-            entities.append(
-                fm.SceneEntity(
-                    timestamp=ts,
-                    frame_id="truth/head",
-                    id="head",
-                    frame_locked=True,
-                    triangles=[triangles(*head, (0.95, 0.80, 0.70, 0.6))],
-                )
-            )
-        entities += [
-            fm.SceneEntity(
-                timestamp=ts,
-                frame_id="coil",
-                id="coil",
-                frame_locked=True,
-                triangles=[triangles(coil_v, coil_f, (0.2, 0.4, 0.9, 0.9))],
-            ),
-            fm.SceneEntity(
-                timestamp=ts,
-                frame_id="truth/coil",
-                id="truth/coil",
-                frame_locked=True,
-                triangles=[triangles(coil_v, coil_f, (0.2, 0.8, 0.3, 0.35))],
-            ),
-            fm.SceneEntity(
-                timestamp=ts,
-                frame_id="target",
-                id="target",
-                frame_locked=True,
-                arrows=[
-                    fm.ArrowPrimitive(
-                        # Foxglove's arrow points along +x: turn it onto the coil's +z.
-                        pose=_pose(
-                            fm,
-                            np.array(
-                                [[0, 0, -1, 0], [0, 1, 0, 0], [1, 0, 0, -0.05], [0, 0, 0, 1.0]]
-                            ),
-                        ),
-                        shaft_length=0.04,
-                        shaft_diameter=0.004,
-                        head_length=0.01,
-                        head_diameter=0.01,
-                        color=fm.Color(r=1.0, g=0.2, b=0.2, a=1.0),
-                    )
-                ],
-            ),
-        ]
-        if self._arm_model is not None:
-            for mesh in self._arm_meshes:
-                if not mesh.path.exists():
-                    continue
-                entities.append(
-                    fm.SceneEntity(
-                        timestamp=ts,
-                        frame_id=f"arm/{mesh.link}",
-                        id=f"arm/{mesh.link}",
-                        frame_locked=True,
-                        models=[
-                            fm.ModelPrimitive(
-                                pose=_pose(fm, mesh.T_link_mesh),
-                                scale=fm.Vector3(x=mesh.scale[0], y=mesh.scale[1], z=mesh.scale[2]),
-                                color=fm.Color(r=0.7, g=0.7, b=0.75, a=1.0),
-                                override_color=True,
-                                media_type="model/stl",
-                                data=mesh.path.read_bytes(),
-                            )
-                        ],
-                    )
-                )
-        self._scene_bytes = fm.SceneUpdate(entities=entities).encode()
+            meshes = self._arm_meshes if self._arm_model is not None else []
+            entities = scene_entities(self.fm, stamp_ns, meshes)
+            self._scene_bytes = self.fm.SceneUpdate(entities=entities).encode()
         return self._scene_bytes
 
     def _scene_if_due(self, log_ns: int) -> list[VizMessage]:
