@@ -60,6 +60,17 @@ class HeadTrackerSettings(BaseSettings):
     watch_camera: bool = True
     camera_max_head_shift_mm: float = Field(default=1.5, gt=0)
     camera_max_rotation_deg: float = Field(default=0.15, gt=0)
+    # smoothing (smooth.SmoothingSettings)
+    #: The head's acceleration spread the pose filter allows (white between frames): smaller
+    #: smooths more, and lags more in a sudden turn. On the Kinect v2 nominal profile (whose
+    #: per-frame noise is spatially correlated: a frame registers ~0.8 deg off, white in time)
+    #: 30 deg/s^2 and 0.02 m/s^2 cut the error a taught coil sees at C3 (tests/bench/
+    #: clinic_track.py, RMS mm) 1.39 -> 1.05, 1.63 -> 1.31 (random_smooth, seeds 0 and 1, tuned
+    #: on), 1.35 -> 1.19 (default head, layout 0, never tuned on), 1.69 -> 1.49 on sudden turns;
+    #: on the simple noise they lag a 10 deg sudden turn (0.07 -> 0.28 deg RMS,
+    #: tests/services/head_tracker/test_fusion.py's motion), so the defaults stay.
+    smooth_accel_deg_s2: float = Field(default=200.0, gt=0)
+    smooth_accel_m_s2: float = Field(default=0.2, gt=0)
     # reference (reference.ReferenceSettings)
     #: Still frames averaged into the reference model.
     reference_frames: int = Field(default=8, ge=1, le=100)
@@ -100,6 +111,11 @@ class HeadTrackerSettings(BaseSettings):
                 enabled=self.watch_camera,
                 max_head_shift_m=self.camera_max_head_shift_mm * 1e-3,
                 max_rotation_deg=self.camera_max_rotation_deg,
+            ),
+            smoothing=replace(
+                base.smoothing,
+                accel_sigma_rad_s2=math.radians(self.smooth_accel_deg_s2),
+                accel_sigma_m_s2=self.smooth_accel_m_s2,
             ),
             register=replace(
                 base.register,

@@ -25,6 +25,7 @@ from tmsbot.schemas import (
 from tmsbot.services.bus import Bus
 from tmsbot.services.head_tracker.config import HeadTrackerSettings
 from tmsbot.services.head_tracker.node import HeadTrackerService, depth_mm_of
+from tmsbot.services.head_tracker.tracker import TrackerSettings
 from tmsbot.services.recorder.evaluate import head_offset, tracking_error
 from tmsbot.sim.head_model import head_mesh
 from tmsbot.sim.kinect import DepthRenderer, Intrinsics, KinectNoise
@@ -264,6 +265,11 @@ def test_settings_reach_the_tracker(monkeypatch):
     ).tracker_settings()
     assert not t.segment.enabled and t.segment.jaw_below_m == 0.07
     assert not t.camera_motion.enabled and t.camera_motion.max_head_shift_m == 0.002
+    default = HeadTrackerSettings().tracker_settings().smoothing
+    assert default == TrackerSettings().smoothing  # the settings' defaults are the filter's
+    t = HeadTrackerSettings(smooth_accel_deg_s2=30.0, smooth_accel_m_s2=0.02).tracker_settings()
+    np.testing.assert_allclose(t.smoothing.accel_sigma_rad_s2, math.radians(30.0), rtol=1e-12)
+    assert t.smoothing.accel_sigma_m_s2 == 0.02
     with pytest.raises(ValueError, match="max_frame_age_ms"):
         HeadTrackerSettings(max_frame_age_ms=0)
 
