@@ -241,15 +241,19 @@ class NavigatorService(Service):
             t0 = time.perf_counter()
             try:
                 reg = await loop.run_in_executor(
-                    None, lambda c=cloud: register_face(session.scalp, c.points_m,
-                                                        viewpoint_m=c.viewpoint_m)
+                    None, lambda c=cloud, r=ref: register_face(
+                        session.scalp, c.points_m, viewpoint_m=c.viewpoint_m,
+                        cancel=lambda: r != session.reference_stamp_ns,
+                    )
                 )  # fmt: skip
                 error = ""
             except RegistrationRefusedError as exc:
                 reg, error = None, str(exc)
             duration_s = time.perf_counter() - t0
             if ref != session.reference_stamp_ns:
-                continue  # the reference changed during the fit: it is of another H
+                # The reference changed during the fit: it is of another H (stopped early).
+                log.info("event=registration_dropped after_s=%.2f: new head reference", duration_s)
+                continue
             verdict = session.judge(reg, cloud, error)
             self.counts[verdict.state] += 1
             after_ns = session.newest_stamp_ns()

@@ -39,6 +39,15 @@ class RegistrationRefusedError(ValueError):
     """A registration that must not be used: the message says why."""
 
 
+class RegistrationCancelledError(RegistrationRefusedError):
+    """A fit stopped by its caller (``register_face(..., cancel=...)``)."""
+
+
+def _check_cancel(cancel) -> None:
+    if cancel is not None and cancel():
+        raise RegistrationCancelledError("registration cancelled: its cloud no longer applies")
+
+
 @dataclass(frozen=True)
 class RegistrationSettings:
     """Parameters of the face registration (lengths in mm).
@@ -249,6 +258,7 @@ def coarse_view_grid(
     cloud_m: np.ndarray,
     s: RegistrationSettings,
     viewpoint_m: np.ndarray,
+    cancel=None,
 ) -> list[np.ndarray]:
     """Starts ``T_frame_mri`` from the one thing a markerless set-up guarantees: the camera
     sees the face. The MRI's anterior axis is put within ``grid_cone_deg`` of the direction to
@@ -284,6 +294,7 @@ def coarse_view_grid(
     )
     scored = []
     for y_axis in dirs:
+        _check_cancel(cancel)
         a = np.array([0.0, 0.0, 1.0]) if abs(y_axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
         x0 = np.cross(y_axis, a)
         x0 /= np.linalg.norm(x0)
@@ -494,6 +505,7 @@ def register_face(
     fiducials_mri_mm: np.ndarray | None = None,
     fiducials_frame_m: np.ndarray | None = None,
     viewpoint_m: np.ndarray | None = (0.0, 0.0, 0.0),
+    cancel=None,
 ) -> Registration:
     """Register the MRI scalp's face to a head cloud seen by the camera.
 
@@ -512,6 +524,9 @@ def register_face(
     viewpoint_m : (3,), optional
         The camera's centre in the cloud's frame (the origin for a cloud in the camera frame);
         only face points facing it are fitted. None: every face point.
+    cancel : callable, optional
+        Asked between the coarse search's steps and the refined starts; True stops the fit
+        (``RegistrationCancelledError``): its cloud no longer applies (a new head reference).
 
     Returns
     -------
@@ -560,9 +575,10 @@ def register_face(
         for k, voxel_mm in enumerate(s.coarse_voxels_mm)
     )
     if vp is not None and s.coarse == "grid":
-        grid = coarse_view_grid(scalp, face, normals, cloud, s, vp)
+        grid = coarse_view_grid(scalp, face, normals, cloud, s, vp, cancel)
         starts, coarse = iter(grid[: s.grid_refined]), "view_grid"
     for T0 in starts:
+        _check_cancel(cancel)
         if not faces_viewpoint(T0, vp, face):
             continue
         T = refine_icp(T0, face, normals, cloud, s, vp)
@@ -649,6 +665,7 @@ def T_head_mri(T_head_frame: np.ndarray, reg: Registration) -> np.ndarray:
 
 __all__ = [
     "Registration",
+    "RegistrationCancelledError",
     "RegistrationRefusedError",
     "RegistrationSettings",
     "T_head_mri",

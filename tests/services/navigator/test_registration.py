@@ -125,3 +125,18 @@ def test_too_small_a_cloud_is_refused(case):
 def test_ras_axes_of_the_phantom():
     # The phantom's MRI world is RAS: x right (-H y), y anterior (H x), z up.
     np.testing.assert_allclose(R_RAS_HEAD @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+
+
+def test_a_fit_stops_when_its_caller_cancels(scalp):
+    from tmsbot.services.navigator.registration import RegistrationCancelledError
+
+    cloud = np.random.default_rng(3).normal([0.0, 0.0, 1.1], 0.05, (2000, 3))
+    asked = []
+
+    def cancel():
+        asked.append(1)
+        return len(asked) > 2  # a new head reference after the search began
+
+    with pytest.raises(RegistrationCancelledError, match="cancelled"):
+        register_face(scalp, cloud, cancel=cancel)
+    assert len(asked) == 3
