@@ -9,9 +9,11 @@ import time
 import numpy as np
 import pytest
 from fault_stack import MAX_JUMP_MM, arm_speeds, first_still_ns, now_ns, pause
-from inject import restamped
+from inject import refused_counts, restamped
 
 from tmsbot.services.motion_compensator.config import MotionCompensatorSettings
+
+from support import wait_until
 
 pytestmark = [pytest.mark.faults, pytest.mark.slow]
 
@@ -27,7 +29,17 @@ def _raw(stack, key):
 
 
 def test_delayed_head_poses_are_stale_and_never_acted_on(stack, record):
+    """Sent by the suite's session, not the head tracker's: the compensator refuses every one
+    (a second publisher on its key, one producer per key) before its own stale rule would
+    hold on them; counted in its heartbeat, none becomes a goal."""
     row, t0 = stack.begin("delayed head poses (500 ms old)")
+    key = f"tmsbot/{stack.rig}/head_tracker/pose"
+
+    def refused() -> int:
+        kinds = refused_counts(stack).get("motion_compensator", {}).get(key, {})
+        return kinds.get("second_publisher", 0) + kinds.get("stale", 0)
+
+    before = refused()
     pub = stack.publisher("head_tracker/pose")
     markers = set()
     for _ in range(60):
@@ -38,7 +50,8 @@ def test_delayed_head_poses_are_stale_and_never_acted_on(stack, record):
     row = record(stack.finish(row, t0, now_ns()))
     acted = [g for _, g in stack.watch.since("goals", t0) if g.header.stamp_ns in markers]
     assert row.survived, row.note
-    assert "stale" in row.kinds, f"no stale event: {row.kinds}"
+    # A heartbeat a second carries the counts.
+    assert wait_until(lambda: refused() - before >= 60, 3), (before, refused(), row.kinds)
     assert not acted
     assert row.coil_jump_mm < MAX_JUMP_MM and not stack.contacts(t0)
 
