@@ -71,16 +71,23 @@ def lab_passwords(folder: Path | None = None) -> tuple[dict[str, str], Path]:
     """The passwords kept in ``folder`` (default ``<state_dir>/secrets``), made now (and
     written, :func:`write_secrets`) when there are none yet or a user is missing; returns
     them and the router's dictionary file."""
+    import fcntl
+
     folder = (folder or state_dir() / "secrets").resolve()
+    folder.mkdir(parents=True, exist_ok=True)
+    folder.chmod(0o700)
     users_file = folder / "users.txt"
     wanted = {u.name for u in USERS}
-    kept = read_passwords(users_file) if users_file.exists() else {}
-    if set(kept) >= wanted and not example_passwords(kept):
-        return kept, users_file
-    passwords = {**new_passwords(), **{n: p for n, p in kept.items() if n in wanted}}
-    if example_passwords(passwords):
-        passwords = new_passwords()
-    write_secrets(folder, passwords)
+    # Two first starts at once (two demos) must not each write passwords of their own.
+    with open(folder / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        kept = read_passwords(users_file) if users_file.exists() else {}
+        if set(kept) >= wanted and not example_passwords(kept):
+            return kept, users_file
+        passwords = {**new_passwords(), **{n: p for n, p in kept.items() if n in wanted}}
+        if example_passwords(passwords):
+            passwords = new_passwords()
+        write_secrets(folder, passwords)
     return passwords, users_file
 
 
