@@ -28,6 +28,15 @@ class SimSettings(BaseSettings):
     servoj_gain: float = Field(default=300.0, ge=100, le=2000)
     ur_emulator_host: str = "127.0.0.1"
     ur_emulator_series: Literal["cb3", "e-series"] = "cb3"
+    #: What moves the head: ``profile`` (the motion profile sets its pose directly) or
+    #: ``robot``: a rigid phantom head on a second UR arm (sim/phantom.py) that plays the
+    #: profiles through servoJ, the head's truth its forward kinematics; its emulated
+    #: controller serves RTDE on ``phantom_host`` (empty: not served) for a lab's joint log.
+    head_mover: Literal["profile", "robot"] = "profile"
+    phantom_model: Literal["ur3", "ur5"] = "ur5"
+    phantom_host: str = "127.0.0.3"
+    #: Ray-cast the phantom arm and the head's stem too (the camera sees them, as in a lab).
+    phantom_render: bool = True
     #: Depth frame rate (Kinect v2: 30 Hz).
     fps: float = Field(default=30.0, gt=0, le=120)
     #: What is on the flange at start: the coil, the calibration board, or nothing.
@@ -80,6 +89,12 @@ class SimSettings(BaseSettings):
     #: image every frame.
     clinic_view: Literal["head", "full"] = "head"
     clinic_view_margin_m: float = Field(default=0.15, ge=0.0, le=2.0)
+    #: Knock the camera this many seconds after the first head_motion request (the demo's
+    #: tracking phase; sim/camera_bump.py), by camera_bump_shift_mm and camera_bump_turn_deg
+    #: along oblique axes; < 0: never.
+    camera_bump_at_s: float = -1.0
+    camera_bump_shift_mm: float = Field(default=2.0, ge=0.0, le=50.0)
+    camera_bump_turn_deg: float = Field(default=0.2, ge=0.0, le=10.0)
     #: Non-rigid face motion of a library head: none, talk, yawn, twitch.
     face_motion: str = "none"
     seed: int = 0

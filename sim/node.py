@@ -28,6 +28,7 @@ from tmsbot.schemas import (
     now_ns,
 )
 from tmsbot.services.service import Service
+from tmsbot.sim.camera_bump import CameraBumpSchedule
 from tmsbot.sim.config import SimSettings
 
 log = logging.getLogger("tmsbot.sim")
@@ -56,6 +57,12 @@ class SimService(Service):
         self._origin = time.monotonic()
         self._contact = False
         self._source_stamp_ns = 0
+        #: The phantom rig with ``head_mover=robot`` (sim/phantom.py), else None.
+        self.phantom = None
+        #: A knock of the camera on a schedule (sim/camera_bump.py; camera_bump_at_s).
+        self.bump = CameraBumpSchedule(
+            settings.camera_bump_at_s, settings.camera_bump_shift_mm, settings.camera_bump_turn_deg
+        )
         #: (render ms, encode + publish ms) of recent frames, for the heartbeat.
         self._timing: collections.deque[tuple[float, float]] = collections.deque(maxlen=90)
 
@@ -155,6 +162,11 @@ class SimService(Service):
         profile = make_profile(name, **kwargs)
         world = self.world
         world.step(self._world_time())
+        self.bump.motion_started(world.t_s)
+        if self.phantom is not None:  # the phantom arm plays it, from where the head is
+            self.phantom.play(profile)
+            log.info("event=head_motion profile=%s mover=robot", name)
+            return
         # Rebase so the head continues from where it is, whatever the profile's pose at 0.
         world.T_base_head0 = world.T_base_head @ np.linalg.inv(profile.pose(0.0))
         world.profile = Shifted(profile, world.t_s)
@@ -170,6 +182,7 @@ class SimService(Service):
             tool, q0=q, T_base_head0=T_base_head, T_base_seat=T_base_seat
         )
         self._emulate_controller()
+        self._attach_phantom()
         log.info("event=tool_mounted tool=%s", tool)
 
     # ----- service -------------------------------------------------------------------------
@@ -189,10 +202,24 @@ class SimService(Service):
                 self.ur_controller.robot = self.world.robot
         self.world.robot = EmulatedArm(self.ur_controller)
 
+    def _attach_phantom(self) -> None:
+        """With ``head_mover=robot``: the world's head rides the phantom arm (sim/phantom.py),
+        its controller served over RTDE on ``phantom_host``; a rebuilt world keeps the rig."""
+        s = self.settings
+        if s.head_mover != "robot":
+            return
+        from tmsbot.sim.phantom import attach_phantom, serve_phantom
+
+        first = self.phantom is None
+        self.phantom = attach_phantom(self.world, self.phantom, s.phantom_model, s.phantom_render)
+        if first and s.phantom_host:
+            self.phantom_servers = serve_phantom(self.phantom, s.phantom_host)
+
     async def run(self) -> None:
         s = self.settings
         self.world = await asyncio.to_thread(self._build_world, s.tool)
         self._emulate_controller()
+        self._attach_phantom()
         self._origin = time.monotonic()
         if s.profile != "still":
             self._set_profile(s.profile)
@@ -307,10 +334,15 @@ class SimService(Service):
             if loop.time() - t_next > period:  # behind: drop frames rather than burst
                 t_next = loop.time()
             self._advance()
+            self._knock_camera()
             stamp_ns = now_ns()
             t0 = time.perf_counter()
             world = self.world
             world.place_objects()
+            if self.phantom is not None and self.settings.phantom_render:
+                from tmsbot.sim.phantom import place_in_renderer
+
+                place_in_renderer(world.renderer, self.phantom)
             # The calibrator needs IR while the board is on; 10 Hz is plenty and halves the cost.
             ir_period = 0.1 if world.tool == "board" else self._ir_period()
             with_ir = ir_period is not None and loop.time() - last_ir >= ir_period
@@ -347,6 +379,19 @@ class SimService(Service):
                 )
             self._publish_truth(stamp_ns)
             self.counts["frames"] += 1
+
+    def _knock_camera(self) -> None:
+        """The scheduled knock of the camera, when it is due: the camera's pose jumps (the
+        truth follows it; the calibration does not)."""
+        T_cam0_cam = self.bump.due(self.world.t_s)
+        if T_cam0_cam is not None:
+            self.world.T_base_cam = self.world.T_base_cam @ T_cam0_cam
+            s = self.settings
+            log.warning(
+                "event=camera_bump shift_mm=%.2f turn_deg=%.3f",
+                s.camera_bump_shift_mm,
+                s.camera_bump_turn_deg,
+            )
 
     def _ir_period(self) -> float | None:
         rate = self.settings.ir_rate_hz_without_board

@@ -323,6 +323,11 @@ class URController:
         A protective stop cannot be unlocked for this long (5 s on a real controller).
     model : str
         Robot model the dashboard reports (``"UR5"``).
+    clock : callable, optional
+        Seconds of the controller's own clock, for RTDE's ``timestamp`` (time since the
+        controller started); ``time.monotonic`` when None. A simulated arm stepped in bursts
+        passes its own time (control periods stepped), so each state carries the instant it
+        stands for, as a real controller's does.
     """
 
     def __init__(
@@ -331,8 +336,10 @@ class URController:
         series: Literal["e-series", "cb3"] = "e-series",
         unlock_delay_s: float = 5.0,
         model: str = "UR5",
+        clock=None,
     ) -> None:
         self.robot = robot
+        self.clock = time.monotonic if clock is None else clock
         self.version, self.nominal_cycle_s, self.polyscope = CONTROLLERS[series]
         self.max_frequency_hz = 1.0 / self.nominal_cycle_s
         self.unlock_delay_s = float(unlock_delay_s)
@@ -356,7 +363,7 @@ class URController:
         self.protective_reason = ""
         self._watchdog_hz = 0.0
         self._last_command_write = time.monotonic()
-        self._start_s = time.monotonic()
+        self._start_s = self.clock()
         #: The external wrench on the tool at the TCP (tool0 here), base axes (N, N m): RTDE's
         #: ``actual_TCP_force``. The simulator sets it from its flange sensor's reading.
         self.tcp_force: list[float] = [0.0] * 6
@@ -575,7 +582,7 @@ class URController:
         protective = self.protective_since is not None
         zeros6 = [0.0] * 6
         self.snapshot = {
-            "timestamp": time.monotonic() - self._start_s,
+            "timestamp": self.clock() - self._start_s,
             "actual_q": q.tolist(),
             "actual_qd": qd.tolist(),
             "target_q": robot.target().tolist(),
