@@ -150,11 +150,13 @@ def navigation_report(recording: Path, truth: Path | None, depth_mm: float = 20.
     - ``tre_mm``: the real error at the cortical target of ``T_head_mri`` through each tracked
       head pose (``T_cam_head @ T_head_mri``) against the truth's (``T_cam_head_true @
       T_head_mri_true``), RMS and max over the tracking phase and at the registration's
-      frame; the predicted TRE over the measured.
+      frame (the registration's error and the tracker's of that frame); the registration's
+      alone (against the truth averaged over its cloud's frames); the predicted TRE over each.
     - ``coil_to_plan``: the simulator's coil error against the planned target while the
       compensator tracked (RMS, max; mm and deg).
     - ``live_error``: the navigator's own error at the target and on-target share.
     """
+    from tmsbot.schemas.geometry import invert
     from tmsbot.services.recorder.reader import read_messages
 
     regs, poses, truths, goals, errors = [], {}, [], [], []
@@ -217,10 +219,30 @@ def navigation_report(recording: Path, truth: Path | None, depth_mm: float = 20.
             return 1e3 * float(np.linalg.norm((a - b)[:3]))
 
         at_reg = tre_at(reg["cloud_stamp_ns"])
+        # The registration alone: against where the target truly was in H over the frames of
+        # its cloud (their mean: the cloud was averaged over them, and so is the tracker's
+        # frame-to-frame error, which a single frame's TRE above carries).
+        before = [s for s in poses if s <= reg["cloud_stamp_ns"]]
+        cloud_frames = sorted(s for s in before if poses[s]["reference_stamp_ns"] == ref)
+        cloud_frames = cloud_frames[-reg["frames"] :]
+        truths_h = [
+            invert(_pose(poses[s]["T_cam_head"])) @ _pose(by_stamp[s]["T_cam_head"])
+            @ T_htrue_mri @ q
+            for s in cloud_frames if s in by_stamp
+        ]  # fmt: skip
+        reg_only = (
+            1e3 * float(np.linalg.norm((T_htrack_mri @ q - np.mean(truths_h, axis=0))[:3]))
+            if truths_h
+            else None
+        )
         window = [s for s in poses if track and track[0] <= s <= track[-1]]
         during = [x for x in (tre_at(s) for s in window) if x is not None]
         rms = float(np.sqrt(np.mean(np.square(during)))) if during else None
         out["tre_mm"] = {
+            "registration_only": None if reg_only is None else round(reg_only, 3),
+            "predicted_over_registration_only": (
+                round(reg["predicted_tre_target_mm"] / reg_only, 3) if reg_only else None
+            ),
             "at_registration": None if at_reg is None else round(at_reg, 3),
             "tracking_rms": None if rms is None else round(rms, 3),
             "tracking_max": round(max(during), 3) if during else None,

@@ -47,12 +47,15 @@ class HeadCloud:
         Frames averaged.
     R_head_cam : (3, 3)
         The camera's axes in H at the newest frame.
+    newest_stamp_ns : int
+        Stamp of the newest frame in it (0: not known).
     """
 
     points_m: np.ndarray
     viewpoint_m: np.ndarray
     frames: int
     R_head_cam: np.ndarray
+    newest_stamp_ns: int = 0
 
 
 def fuse_frames(

@@ -330,7 +330,7 @@ class NavigatorService(Service):
             frames=cloud.frames if cloud is not None else 0,
             points=len(cloud.points_m) if cloud is not None else 0,
             duration_s=min(duration_s, 3600.0),
-            cloud_stamp_ns=session.newest_stamp_ns(),
+            cloud_stamp_ns=cloud.newest_stamp_ns if cloud is not None else 0,
         )
         self.last = message
         self.registration_pub.put(message)

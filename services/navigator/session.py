@@ -11,6 +11,7 @@ the next frames register again.
 from __future__ import annotations
 
 import collections
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -125,9 +126,10 @@ class NavigationSession:
         pairs = [p for p in self._pairs if p[0] > after_ns][-n:]
         if len(pairs) < n:
             return None
-        return fuse_frames(
+        cloud = fuse_frames(
             [p[1] for p in pairs], [p[2] for p in pairs], pairs[-1][3], self.crop_radius_m
         )
+        return dataclasses.replace(cloud, newest_stamp_ns=pairs[-1][0])
 
     def cloud_for_registration(self, after_ns: int = 0) -> HeadCloud | None:
         """The fused cloud of the newest ``frames`` frames newer than ``after_ns``, or None

@@ -62,6 +62,7 @@ def test_the_mri_registers_to_the_trackers_frame_within_its_predicted_tre(case):
     feed(s, clouds[:10], T_cam_htrack)
     cloud = s.cloud_for_registration()
     assert cloud.frames == 10 and len(cloud.points_m) > 2000
+    assert cloud.newest_stamp_ns == 1_009  # the registration's frame, not the newest since
     np.testing.assert_allclose(cloud.viewpoint_m, invert(T_cam_htrack)[:3, 3], atol=1e-9)
     reg = register_face(scalp, cloud.points_m, viewpoint_m=cloud.viewpoint_m)
     verdict = s.judge(reg, cloud)
