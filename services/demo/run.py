@@ -247,7 +247,7 @@ def run_demo(options: DemoOptions) -> int:
         try:
             operator_bus = secure_demo_stack(stack, out, port)
         except ValueError as error:
-            print(f"demo failed: {error}", file=sys.stderr)
+            print(f"demo failed: {error} (secured bus; --open runs without)", file=sys.stderr)
             return EXIT_STAGE_FAILED
         progress(
             f"secured bus: a user per process, configs in {out / 'zenoh'}, passwords in "
