@@ -36,7 +36,8 @@ def test_a_user_declares_only_its_own_liveliness_token(secured_router):
     camera = secured_router.session("camera")
     try:
         observer.liveliness().declare_subscriber(
-            "tmsbot/bench/*/alive/*", lambda s: seen.put((str(s.key_expr), s.kind == zenoh.SampleKind.PUT))
+            "tmsbot/bench/*/alive/*",
+            lambda s: seen.put((str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
         )
         zid = str(camera.zid())
         forged = camera.liveliness().declare_token(token_key("bench", "sim", zid))
