@@ -94,6 +94,7 @@ SERVICES = (
     "supervisor",
     "stimulator",
     "navigator",
+    "phantom",
 )
 
 _SPECS = [
@@ -128,6 +129,7 @@ _SPECS = [
     KeySpec("navigator/plan", NavigationPlan, "stream", "head model and planned coil targets"),
     KeySpec("navigator/registration", NavigationRegistration, "stream", "T_head_mri, TRE"),
     KeySpec("navigator/error", NavigationError, "stream", "coil vs plan, on-target flag"),
+    KeySpec("phantom/joint_state", JointState, "stream", "the phantom robot's joints, own clock"),
 ] + [
     KeySpec(f"{service}/health", Health, "stream", f"heartbeat of {service}")
     for service in SERVICES

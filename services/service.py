@@ -40,6 +40,7 @@ SERVICES: dict[str, str] = {
     "stimulator": "tmsbot.services.stimulator.node:StimulatorService",
     "navigator": "tmsbot.services.navigator.node:NavigatorService",
     "ur-emulator": "tmsbot.sim.ur_controller:UREmulatorService",
+    "phantom": "tmsbot.services.evaluation.node:PhantomLogService",
 }
 
 HEARTBEAT_PERIOD_S = 1.0

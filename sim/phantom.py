@@ -98,7 +98,7 @@ class PhantomRig:
     T_base_head0 : (4, 4), optional
         The head's rest pose in the world, where profiles start (``sim.world.T_BASE_HEAD0``).
     control_period_s : float
-        The phantom controller's cycle (0.008 CB3).
+        The phantom controller's cycle (0.002: an e-Series, which serves RTDE at 500 Hz).
     lookahead_time_s, gain : float
         servoJ's lookahead time and gain.
     max_joint_acc_rad_s2 : float
@@ -118,7 +118,7 @@ class PhantomRig:
         T_base_phantombase: np.ndarray | None = None,
         T_flange_head: np.ndarray | None = None,
         T_base_head0: np.ndarray | None = None,
-        control_period_s: float = 0.008,
+        control_period_s: float = 0.002,
         lookahead_time_s: float = 0.05,
         gain: float = 300.0,
         max_joint_acc_rad_s2: float = PHANTOM_MAX_ACC_RAD_S2,
@@ -149,6 +149,8 @@ class PhantomRig:
         #: What steps the arm: the robot itself, or an emulated controller's arm
         #: (``sim.ur_controller.EmulatedArm``) when the rig is served over RTDE.
         self.arm = self.robot
+        #: The emulated controller serving the arm (:func:`serve_phantom`), or None.
+        self.controller = None
         self.dt = self.robot.dt
         #: servoJ's lag (s) the set-points lead by (class notes).
         self.lead_s = self.lookahead_time_s + 1.0 / self.gain + self.dt
@@ -194,6 +196,12 @@ class PhantomRig:
                 self._q_cmd = q
             self.robot.servoj(self._q_cmd, 0, self.lookahead_time_s, self.gain)
             self.arm.step()
+            if self.controller is not None:
+                # The controller's cycle took its snapshot before the arm stepped: take the
+                # state it stands at now, so RTDE serves each period's state as soon as the
+                # world reaches it, as a real controller does (not one period late).
+                with self.controller.lock:
+                    self.controller._take_snapshot()
             self._record()
 
     def _record(self) -> None:
@@ -291,7 +299,8 @@ def serve_phantom(rig: PhantomRig, host: str):
     controller's clock is the rig's time. Returns the servers (``close()`` them)."""
     from tmsbot.sim.ur_controller import EmulatedArm, URController, URServers
 
-    controller = URController(rig.robot, "cb3", model=rig.model.upper(), clock=lambda: rig.t_s)
+    series = "e-series" if rig.dt <= 0.002 + 1e-12 else "cb3"
+    controller = URController(rig.robot, series, model=rig.model.upper(), clock=lambda: rig.t_s)
     rig.arm = EmulatedArm(controller)
     rig.controller = controller
     return URServers(controller, host).start()
@@ -301,7 +310,7 @@ def attach_phantom(world, rig: PhantomRig | None, model: str, render: bool) -> P
     """Put a world's head on the phantom: a new rig at the world's head pose when ``rig`` is
     None, else the same rig (a rebuilt world, its clock from 0 again). Returns the rig."""
     if rig is None:
-        rig = PhantomRig(model, T_base_head0=world.T_base_head0, control_period_s=world.robot.dt)
+        rig = PhantomRig(model, T_base_head0=world.T_base_head0)
     world.profile = PhantomMover(rig, world.T_base_head0, rig.t_s - world.t_s)
     world.T_base_head = world.T_base_head_at(world.t_s)
     if render:

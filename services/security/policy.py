@@ -192,6 +192,12 @@ USERS: tuple[User, ...] = (
         used_by=("tmsbot stimulator run",),
     ),
     User(
+        "phantom",
+        "service",
+        "the phantom robot's joint log (a lab's acceptance test), read from its controller",
+        used_by=("tmsbot run phantom",),
+    ),
+    User(
         "ur-emulator",
         "service",
         "an emulated UR controller (it speaks RTDE on TCP, not the bus): its heartbeat only",

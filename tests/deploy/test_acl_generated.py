@@ -41,6 +41,7 @@ SOURCES = {
     "stimulator": "services/stimulator",
     "navigator": "services/navigator",
     "ur-emulator": "sim/ur_controller.py",
+    "phantom": "services/evaluation/node.py",
 }
 
 
