@@ -77,6 +77,14 @@ class CameraMotionSettings:
         A motion direction (an eigenvector of the normal equations) is estimated only when its
         standard deviation, moving the head centre, is below the first and, turning, below
         the second.
+    instant_factor : float
+        A displacement past this many times either threshold is a move at once, without
+        ``confirm_checks``: a knock shows the head 5 mm away at once, and confirming it over
+        three checks (6 frames) let the coil follow the apparent motion for 0.2 s.
+    quick_points, quick_iterations : int
+        :meth:`CameraMotionMonitor.quick_check`, run on every frame before the pose goes out,
+        registers at most this many static points with this many iterations, and only judges
+        the instant threshold (0 points: no quick check).
     """
 
     enabled: bool = True
@@ -97,12 +105,20 @@ class CameraMotionSettings:
     tukey_k_m: float = 0.01
     max_direction_sigma_m: float = 0.0003
     max_direction_sigma_deg: float = 0.03
+    instant_factor: float = 2.0
+    quick_points: int = 600
+    quick_iterations: int = 2
 
     def __post_init__(self) -> None:
         if self.stride_px < 1 or self.check_every < 1 or self.confirm_checks < 1:
             raise ValueError(
                 "stride_px, check_every and confirm_checks must be >= 1, got "
                 f"{self.stride_px}, {self.check_every}, {self.confirm_checks}"
+            )
+        if self.instant_factor < 1.0 or self.quick_points < 0 or self.quick_iterations < 1:
+            raise ValueError(
+                "instant_factor must be >= 1, quick_points >= 0, quick_iterations >= 1, got "
+                f"{self.instant_factor}, {self.quick_points}, {self.quick_iterations}"
             )
         if self.max_head_shift_m <= 0 or self.max_rotation_deg <= 0:
             raise ValueError(
@@ -216,14 +232,19 @@ class CameraMotionMonitor:
         self._n = np.where(static[..., None], normals, 0.0)
         self._centre = np.asarray(centre_cam, float).copy()
         self._static = static
+        self._static_idx = np.flatnonzero(static)
         self._rays = np.stack([rx, ry], axis=-1).astype(np.float32)
         self._sum = self._count = None  # the sums are no longer needed
         return n_static
 
-    def _fit(self, p: np.ndarray) -> np.ndarray | None:
+    def _fit(
+        self, p: np.ndarray, max_iterations: int | None = None, sigma_scale: float = 1.0
+    ) -> np.ndarray | None:
         """``T_cam_cam0`` (4, 4) registering live static points ``p`` (n, 3, m) to the static
-        model in its observable directions, from the last estimate; None without a verdict."""
+        model in its observable directions (``max_direction_sigma_*`` times ``sigma_scale``),
+        from the last estimate; None without a verdict."""
         s = self.s
+        iterations = s.max_iterations if max_iterations is None else max_iterations
         fx, fy, cx, cy = self.k
         st = s.stride_px
         fx, fy, cx, cy = fx / st, fy / st, cx / st, cy / st
@@ -231,9 +252,10 @@ class CameraMotionMonitor:
         T = invert(self.T_cam_cam0)  # T_cam0_cam: live points into the reference camera
         R, t = T[:3, :3], T[:3, 3]
         c = self._centre
-        max_sigma_rad = np.radians(s.max_direction_sigma_deg)
+        max_sigma_rad = np.radians(s.max_direction_sigma_deg) * sigma_scale
+        max_sigma_m = s.max_direction_sigma_m * sigma_scale
         fitness = 0.0
-        for _ in range(s.max_iterations):
+        for _ in range(iterations):
             q = p @ R.T + t
             qz = np.maximum(q[:, 2], 1e-3)
             u, v = fx * q[:, 0] / qz + cx, fy * q[:, 1] / qz + cy
@@ -263,7 +285,7 @@ class CameraMotionMonitor:
             sd = np.sqrt(sigma2 / lam)  # white-noise std along each eigenvector
             shift = np.linalg.norm(np.cross(V[:3].T, c) + V[3:].T, axis=1)
             turn = np.linalg.norm(V[:3].T, axis=1)
-            obs = (sd * shift < s.max_direction_sigma_m) & (sd * turn < max_sigma_rad)
+            obs = (sd * shift < max_sigma_m) & (sd * turn < max_sigma_rad)
             xi = -V[:, obs] @ ((V[:, obs].T @ g) / lam[obs])
             dT = se3_exp(xi)
             R = dT[:3, :3] @ R
@@ -299,11 +321,67 @@ class CameraMotionMonitor:
         self._frames += 1
         if (self._frames - 1) % self.s.check_every:
             return self.moved
+        p = self._static_points(
+            depth_mm, head_centre_cam, head_radius_m, exclude, self.s.max_points
+        )
+        if p is None:
+            return self.moved
+        fit = self._fit(p)
+        if fit is None:
+            return self.moved
+        T = self.T_cam_cam0 = fit
+        t, a = self.head_shift_m, self.rotation_deg = self._displacement(T)
+        s = self.s
+        if not self.moved and self._instant(t, a):
+            self.moved, self._streak = True, 0
+            return True
+        if not self.moved:
+            out = t > s.max_head_shift_m or a > s.max_rotation_deg
+        else:  # back: within half of both thresholds
+            out = not (t < 0.5 * s.max_head_shift_m and a < 0.5 * s.max_rotation_deg)
+        self._streak = self._streak + 1 if out != self.moved else 0
+        if self._streak >= s.confirm_checks:
+            self.moved, self._streak = out, 0
+        return self.moved
+
+    def quick_check(
+        self,
+        depth_mm: np.ndarray,
+        head_centre_cam: np.ndarray | None,
+        head_radius_m: float,
+        exclude: tuple = (),
+    ) -> bool:
+        """A cheap check for the frame whose pose is about to go out (the tracker runs it
+        before registering): at most ``quick_points`` static points, ``quick_iterations``
+        iterations from the last estimate; only a displacement past ``instant_factor`` times a
+        threshold counts (a move at once, the estimate kept), anything less leaves the state
+        and the estimate to :meth:`check`. Arguments as :meth:`check`; returns ``moved``."""
+        s = self.s
+        if self._z is None or self.moved or s.quick_points <= 0:
+            return self.moved
+        p = self._static_points(depth_mm, head_centre_cam, head_radius_m, exclude, s.quick_points)
+        # The directions a full check (max_points) would estimate: fewer points, a larger
+        # white-noise spread of each.
+        scale = float(np.sqrt(s.max_points / s.quick_points))
+        fit = None if p is None else self._fit(p, s.quick_iterations, max(1.0, scale))
+        if fit is not None:
+            t, a = self._displacement(fit)
+            if self._instant(t, a):
+                self.T_cam_cam0, self.head_shift_m, self.rotation_deg = fit, t, a
+                self.moved, self._streak = True, 0
+        return self.moved
+
+    def _static_points(self, depth_mm, head_centre_cam, head_radius_m, exclude, max_points):
+        """The frame's live static points (n, 3) float64 m, an even subsample of at most
+        ``max_points``; None when fewer than ``min_points``."""
         st = self.s.stride_px
-        d = depth_mm[::st, ::st]
-        use = self._static & (d > 0)
+        idx = self._static_idx
+        if len(idx) > 2 * max_points:  # read only an even share of the static pixels
+            idx = idx[:: len(idx) // (2 * max_points)]
+        d = depth_mm[::st, ::st].ravel()[idx]
+        use = d > 0
         z = d[use].astype(np.float32) * np.float32(1e-3)
-        r = self._rays[use]
+        r = self._rays.reshape(-1, 2)[idx[use]]
         p = np.stack([r[:, 0] * z, r[:, 1] * z, z], axis=1)
         keep = np.ones(len(p), dtype=bool)
         if head_centre_cam is not None:
@@ -313,23 +391,18 @@ class CameraMotionMonitor:
         for box in exclude:
             keep &= ~box.inside(p)
         p = p[keep]
-        if p.shape[0] > self.s.max_points:
-            p = p[:: -(-p.shape[0] // self.s.max_points)]  # ceil: an even subsample
-        if p.shape[0] < self.s.min_points:
-            return self.moved
-        fit = self._fit(p.astype(np.float64))
-        if fit is None:
-            return self.moved
-        T = self.T_cam_cam0 = fit
-        c = self._centre
-        t = self.head_shift_m = float(np.linalg.norm(T[:3, :3] @ c + T[:3, 3] - c))
-        a = self.rotation_deg = float(np.degrees(rotation_angle_rad(T[:3, :3])))
-        s = self.s
-        if not self.moved:
-            out = t > s.max_head_shift_m or a > s.max_rotation_deg
-        else:  # back: within half of both thresholds
-            out = not (t < 0.5 * s.max_head_shift_m and a < 0.5 * s.max_rotation_deg)
-        self._streak = self._streak + 1 if out != self.moved else 0
-        if self._streak >= s.confirm_checks:
-            self.moved, self._streak = out, 0
-        return self.moved
+        if p.shape[0] > max_points:
+            p = p[:: -(-p.shape[0] // max_points)]  # ceil: an even subsample
+        if p.shape[0] < min(self.s.min_points, max_points):
+            return None
+        return p.astype(np.float64)
+
+    def _displacement(self, T_cam_cam0: np.ndarray) -> tuple[float, float]:
+        """The head centre's apparent shift (m) and the turn (deg) of ``T_cam_cam0``."""
+        c, T = self._centre, T_cam_cam0
+        shift_m = float(np.linalg.norm(T[:3, :3] @ c + T[:3, 3] - c))
+        return shift_m, float(np.degrees(rotation_angle_rad(T[:3, :3])))
+
+    def _instant(self, shift_m: float, turn_deg: float) -> bool:
+        f, s = self.s.instant_factor, self.s
+        return shift_m > f * s.max_head_shift_m or turn_deg > f * s.max_rotation_deg

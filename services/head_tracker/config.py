@@ -66,7 +66,7 @@ class HeadTrackerSettings(BaseSettings):
     #: per-frame noise is spatially correlated: a frame registers ~0.8 deg off, white in time)
     #: 30 deg/s^2 and 0.02 m/s^2 cut the error a taught coil sees at C3 (tests/bench/
     #: clinic_track.py, RMS mm) 1.39 -> 1.05, 1.63 -> 1.31 (random_smooth, seeds 0 and 1, tuned
-    #: on), 1.35 -> 1.19 (default head, layout 0, never tuned on), 1.69 -> 1.49 on sudden turns;
+    #: on), 1.33 -> 1.18 (default head, layout 0, never tuned on), 1.68 -> 1.45 on sudden turns;
     #: on the simple noise they lag a 10 deg sudden turn (0.07 -> 0.28 deg RMS,
     #: tests/services/head_tracker/test_fusion.py's motion), so the defaults stay.
     smooth_accel_deg_s2: float = Field(default=200.0, gt=0)

@@ -676,6 +676,12 @@ class HeadTracker:
         self.fuse_pending()
         # Checked after the pose is out (fuse_pending), as fusion is; exclusions: arm, coil.
         self._pending_camera = (depth_mm, tuple(exclude))
+        cam = self._camera
+        if cam is not None and cam.ready and not cam.moved and self.reference is not None:
+            # A knock is flagged on the very frame whose pose it moves (a cheap fit, judged on
+            # the instant threshold only): the coil is held before it follows.
+            centre = None if self._last is None else self._last[1][:3, 3]
+            cam.quick_check(depth_mm, centre, self.reference.radius_m, tuple(exclude))
         if self.reference is not None and self._last is not None:
             # Tracking reads only the head's crop: drop the excluded points from those ~3k
             # points rather than blank the image (0.1 instead of 0.8 ms a frame; same points).

@@ -41,9 +41,11 @@ def test_a_bump_of_the_camera_is_flagged_within_half_a_second_and_its_return_too
     about its neck (tests/bench/seated_head.py's motion), the camera knocked by 2 mm / 0.2 deg
     at frame 40 and put back at frame 70. Measured: no flag while still (the fit's apparent
     shift of the head at most 0.6 mm / 0.03 deg nominal, 1.0 mm / 0.1 deg harsh (layout 2),
-    against the 1.5 mm / 0.15 deg thresholds), flagged 6 frames (0.2 s) after the knock, the
-    knock estimated within 0.43 mm / 0.011 deg at the head nominal, 0.93 mm / 0.013 deg harsh
-    (as good as the still camera's wander, not better)."""
+    against the 1.5 mm / 0.15 deg thresholds), flagged at once (the knock shows the head 5 mm
+    away, past twice the threshold: the quick check before the pose flags it on the knock's
+    frame, nominal, or the next full check 2 frames later, harsh; it was 6 frames with three
+    checks to confirm), the knock estimated within 0.43 mm / 0.011 deg at the head nominal,
+    0.93 mm / 0.013 deg harsh (as good as the still camera's wander, not better)."""
     from bench.seated_head import FPS, HOLD, neck_motion
 
     from tmsbot.services.head_tracker.tracker import TRACKING, HeadTracker, TrackerSettings
@@ -66,7 +68,7 @@ def test_a_bump_of_the_camera_is_flagged_within_half_a_second_and_its_return_too
     assert all(r.state == TRACKING for r in results[first_tracked:])  # the loop holds
     assert not any(r.camera_moved for r in results[:40])
     flagged = next(k for k in range(40, 70) if results[k].camera_moved)
-    assert flagged - 40 <= 0.5 * FPS
+    assert flagged - 40 <= 2
     assert all(r.camera_moved for r in results[flagged:70])
     back = next(k for k in range(70, 100) if not results[k].camera_moved)
     assert back - 70 <= 0.5 * FPS and not any(r.camera_moved for r in results[back:])
@@ -110,3 +112,32 @@ def test_a_plain_wall_pins_three_directions_and_sees_a_tilt():
     # Checked every second frame, three checks in a row: flagged by the sixth frame.
     assert flags[5] and all(flags[5:])
     np.testing.assert_allclose(mon.rotation_deg, 0.2, atol=0.02)
+
+
+def test_the_quick_check_flags_a_large_move_at_once_and_leaves_small_ones_to_the_checks():
+    """Before the pose goes out: a tilt past twice a threshold is a move on its frame (0.5 deg:
+    the head 1 m away appears 8.7 mm off); a tilt past the threshold but not twice it (0.1 deg,
+    1.7 mm) is not the quick check's to judge, nor is a still camera, whose estimate it leaves
+    as it was."""
+    rng = np.random.default_rng(7)
+    k = (365.0, 365.0, 256.0, 212.0)
+    head = np.array([0.0, 0.0, 1.0])
+    mon = CameraMotionMonitor(k)
+    for _ in range(8):
+        mon.add_reference_frame(_wall_mm(rng))
+    assert mon.build(head, 0.12) > 1000
+    for _ in range(3):
+        mon.check(_wall_mm(rng), head, 0.12)
+    T0 = mon.T_cam_cam0.copy()
+    assert not any(mon.quick_check(_wall_mm(rng), head, 0.12) for _ in range(10))
+    np.testing.assert_array_equal(mon.T_cam_cam0, T0)
+    assert not any(mon.quick_check(_wall_mm(rng, np.radians(0.1)), head, 0.12) for _ in range(5))
+    assert not mon.moved
+    assert mon.quick_check(_wall_mm(rng, np.radians(0.5)), head, 0.12)
+    assert mon.moved and mon.rotation_deg > 0.3
+    off = CameraMotionMonitor(k, CameraMotionSettings(quick_points=0))
+    off.add_reference_frame(_wall_mm(rng))
+    off.build(head, 0.12)
+    assert not off.quick_check(_wall_mm(rng, np.radians(0.5)), head, 0.12)
+    with pytest.raises(ValueError, match="instant_factor"):
+        CameraMotionSettings(instant_factor=0.5)
