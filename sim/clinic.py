@@ -546,6 +546,9 @@ class ClinicRig:
         Default ``seed``.
     head_seed : int
         Variation of a library head.
+    deformable : bool
+        The head's jaw and cheeks may move (``renderer.set_vertices("head", ...)`` with a
+        library head's ``face_vertices``); a library head only.
     """
 
     def __init__(
@@ -558,6 +561,7 @@ class ClinicRig:
         intrinsics=None,
         noise_seed: int | None = None,
         head_seed: int = 0,
+        deformable: bool = False,
     ) -> None:
         from tmsbot.sim.head_library import head_shape
         from tmsbot.sim.head_model import head_mesh
@@ -573,6 +577,8 @@ class ClinicRig:
         )
         if isinstance(head, str):
             head = head_shape(head, seed=head_seed)
+        if deformable and head is None:
+            raise ValueError("deformable needs a library head (a HeadShape or its name)")
         if head is None:
             v, f = head_mesh()
             absorbing = None
@@ -582,7 +588,10 @@ class ClinicRig:
         self.renderer = DepthRenderer(
             self.intrinsics, noise, seed=int(seed if noise_seed is None else noise_seed)
         )
-        self.renderer.add_mesh("head", v, f, albedo=0.6, ir_absorbing=absorbing)
+        self.renderer.add_mesh(
+            "head", v, f, albedo=0.6, ir_absorbing=absorbing,
+            deformable=head.deformable if deformable else None,
+        )  # fmt: skip
         self.scene = ClinicScene(
             clinic_layout(seed), v, self.T_world_head0, self.T_world_cam, self.intrinsics
         )

@@ -24,7 +24,10 @@ split only (the first ``TUNED_HEADS`` heads, seed ``TUNED_SEED``).
 
 Usage: ``python tests/bench/head_tracking.py [--quick] [--methods ours,naive_o3d,...]``;
 ``--quick`` runs a subsample (a tuned and a held-out head, every noise, the 12 deg turn and
-talking). Prints one JSON object.
+talking). ``--scene clinic`` seats every head in the simulator's clinic (torso, neck, chair,
+headrest, room; see ``render``) with the same head motion in the camera, ``--scene
+clinic,empty`` runs both on the same rows (each row names its ``scene``). Prints one JSON
+object.
 ``--ablate HEAD`` runs instead a profile's ablation (``--ablate-profile``, default nominal;
 a held-out head takes the held-out seed): each noise effect off in turn (``no_*``), each alone
 on an exact sensor (``only_*``, ``only_correlated_field``), ``all_off``; every motion
@@ -113,24 +116,31 @@ def motions() -> dict[str, tuple[object, str, int]]:
     }
 
 
-def render(head, profile_s, motion, face, n, seed):
+def render(head, profile_s, motion, face, n, seed, scene="empty"):
     """[(stamp_ns, depth_mm (H, W) uint16, T_cam_head_true (4, 4) of the skull)] at 30 Hz.
 
     The sensor profile's scene hints are applied: head distance, head yaw, hair or none.
+    ``scene="clinic"``: the same head, the same motion in the camera, seated in the
+    simulator's clinic (``sim.clinic.ClinicRig``, layout ``seed``; torso, neck, chair and
+    headrest, walls, cabinet, cart), the camera placed so that the head's pose in it is the
+    empty scene's, and frames as the simulator's clinic sends them (the view within 0.15 m of
+    the head cast each frame, the room around it from the first 8 whole frames).
     """
     from scipy.spatial.transform import Rotation
 
     if not profile_s.hair:
         head = head.with_hair(0.0)
+    T0 = np.eye(4)
+    yaw = Rotation.from_euler("z", profile_s.head_yaw_deg, degrees=True).as_matrix()
+    T0[:3, :3] = R_CAM_FACING @ yaw
+    T0[:3, 3] = [0.02, -0.03, profile_s.head_distance_m]
+    if scene == "clinic":
+        return _render_clinic(head, profile_s, motion, face, n, seed, T0)
     r = DepthRenderer(K, profile_s, seed=seed)
     r.add_mesh(
         "head", head.vertices, head.triangles, ir_absorbing=head.ir_absorbing,
         deformable=head.deformable if face != "none" else None,
     )  # fmt: skip
-    T0 = np.eye(4)
-    yaw = Rotation.from_euler("z", profile_s.head_yaw_deg, degrees=True).as_matrix()
-    T0[:3, :3] = R_CAM_FACING @ yaw
-    T0[:3, 3] = [0.02, -0.03, profile_s.head_distance_m]
     out = []
     for k in range(n):
         t_s = max(0.0, (k - HOLD) / FPS)
@@ -139,6 +149,28 @@ def render(head, profile_s, motion, face, n, seed):
         T = T0 @ motion.pose(t_s)
         r.set_pose("head", T)
         out.append((int(k * 1e9 / FPS), r.render(np.eye(4), with_truth=False).depth_mm, T))
+    return out
+
+
+def _render_clinic(head, profile_s, motion, face, n, seed, T_cam_head0):
+    """:func:`render` in the clinic (see there)."""
+    from tmsbot.sim.clinic import ClinicRig
+    from tmsbot.sim.world import T_BASE_HEAD0, view_box
+
+    T_world_cam = T_BASE_HEAD0 @ invert(T_cam_head0)
+    rig = ClinicRig(
+        seed, head, profile_s, T_world_cam=T_world_cam, intrinsics=K, deformable=face != "none"
+    )
+    radius = float(np.linalg.norm(rig.head_vertices, axis=1).max()) + 0.15
+    rig.renderer.clip = view_box(K, T_cam_head0[:3, 3], radius)
+    rig.renderer.outside_clip_frames = 8
+    out = []
+    for k in range(n):
+        t_s = max(0.0, (k - HOLD) / FPS)
+        if face != "none":
+            rig.renderer.set_vertices("head", head.face_vertices(face, t_s))
+        f = rig.frame(k / FPS, rig.T_world_head0 @ motion.pose(t_s))
+        out.append((int(k * 1e9 / FPS), f.depth_mm, f.T_cam_head))
     return out
 
 
@@ -531,6 +563,10 @@ def main(argv=None) -> None:
     ap.add_argument("--motions", default="", help="comma-separated motions (default all)")
     ap.add_argument("--split", default="", help="tuned or held_out only")
     ap.add_argument(
+        "--scene", default="empty",
+        help="empty (the head alone), clinic (seated in sim.clinic), or both: clinic,empty",
+    )  # fmt: skip
+    ap.add_argument(
         "--ablate", default="", metavar="HEAD",
         help="instead of the matrix: a noise profile's ablation on this (tuned) head, "
         "each effect off in turn and alone, error split into bias and jitter",
@@ -601,18 +637,22 @@ def main(argv=None) -> None:
         )
     correction_ms: list[float] = []
     rows, ms, cores = [], {m: [] for m in methods}, {m: [] for m in methods}
-    for hname, head in head_list:
+    scenes = args.scene.split(",")
+    if not set(scenes) <= {"empty", "clinic"}:
+        ap.error(f"--scene takes empty, clinic or both, got {args.scene!r}")
+    for (hname, head), scene in ((h, sc) for h in head_list for sc in scenes):
         split = split_of[hname]
         seed = TUNED_SEED if split == "tuned" else HELD_OUT_SEED
         for nname, prof_s in noises.items():
             for mi, (mname, (profile, face, n)) in enumerate(motion_map.items()):
-                frames = render(head, prof_s, profile, face, n, seed * 100 + mi)
+                frames = render(head, prof_s, profile, face, n, seed * 100 + mi, scene)
                 if nname in corrections:
                     frames, c_ms = corrected(frames, corrections[nname])
                     correction_ms.extend(c_ms)
                 tracker, poses, t_ms, cpu = run_ours(frames)
                 k0 = next((i for i, p in enumerate(poses) if p is not None), None)
                 row = {"head": hname, "noise": nname, "motion": mname, "split": split}
+                row["scene"] = scene
                 row["depth_corrected"] = nname in corrections
                 if k0 is None:
                     row["ours"] = {"lost_frames": n, "rms_mm": None}
@@ -675,6 +715,7 @@ def main(argv=None) -> None:
                 for k, v in noises.items()
             },
             "motions": list(motion_map),
+            "scenes": scenes,
             "fps": FPS,
             "methods": methods,
             "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),

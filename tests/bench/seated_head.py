@@ -298,6 +298,10 @@ def main(argv=None) -> None:
         "view), not the whole image",
     )  # fmt: skip
     ap.add_argument("--legacy", action="store_true", help="no body segmentation")
+    ap.add_argument(
+        "--smooth-accel", default="", metavar="DEG_S2,M_S2",
+        help="the pose filter's acceleration spread (head-tracker smooth_accel_deg_s2, _m_s2)",
+    )  # fmt: skip
     a = ap.parse_args(argv)
     if a.clinic:
         frames = render_clinic(
@@ -307,6 +311,14 @@ def main(argv=None) -> None:
     else:
         frames = render_seated(a.head, a.noise, a.seed, not a.no_body, blank_body=a.blank_body)
     settings = tracker_settings(a.noise, a.legacy)
+    if a.smooth_accel:
+        deg, m = (float(x) for x in a.smooth_accel.split(","))
+        settings = replace(
+            settings,
+            smoothing=replace(
+                settings.smoothing, accel_sigma_rad_s2=float(np.radians(deg)), accel_sigma_m_s2=m
+            ),
+        )
     flags: list[bool] = []
     tracker, poses, ms = track(frames, settings, camera_flags=flags)
     k0 = next((i for i, p in enumerate(poses) if p is not None), len(poses))
@@ -321,6 +333,7 @@ def main(argv=None) -> None:
         "seed": a.seed,
         "legacy": a.legacy,
         "view_margin_m": a.view_margin,
+        "smooth_accel": a.smooth_accel or None,
         "frames": len(frames),
         **score(poses, frames),
         "median_ms": round(float(np.median(wall)), 3),

@@ -278,6 +278,22 @@ def test_world_view_around_the_head_keeps_the_room_and_follows_a_head_that_leave
         SimWorld(scene="clinic", view_margin_m=-0.1)
 
 
+def test_rig_head_may_talk():
+    # deformable=True: the jaw moves in the frames, the room does not.
+    from tmsbot.sim.head_library import head_shape
+
+    head = head_shape("average")
+    rig = ClinicRig(1, head, "ideal", deformable=True)
+    f0 = rig.frame(0.0)
+    rig.renderer.set_vertices("head", head.face_vertices("talk", 0.25))
+    f1 = rig.frame(0.0)
+    moved = f0.depth_mm != f1.depth_mm
+    assert moved[f0.masks["head"]].sum() > 50
+    assert not moved[f0.masks["wall"] & f1.masks["wall"]].any()
+    with pytest.raises(ValueError, match="deformable needs a library head"):
+        ClinicRig(1, None, "ideal", deformable=True)
+
+
 def test_scene_setting_defaults_to_empty_and_takes_the_env(monkeypatch):
     assert SimSettings().scene == "empty"
     monkeypatch.setenv("TMSBOT_SIM_SCENE", "clinic")
