@@ -1,6 +1,6 @@
 """The example plan of the simulator's heads: a small synthetic T1 NIfTI of a head-library head
-and a SimNIBS ``matsimnibs`` target at C3 (the coil 4 mm out, its cortical point 20 mm below
-the scalp), with the truth the simulator needs (``T_head_mri``, the target in the head frame).
+and a SimNIBS ``matsimnibs`` target at C3 (the coil 5 mm out, its cortical point 20 mm below
+the scalp, 25 mm below the coil centre), with the truth the simulator needs (``T_head_mri``).
 
 ``python -m tmsbot.sim.mri_example OUT_DIR [--head NAME]`` writes ``t1_<head>.nii.gz``,
 ``target_<head>_c3.json`` and ``truth_<head>.json``. The shipped example
@@ -25,9 +25,11 @@ from tmsbot.sim.mri_phantom import t1_phantom
 #: The example's T1: 2 mm voxels and no noise keep it ~160 kB gzipped (3 % noise: 2.2 MB).
 VOXEL_MM = 2.0
 NOISE = 0.0
-#: The coil centre out from the scalp (SimNIBS's default, hair and casing), mm.
-OFFSET_MM = 4.0
-#: The cortical target's depth below the scalp, mm.
+#: The coil centre out from the scalp, mm: hair and casing (SimNIBS's default is 4 mm), as
+#: the simulator's taught target keeps 5 mm (``SimSettings.target_gap_mm``). At 4 mm the
+#: coil's rim touched a long, narrow head's scalp as tracking began (a nominal-noise demo).
+OFFSET_MM = 5.0
+#: The cortical target's depth below the scalp, mm (below the coil centre: + OFFSET_MM).
 DEPTH_MM = 20.0
 
 
@@ -62,7 +64,9 @@ def write_example(out_dir: str | Path, head: str = "average", head_seed: int = 0
                 "head_seed": head_seed,
                 "T_head_mri": phantom.T_head_mri.tolist(),
                 "what": "MRI world (RAS, m) into the simulator's head frame H (m); the "
-                "target C3, coil 4 mm out, cortical point 20 mm below the scalp",
+                f"target C3, coil {OFFSET_MM:g} mm out, cortical point {DEPTH_MM:g} mm below "
+                "the scalp",
+                "cortex_depth_below_coil_mm": OFFSET_MM + DEPTH_MM,
             },
             indent=1,
         )

@@ -87,11 +87,25 @@ def plan_files(
     return PlanFiles(Path(mri), Path(target), truth)
 
 
+def cortex_depth_mm(files: PlanFiles) -> float:
+    """Depth (mm) of the cortical target below the coil centre: the example's (20 mm below
+    the scalp, ``truth_*.json``), else the navigator's default (20 mm below the coil)."""
+    if files.truth is not None:
+        depth = json.loads(Path(files.truth).read_text()).get("cortex_depth_below_coil_mm")
+        if depth is not None:
+            return float(depth)
+    return 20.0
+
+
 def navigation_sets(files: PlanFiles) -> dict[str, list[str]]:
     """``--set`` items per service: the navigator's plan, the compensator on it, the
     simulator's hair and (with a truth) its target at the plan."""
     sets = {
-        "navigator": [f"head_model={files.mri}", f"target_file={files.target}"],
+        "navigator": [
+            f"head_model={files.mri}",
+            f"target_file={files.target}",
+            f"tre_depth_mm={cortex_depth_mm(files)}",
+        ],
         "motion-compensator": ["target_source=navigator"],
         "sim": ["hair=true"],
     }
@@ -159,7 +173,7 @@ def navigation_report(recording: Path, truth: Path | None, depth_mm: float = 20.
     from tmsbot.schemas.geometry import invert
     from tmsbot.services.recorder.reader import read_messages
 
-    regs, poses, truths, goals, errors = [], {}, [], [], []
+    regs, poses, truths, goals, errors, plan = [], {}, [], [], [], None
     for m in read_messages(recording):
         topic = m.key.split("/", 2)[-1]
         if topic == "navigator/registration":
@@ -175,6 +189,8 @@ def navigation_report(recording: Path, truth: Path | None, depth_mm: float = 20.
             goals.append((d["header"]["stamp_ns"], d["mode"]))
         elif topic == "navigator/error":
             errors.append(json.loads(m.payload))
+        elif topic == "navigator/plan" and plan is None:
+            plan = json.loads(m.payload)
     accepted = [r for r in regs if r["state"] == "accepted"]
     out: dict = {
         "registrations": {s: sum(r["state"] == s for r in regs) for s in ("accepted", "refused",
@@ -206,8 +222,11 @@ def navigation_report(recording: Path, truth: Path | None, depth_mm: float = 20.
 
         T_htrue_mri = simulator_attr("mri_example", "load_truth")(truth)
         T_htrack_mri = _pose(reg["T_head_mri"])
-        M_c = _pose(reg["T_mri_coil"])  # the planned coil (C) in MRI metres
-        q = np.append(M_c[:3, 3] + 1e-3 * depth_mm * M_c[:3, 2], 1.0)  # C's z into the head
+        if plan is not None:  # the plan's own cortical point (RAS mm)
+            q = np.append(1e-3 * np.asarray(plan["targets"][plan["active"]]["cortex_mm"]), 1.0)
+        else:
+            M_c = _pose(reg["T_mri_coil"])  # the planned coil (C) in MRI metres
+            q = np.append(M_c[:3, 3] + 1e-3 * depth_mm * M_c[:3, 2], 1.0)  # C's z: inward
         by_stamp = {t["header"]["stamp_ns"]: t for t in truths}
 
         def tre_at(stamp: int) -> float | None:
@@ -310,9 +329,11 @@ def navigation_summary(nav: dict) -> list[str]:
     if isinstance(tre, dict) and tre["tracking_rms"] is not None:
         row("TRE at the target, RMS", f"{tre['tracking_rms']:.2f} mm", "<= 2.0", " mm",
             tre["tracking_rms"] <= NAV_TARGETS["tre_rms_mm"])  # fmt: skip
-        ratio = tre["predicted_over_measured"]
-        row("predicted TRE / measured", f"{ratio:.2f}", "1/1.5 .. 1.5", "",
-            ratio is not None and 1 / 1.5 <= ratio <= 1.5)  # fmt: skip
+        # One registration is one draw of its error: the ratio is judged over runs (the
+        # bench's 40 views), so here it is shown, not checked.
+        ratio = tre["predicted_over_registration_only"]
+        row("predicted TRE / registration's", f"{ratio:.2f}" if ratio else "n/a",
+            "1/1.5 .. 1.5 over runs", "", True)  # fmt: skip
     coil = nav.get("coil_to_plan")
     if isinstance(coil, dict):
         row("coil to plan while tracking, RMS", f"{coil['rms_mm']:.2f} mm", "<= 1.5", " mm",
