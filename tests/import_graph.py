@@ -10,7 +10,8 @@ The product is every package mapped in pyproject's ``package-dir`` except the si
 - **No sideways imports between services**: a module in a service's room
   (``tmsbot.services.<room>...``) imports no other room. Shared pieces live in ``schemas``,
   ``robot``, the shared modules directly under ``services/`` (``bus``, ``service``, ``ports``)
-  or ``services/common/`` (:data:`SHARED`). What puts services together may import any room:
+  or ``services/common/`` (:data:`SHARED`); a room's file-format readers that others read are
+  listed in :data:`PUBLISHED`. What puts services together may import any room:
   the rooms in :data:`ASSEMBLERS` (commands, not services on the bus), every room's ``cli``
   module (its ``tmsbot`` sub-commands) and ``services/cli.py`` (a module, not a room).
 - **Layers**: ``schemas`` imports nothing of tmsbot but itself; ``robot`` only ``schemas``
@@ -33,6 +34,11 @@ SERVICES = "tmsbot.services"
 ASSEMBLERS = frozenset({"demo", "supervisor", "view"})
 #: Folders under services/ that hold shared modules, not a service.
 SHARED = frozenset({"common"})
+#: Modules of a room that other rooms may read, each with why: the file formats a room owns.
+#: Kept short; a module here is a candidate for services/common/.
+PUBLISHED = {
+    "tmsbot.services.recorder.reader": "reading a recording (MCAP): what evaluates one uses it",
+}
 #: Product modules that may name a simulator module in a string: the table of runnable
 #: services and the one run-time door to the simulator.
 SIM_NAMED_IN = frozenset({"tmsbot.services.service", "tmsbot.services.common.simulator"})
@@ -139,6 +145,7 @@ def check(repo: Path) -> list[Violation]:
                 and not assembles
                 and target_room is not None
                 and target_room != own_room
+                and not any(_within(target, m) for m in PUBLISHED)
             ):
                 found.append(Violation(module, rel, line, target, "sideways service import"))
         if module in SIM_NAMED_IN:

@@ -50,6 +50,7 @@ def test_planted_imports_in_a_synthetic_tree_are_each_found(tmp_path):
                 return tmsbot.sim.world
             """,
         "services/camera/cli.py": "from tmsbot.services.recorder import reader\n",
+        "services/camera/replay.py": "from tmsbot.services.recorder.reader import read_messages\n",
         "services/camera/by_name.py": """\
             import importlib
 
