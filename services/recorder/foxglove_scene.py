@@ -55,34 +55,21 @@ def scene_entities(fm, stamp_ns: int, arm_meshes) -> list:
             indices=np.asarray(faces, dtype=np.int64).ravel().tolist(),
         )
 
-    coil_v, coil_f = coil_mesh(24)
-    entities = []
-    head = _simulated_head()
-    if head is not None:
-        entities.append(
-            fm.SceneEntity(
-                timestamp=ts,
-                frame_id="truth/head",
-                id="head",
-                frame_locked=True,
-                triangles=[triangles(*head, (0.95, 0.80, 0.70, 0.6))],
-            )
+    def mesh_on(frame_id, entity_id, mesh, rgba):
+        return fm.SceneEntity(
+            timestamp=ts,
+            frame_id=frame_id,
+            id=entity_id,
+            frame_locked=True,
+            triangles=[triangles(*mesh, rgba)],
         )
+
+    coil = coil_mesh(24)
+    head = _simulated_head()
+    entities = [] if head is None else [mesh_on("truth/head", "head", head, (0.95, 0.8, 0.7, 0.6))]
     entities += [
-        fm.SceneEntity(
-            timestamp=ts,
-            frame_id="coil",
-            id="coil",
-            frame_locked=True,
-            triangles=[triangles(coil_v, coil_f, (0.2, 0.4, 0.9, 0.9))],
-        ),
-        fm.SceneEntity(
-            timestamp=ts,
-            frame_id="truth/coil",
-            id="truth/coil",
-            frame_locked=True,
-            triangles=[triangles(coil_v, coil_f, (0.2, 0.8, 0.3, 0.35))],
-        ),
+        mesh_on("coil", "coil", coil, (0.2, 0.4, 0.9, 0.9)),
+        mesh_on("truth/coil", "truth/coil", coil, (0.2, 0.8, 0.3, 0.35)),
         fm.SceneEntity(
             timestamp=ts,
             frame_id="target",
