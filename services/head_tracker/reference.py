@@ -192,14 +192,17 @@ class ReferenceBuilder:
         valid = crop > 0
         if self.n > 0:
             mean = self._sum / np.maximum(self._count, 1)
-            both = valid & (self._count > 0)
+            seen = self._count > 0
             if self.segment is not None and self.segment.enabled:
                 # Only the head's depth range judges stillness: a wall 0.5 m behind a head at
                 # 1.5 m, noisier than the head and most of the crop, restarted the reference on
-                # still frames (harsh profile, tests/bench/seated_head.py).
-                near_m = np.abs(mean * 1e-3 - self._box.depth_m) < self.s.head_radius_m
-                both &= near_m
-            if both.sum() < 0.5 * max(1, (self._count > 0).sum()):
+                # still frames (harsh profile, tests/bench/seated_head.py). Counted against the
+                # pixels seen in that range, not the whole crop: with a headrest, a chair and a
+                # wall filling most of the crop (sim.clinic seen from the front at 1 m) every
+                # frame counted as moved and the reference never started.
+                seen &= np.abs(mean * 1e-3 - self._box.depth_m) < self.s.head_radius_m
+            both = valid & seen
+            if both.sum() < 0.5 * max(1, seen.sum()):
                 moved = True
             else:
                 moved = self._median_change_mm(crop - mean, both) > self.s.max_motion_mm

@@ -43,3 +43,36 @@ def test_a_lone_point_gets_the_viewing_ray():
     p = np.array([[0.0, 0.0, 1.0], [0.0, 0.001, 1.0], [0.5, 0.5, 1.0]])
     normals = _estimate_normals(p, 0.008)
     np.testing.assert_allclose(normals[2], -p[2] / np.linalg.norm(p[2]))
+
+
+def test_a_still_head_before_a_crop_full_of_background_builds_its_reference():
+    # The head seen from the front at 1 m with a wall 0.3 m behind it filling most of the
+    # head's crop (as a headrest, a chair and a wall do in sim.clinic): only the head's depth
+    # range judges stillness, and it must be counted against the pixels seen in that range.
+    # Counted against the whole crop, every frame was 'moved' and the reference never began.
+    from tmsbot.services.head_tracker.localise import HeadBox
+    from tmsbot.services.head_tracker.reference import ReferenceBuilder, ReferenceSettings
+    from tmsbot.services.head_tracker.segment import SegmentSettings
+
+    k = Intrinsics()
+    vertices, triangles = head_mesh()
+    r = DepthRenderer(k, KinectNoise(), seed=3)
+    r.add_mesh("head", vertices, triangles)
+    wall_v = np.array([[x, y, 0.0] for x in (-1.0, 1.0) for y in (-1.0, 1.0)])
+    r.add_mesh("wall", wall_v, np.array([[0, 1, 3], [0, 3, 2]]))
+    T = np.eye(4)
+    T[:3, :3] = [[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]]
+    T[:3, 3] = [0.0, 0.0, 1.0]
+    r.set_pose("head", T)
+    T_wall = np.eye(4)
+    T_wall[2, 3] = 1.3
+    r.set_pose("wall", T_wall)
+    u, v = int(k.cx), int(k.cy)
+    box = HeadBox(u, v, 1.0, u - 110, v - 110, u + 110, v + 110, 0.9, 0.9)
+    settings = ReferenceSettings()
+    builder = ReferenceBuilder(k.fx, k.fy, k.cx, k.cy, settings, SegmentSettings())
+    frames = [r.render(np.eye(4), with_truth=False).depth_mm for _ in range(settings.n_frames)]
+    crop = frames[0][box.roi[1] : box.roi[3], box.roi[0] : box.roi[2]]
+    assert (np.abs(crop * 1e-3 - 1.3) < 0.02).mean() > 0.5  # mostly wall
+    ready = [builder.add(f, box) for f in frames]
+    assert ready[-1] and builder.n == settings.n_frames
