@@ -1,6 +1,7 @@
 """Tests for services/camera/node.py: real camera processes on a loopback zenoh session."""
 
 import asyncio
+import contextlib
 import json
 import math
 
@@ -43,6 +44,27 @@ def test_settings_env_prefix_and_replay_needs_file(monkeypatch):
         CameraSettings(source="replay")
 
 
+async def first_relayed(depth_pub, out, tries: int = 20) -> int:
+    """Send frames (seq 0, 1, ...) until one comes back relayed; return the next seq to send.
+
+    zenoh routes a publication only to the subscribers its publisher has discovered, and the
+    camera's publisher can discover this test's subscriber after relaying its first frame: in
+    about 1 run in 25 on a loaded machine the camera counted frame 0 relayed and the test never
+    received it. A late echo of an earlier try is drained before the test proper starts.
+    """
+    for seq in range(tries):
+        depth_pub.put_raw(depth_frame(seq, now_ns()).to_json())
+        try:
+            await out.get(timeout=0.5)
+        except TimeoutError:
+            continue
+        with contextlib.suppress(TimeoutError):
+            while True:
+                await out.get(timeout=0.5)
+        return seq + 1
+    raise AssertionError(f"no relayed frame in {tries} tries")
+
+
 @pytest.mark.parametrize("on_arrival", [True, False], ids=["on-arrival", "from-the-loop"])
 def test_sim_frames_relayed_with_stamps_intrinsics_gaps_and_bad_input_counted(
     listen_settings, port, processes, on_arrival
@@ -63,8 +85,9 @@ def test_sim_frames_relayed_with_stamps_intrinsics_gaps_and_bad_input_counted(
             )  # fmt: skip
             await ready(health)
             await asyncio.gather(depth_pub.wait_matched(10), ir_pub.wait_matched(10))
+            s0 = await first_relayed(depth_pub, out)
             sent, got = [], []
-            for seq in (0, 1, 2, 5):  # 3 and 4 never sent: a gap of 2
+            for seq in (s0, s0 + 1, s0 + 2, s0 + 5):  # s0 + 3, s0 + 4 never sent: a gap of 2
                 frame = depth_frame(seq, now_ns())
                 sent.append(frame)
                 depth_pub.put_raw(frame.to_json())
@@ -75,18 +98,19 @@ def test_sim_frames_relayed_with_stamps_intrinsics_gaps_and_bad_input_counted(
                 assert echo.header.source_stamp_ns == frame.header.stamp_ns
                 assert echo.header.frame_id == "cam" and echo.intrinsics == INTRINSICS
                 np.testing.assert_array_equal(echo.to_array(), IMAGE)
-            assert [g.header.seq for g in got] == [0, 1, 2, 3]  # the camera's own numbering
+            base = got[0].header.seq  # the camera's own numbering, after the warm-up's
+            assert [g.header.seq - base for g in got] == [0, 1, 2, 3]
             ir = await out_ir.get(timeout=5)
             np.testing.assert_array_equal(ir.to_array(), IMAGE // 4)
             assert (await intrinsics.get(timeout=5)) == INTRINSICS
 
             # No intrinsics of its own: the settings' (Kinect v2, 512 x 424) are attached.
             big = np.full((424, 512), 1000, np.uint16)
-            depth_pub.put_raw(depth_frame(6, now_ns(), big, intrinsics=None).to_json())
+            depth_pub.put_raw(depth_frame(s0 + 6, now_ns(), big, intrinsics=None).to_json())
             echo = await out.get(timeout=5)
             assert (echo.intrinsics.width, echo.intrinsics.fx) == (512, 365.0)
             # Own size, settings intrinsics of another size: dropped and counted.
-            depth_pub.put_raw(depth_frame(7, now_ns(), intrinsics=None).to_json())
+            depth_pub.put_raw(depth_frame(s0 + 7, now_ns(), intrinsics=None).to_json())
             await beat_where(health, lambda b: b.detail["size_mismatch"] == "1")
             key = bus.key("sim/depth")
             for i, payload in enumerate(malformed_payloads(), start=1):
@@ -99,8 +123,8 @@ def test_sim_frames_relayed_with_stamps_intrinsics_gaps_and_bad_input_counted(
             relay_p50, relay_p99 = (float(beat.detail[k]) for k in ("relay_p50_ms", "relay_p99_ms"))
             assert 0.0 < relay_p50 <= relay_p99 < 1000.0
             # Still serving after the bad input.
-            depth_pub.put_raw(depth_frame(8, now_ns()).to_json())
-            assert (await out.get(timeout=5)).header.seq == 5
+            depth_pub.put_raw(depth_frame(s0 + 8, now_ns()).to_json())
+            assert (await out.get(timeout=5)).header.seq == base + 5
 
     asyncio.run(main())
 
