@@ -461,6 +461,9 @@ def _mount_subcommands() -> None:
     from tmsbot.services.navigator.cli import register as register_navigator
 
     register_navigator(app)
+    from tmsbot.services.evaluation.cli import register as register_evaluation
+
+    register_evaluation(app, calibrate_app)
 
 
 _mount_subcommands()

@@ -71,6 +71,9 @@ class DemoOptions:
     #: A stimulation session while tracking: a protocol the stimulator knows (single, rtms,
     #: itbs) or a protocol file; tracking lasts until the session ends (at least duration_s).
     protocol: str | None = None
+    #: More processes for the stack (``ProcessSpec`` fields), e.g. the phantom's joint logger
+    #: of the acceptance test (sim/phantom_acceptance.py); ``extra_sets`` reach them by name.
+    extra_processes: list[dict] = field(default_factory=list)
     #: On a planned target (services/demo/navigation.py): the MRI head model ("example": the
     #: shipped plan of the simulator's head) and the target file; the navigator registers,
     #: the compensator follows the plan, nothing is taught.
@@ -145,6 +148,10 @@ def demo_stack(options: DemoOptions, port: int):
             stack.process.append(navigation.navigator_process(["router", "head-tracker"]))
     for name, extra in options.extra_sets.items():
         sets.setdefault(name, []).extend(extra)
+    if options.extra_processes:
+        from tmsbot.services.supervisor.stack import ProcessSpec
+
+        stack.process.extend(ProcessSpec(**fields) for fields in options.extra_processes)
     for spec in stack.process:
         if spec.name == "router":
             spec.command = ["tmsbot", "router", "-l", endpoint]

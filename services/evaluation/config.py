@@ -16,7 +16,7 @@ class PhantomLogSettings(BaseSettings):
     #: The model the log says it is (robots.json's phantom model must agree).
     model: Literal["ur3", "ur5", "ur10"] = "ur5"
     #: RTDE output rate asked of the controller (CB3 at most 125 Hz, e-Series 500 Hz).
-    frequency_hz: float = Field(default=500.0, gt=0, le=500)
+    frequency_hz: float = Field(default=125.0, gt=0, le=500)
     #: How often the receive interface is polled for a new state (ms).
     poll_period_ms: float = Field(default=1.0, gt=0, le=20)
     #: Window (s) over which the controller's clock is tied to this host's (the least
