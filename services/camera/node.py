@@ -19,7 +19,10 @@ import numpy as np
 from tmsbot.schemas import CameraIntrinsics, DepthFrame, InfraredFrame
 from tmsbot.services.camera.config import CameraSettings
 from tmsbot.services.camera.filters import DepthFilter
-from tmsbot.services.camera.sources import DeviceSource, ReplaySource, RosbagSource, SimSource
+from tmsbot.services.camera.sources.device import DeviceSource
+from tmsbot.services.camera.sources.replay import ReplaySource
+from tmsbot.services.camera.sources.rosbag import RosbagSource
+from tmsbot.services.camera.sources.sim import SimSource
 from tmsbot.services.common.depth_correction import DepthCorrection
 from tmsbot.services.common.depth_correction import load as load_depth_correction
 from tmsbot.services.service import Service

@@ -1,4 +1,4 @@
-"""Tests for services/camera/sources.py: MCAP replay and the device source's failure."""
+"""Tests for services/camera/sources/replay.py: MCAP replay at the recorded pace."""
 
 import asyncio
 
@@ -6,12 +6,7 @@ import numpy as np
 import pytest
 
 from tmsbot.schemas import DepthFrame, InfraredFrame, now_ns
-from tmsbot.services.camera.sources import (
-    DeviceSource,
-    NoDeviceError,
-    ReplaySource,
-    choose_topics,
-)
+from tmsbot.services.camera.sources.replay import ReplaySource, choose_topics
 
 PERIOD_NS = 33_333_333  # the spacing write_frames uses
 
@@ -106,15 +101,3 @@ def test_replay_rejects_missing_file_and_file_without_depth(tmp_path, write_fram
         play(ReplaySource(path, depth_keys=("camera/depth",)))
     with pytest.raises(ValueError, match="rate must be > 0"):
         ReplaySource(path, rate=0.0)
-
-
-def test_device_source_without_hardware_names_what_it_tried(intrinsics):
-    source = DeviceSource("auto", 0, intrinsics)
-    with pytest.raises(NoDeviceError, match="no depth camera found") as info:
-        source.open()
-    message = str(info.value)
-    assert "open3d.t.io.RealSenseSensor" in message and "open3d.io.AzureKinectSensor" in message
-    with pytest.raises(NoDeviceError, match=r"AzureKinectSensor.*no device found"):
-        DeviceSource("azure_kinect", 0, intrinsics).open()
-    with pytest.raises(ValueError, match="api must be"):
-        DeviceSource("kinect2", 0, intrinsics)

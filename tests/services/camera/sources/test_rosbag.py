@@ -1,5 +1,5 @@
-"""ROS recordings in and out: services/camera/sources.py's RosbagSource (ROS 1 bags, ROS 2 bags
-with sqlite3 or MCAP storage, bare ROS 2 MCAP files; 16UC1 and 32FC1) and
+"""ROS recordings in and out: services/camera/sources/rosbag.py's RosbagSource (ROS 1 bags, ROS 2
+bags with sqlite3 or MCAP storage, bare ROS 2 MCAP files; 16UC1 and 32FC1) and
 services/recorder/export_ros2.py. Bags are written with ``rosbags`` itself, from frames of the
 simulated head rendered by the simulator's Kinect model."""
 
@@ -18,7 +18,7 @@ from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 
 from tmsbot.schemas import CameraIntrinsics, DepthFrame, Header, Pose, Transform
-from tmsbot.services.camera.sources import RosbagSource, read_ros_messages, ros_topics
+from tmsbot.services.camera.sources.rosbag import RosbagSource, read_ros_messages, ros_topics
 from tmsbot.services.head_tracker.tracker import HeadTracker
 from tmsbot.sim.head_model import head_mesh
 from tmsbot.sim.kinect import DepthRenderer, Intrinsics, KinectNoise
