@@ -12,8 +12,9 @@ Two independent tests say whether they are:
   cross-correlation of the tracker's and the phantom's angular speeds is the clock offset
   (plus the tracker's small delay); beyond ``MAX_MOTION_LAG_MS`` it is refused.
 
-Gaps: intervals between phantom states longer than ``GAP_MS`` are named; the evaluation leaves
-them out (it never interpolates across one) and refuses a log that is more gap than data.
+Gaps: intervals between phantom states longer than ``GAP_MS`` are named; the evaluation
+interpolates across those up to 1 s (their effect on the RMS is part of its predicted
+uncertainty), leaves longer ones out, and refuses a log that is too much gap.
 """
 
 from __future__ import annotations
@@ -133,7 +134,8 @@ def gap_findings(stamp_ns: np.ndarray, window_ns: tuple[int, int]) -> list[Findi
             "gap",
             False,
             f"{len(found)} gap(s) in the phantom log ({listed}{more}; {total_ms:.0f} ms in "
-            "all): left out, never interpolated across",
+            "all): joints interpolated across those up to 1 s (their effect is in the "
+            "predicted uncertainty), longer ones left out",
         )
     ]
     if total_ms > MAX_GAP_FRACTION * span_ms:

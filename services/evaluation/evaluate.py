@@ -131,12 +131,17 @@ def speeds(T: np.ndarray, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def velocity_lag_ms(
-    t_ns: np.ndarray, p_lead: np.ndarray, p_follow: np.ndarray, max_lag_ms: float = MAX_LAG_MS
+    t_ns: np.ndarray,
+    p_lead: np.ndarray,
+    p_follow: np.ndarray,
+    max_lag_ms: float = MAX_LAG_MS,
+    min_correlation: float = 0.0,
 ) -> float | None:
     """How late (ms) ``p_follow`` (n, 3) moves behind ``p_lead`` (n, 3) at ``t_ns`` (n,): the
     lag maximising the cross-correlation of their velocities (resampled on a
     :data:`LAG_GRID_MS` grid; refined by a parabola through the peak). None when the leader
-    hardly moves."""
+    hardly moves, or the peak's normalised correlation is below ``min_correlation`` (motion
+    without features to align, such as a steady drift under the follower's noise)."""
     dt = LAG_GRID_MS * 1e6
     grid = np.arange(t_ns[0], t_ns[-1], dt)
     if grid.size < 10:
@@ -157,6 +162,9 @@ def velocity_lag_ms(
         [np.sum(va[max(0, -k) : n - max(0, k)] * vb[max(0, k) : n - max(0, -k)]) for k in lags]
     )
     i = int(np.argmax(c))
+    norm = np.sqrt(np.sum(va * va) * np.sum(vb * vb))
+    if norm <= 0 or c[i] / norm < min_correlation:
+        return None
     shift = 0.0
     if 0 < i < len(c) - 1:
         denom = c[i - 1] - 2 * c[i] + c[i + 1]

@@ -17,6 +17,11 @@ from tmsbot.services.evaluation.evaluate import (
 )
 from tmsbot.services.evaluation.recording import RecordedLogs, arrays
 
+#: The tracker's and the phantom's turning must correlate at least this well (normalised) for
+#: their lag to say anything about the clocks; less (a slow drift, breathing under the
+#: tracker's noise) leaves the clocks to the receipt check.
+MIN_CORRELATION = 0.5
+
 
 def cumulative_turn_deg(T: np.ndarray) -> np.ndarray:
     """The angle (deg) a sequence of poses (n, 4, 4) has turned through, summed step by step:
@@ -44,7 +49,9 @@ def tracker_lag_ms(a: dict, cal: RobotsCalibration, window_ns: tuple[int, int]) 
 
     if cumulative_turn_deg(H)[-1] < 5.0:
         return None
-    return velocity_lag_ms(t, as_path(H), as_path(T_track), max_lag_ms=1000.0)
+    return velocity_lag_ms(
+        t, as_path(H), as_path(T_track), max_lag_ms=1000.0, min_correlation=MIN_CORRELATION
+    )
 
 
 def judge(
