@@ -47,10 +47,11 @@ def test_settings_env_prefix_and_replay_needs_file(monkeypatch):
 async def first_relayed(depth_pub, out, tries: int = 20) -> int:
     """Send frames (seq 0, 1, ...) until one comes back relayed; return the next seq to send.
 
-    zenoh routes a publication only to the subscribers its publisher has discovered, and the
-    camera's publisher can discover this test's subscriber after relaying its first frame: in
-    about 1 run in 25 on a loaded machine the camera counted frame 0 relayed and the test never
-    received it. A late echo of an earlier try is drained before the test proper starts.
+    The camera's frames are a stream: zenoh drops a sample it cannot queue within its wait
+    (``CongestionControl.DROP``), as a camera should rather than fall behind. In about 1 run
+    in 25 on a loaded machine (load 2-28) the camera counted frame 0 relayed, the test received
+    the camera's IR frame and intrinsics of that moment, refused nothing, and never saw the depth
+    frame. A late echo of an earlier try is drained before the test proper starts.
     """
     for seq in range(tries):
         depth_pub.put_raw(depth_frame(seq, now_ns()).to_json())
