@@ -6,7 +6,7 @@ DURATION ?= 60
 PROFILE ?= random_smooth
 OUT ?= out/demo
 
-.PHONY: setup test test-quick demo bench lint
+.PHONY: setup test test-quick demo demo-phantom bench lint
 
 $(VENV)/.installed: pyproject.toml deploy/setup.sh
 	VENV=$(VENV) bash deploy/setup.sh
@@ -21,6 +21,11 @@ test-quick: $(VENV)/.installed
 
 demo: $(VENV)/.installed
 	$(VENV)/bin/tmsbot demo --duration $(DURATION) --profile $(PROFILE) --out $(OUT)
+
+# The lab's acceptance test in simulation (docs/phantom.md): phantom head on a second robot,
+# robot-to-robot calibration, a run per motion profile, tmsbot evaluate beside the truth.
+demo-phantom: $(VENV)/.installed
+	$(PY) -m tmsbot.sim.phantom_acceptance --duration $(DURATION) --out out/phantom
 
 bench: $(VENV)/.installed
 	for b in tests/bench/*.py; do echo "== $$b"; $(PY) $$b; done
