@@ -114,7 +114,7 @@ def navigation_sets(files: PlanFiles) -> dict[str, list[str]]:
     return sets
 
 
-async def wait_for_registration(bus, progress, timeout_s: float = 60.0):
+async def wait_for_registration(bus, progress, timeout_s: float = 120.0):
     """The operator's stage on a plan: wait until the navigator accepts a registration (each
     refusal said, with its reason); the accepted message. Raises StageError on timeout:
     nothing has moved."""
