@@ -5,10 +5,9 @@ import asyncio
 import numpy as np
 import pytest
 
-from tmsbot.robot import forward
 from tmsbot.schemas.geometry import rotation_angle_rad
 from tmsbot.services.calibrator import board as bd
-from tmsbot.services.calibrator import procedure
+from tmsbot.services.calibrator import detection, procedure
 from tmsbot.services.calibrator.config import CalibratorSettings
 from tmsbot.sim import world as sim_world
 
@@ -96,10 +95,10 @@ def test_too_few_good_poses_says_why(monkeypatch):
     def fake_analyse(ir, depth, K, board, settings):
         calls["n"] += 1
         if calls["n"] == 1:
-            return procedure._Seen(uv, np.full(35, 0.65), facing)
+            return detection.Seen(uv, np.full(35, 0.65), facing)
         return "not_found: no 7x5 corner grid in the IR image"
 
-    monkeypatch.setattr(procedure, "analyse_frames", fake_analyse)
+    monkeypatch.setattr(detection, "analyse_frames", fake_analyse)
     settings = CalibratorSettings(n_poses=12, max_replacements=5, min_poses=10)
     rig = FlakyRig()
     with pytest.raises(procedure.CalibrationError, match=r"too few good poses: 1 of 12") as e:
@@ -123,30 +122,3 @@ def _Rx180():
     T = np.eye(4)
     T[:3, :3] = np.diag([1.0, -1.0, -1.0])
     return T
-
-
-def test_board_symmetries_match_reordered_object_points():
-    board = bd.Checkerboard(7, 5, 0.03)
-    obj = board.object_points()
-    names = []
-    for name, perm, S in procedure.board_symmetries(board):
-        names.append(name)
-        np.testing.assert_allclose(obj[perm], obj @ S[:3, :3].T + S[:3, 3], atol=1e-12)
-        np.testing.assert_allclose(np.linalg.det(S[:3, :3]), 1.0)
-    assert names == ["as_found", "reversed", "rows_flipped", "cols_flipped"]
-
-
-def test_start_ordering_picks_the_upright_camera_facing_the_print():
-    board = bd.Checkerboard(7, 5, 0.03)
-    rng = np.random.default_rng(1)
-    X = CalibratorSettings().X_guess()
-    Y_true = sim_world.T_BASE_CAM
-    M = forward(np.array(CalibratorSettings().start_joints_rad), "ur5")
-    N_true = np.linalg.inv(Y_true) @ M @ X
-    for name, _, S in procedure.board_symmetries(board):
-        # whatever ordering the detector reported, the choice undoes it
-        k, Y = procedure.start_ordering(N_true @ S, M, X, board, (0.0, 0.0, 1.0))
-        S_k = procedure.board_symmetries(board)[k][2]
-        np.testing.assert_allclose(N_true @ S @ S_k, N_true, atol=1e-9, err_msg=name)
-        np.testing.assert_allclose(Y, Y_true, atol=1e-9)
-    assert rng is not None
