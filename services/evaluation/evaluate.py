@@ -279,7 +279,8 @@ def coil_figures(
     v_mm_s, w_deg_s = speeds(target, t)
     moving = (v_mm_s > MOTION_MM_S) | (w_deg_s > MOTION_DEG_S)
     coil_T = coil_poses(qc, cal)
-    lag = velocity_lag_ms(t, target[:, :3, 3], coil_T[:, :3, 3])
+    # No lag where the motion has nothing to align (a steady drift): None, not a number.
+    lag = velocity_lag_ms(t, target[:, :3, 3], coil_T[:, :3, 3], min_correlation=0.3)
 
     def rms_pair(mm: np.ndarray, deg: np.ndarray, mask: np.ndarray) -> np.ndarray:
         return np.array([_rms(mm[mask]), _rms(deg[mask])])
