@@ -1,4 +1,4 @@
-"""Tests for services/calibrator/handeye.py."""
+"""Tests for services/calibrator/handeye/ (the package's names: checks, qr24, residuals, solve)."""
 
 import numpy as np
 import pytest
@@ -7,15 +7,13 @@ from scipy.spatial.transform import Rotation
 from tmsbot.schemas.geometry import invert, look_at, make_transform
 from tmsbot.services.calibrator import handeye as he
 from tmsbot.services.calibrator import pose_schemes as ps
+from tmsbot.services.calibrator.handeye.residuals import residuals_and_jacobian
 
 
 def _geometry():
     Y = look_at(np.array([1.0, 0.35, 0.75]), np.array([0.45, 0.0, 0.35]))
-    z = Y[:3, 3] - np.array([0.45, 0.0, 0.35])
-    z /= np.linalg.norm(z)
-    x = np.cross([0.0, 0.0, 1.0], z)
-    x /= np.linalg.norm(x)
-    T0 = make_transform(np.column_stack([x, np.cross(z, x), z]), [0.45, 0.0, 0.35])
+    # the start flange's z points at the camera (the board faces it), x level
+    T0 = look_at(np.array([0.45, 0.0, 0.35]), Y[:3, 3], up=(0.0, 0.0, -1.0))
     X = make_transform(
         Rotation.from_euler("z", 20, degrees=True).as_matrix(), np.array([-0.08, 0.09, 0.02])
     )
@@ -351,14 +349,14 @@ def test_analytic_jacobian_matches_finite_differences():
     rng = np.random.default_rng(31)
     M, N, X, Y = _data(15, rng, 1.0, 0.3)
     p = rng.normal(0, 1, 12) * np.array([1, 1, 1, 0.01, 0.01, 0.01] * 2)
-    _, J = he._residuals_and_jacobian(p, M, N, X, Y)
+    _, J = residuals_and_jacobian(p, M, N, X, Y)
     Jn = np.empty_like(J)
     for k in range(12):
         d = np.zeros(12)
         d[k] = 1e-6
         Jn[:, :, k] = (
-            he._residuals_and_jacobian(p + d, M, N, X, Y)[0]
-            - he._residuals_and_jacobian(p - d, M, N, X, Y)[0]
+            residuals_and_jacobian(p + d, M, N, X, Y)[0]
+            - residuals_and_jacobian(p - d, M, N, X, Y)[0]
         ) / 2e-6
     np.testing.assert_allclose(J, Jn, atol=1e-5 * np.abs(J).max())
 
