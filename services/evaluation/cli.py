@@ -21,8 +21,8 @@ def evaluate(
     ] = 2.0,
 ) -> None:
     """The coil's error relative to the phantom head from the recording and the calibrations
-    only (never sim/truth): RMS, max, lag, moving vs at rest, with its predicted uncertainty.
-    Exits 2 when the input is refused (clock offset, gaps, another robot model)."""
+    only (never the simulator's truth): RMS, max, lag, moving vs at rest, with its predicted
+    uncertainty. Exits 2 when the input is refused (clock offset, gaps, another robot model)."""
     import numpy as np
 
     from tmsbot.schemas import CalibrationResult

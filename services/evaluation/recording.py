@@ -1,5 +1,5 @@
 """What the evaluation takes from a recording: both robots' joint logs, the tracking window and
-the head tracker's poses; never ``sim/truth`` (a real rig has none)."""
+the head tracker's poses; never the simulator's truth (a real rig has none)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ PHANTOM_KEY = "phantom/joint_state"
 COIL_KEY = "robot_driver/joint_state"
 GOAL_KEY = "motion_compensator/goal"
 TRACKER_KEY = "head_tracker/pose"
-#: Keys read; ``sim/truth/*`` is not among them.
+#: Keys read; the simulator's truth keys are not among them.
 KEYS = (PHANTOM_KEY, COIL_KEY, GOAL_KEY, TRACKER_KEY)
 
 
