@@ -63,11 +63,7 @@ def geometry():
     board = bd.Checkerboard(9, 6, 0.025)
     T_base_cam = look_at(np.array([1.0, 0.35, 0.75]), np.array([0.45, 0.0, 0.35]))
     # flange z points at the camera, so the board (z out of its face) faces it
-    z = T_base_cam[:3, 3] - np.array([0.45, 0.0, 0.35])
-    z /= np.linalg.norm(z)
-    x = np.cross([0.0, 0.0, 1.0], z)
-    x /= np.linalg.norm(x)
-    T_start = make_transform(np.column_stack([x, np.cross(z, x), z]), [0.45, 0.0, 0.35])
+    T_start = look_at(np.array([0.45, 0.0, 0.35]), T_base_cam[:3, 3], up=(0.0, 0.0, -1.0))
     center_marker = np.array([4 * 0.025, -2.5 * 0.025, 0.0])
     R_fm = Rotation.from_euler("z", 20, degrees=True).as_matrix()
     T_flange_marker = make_transform(R_fm, np.array([0.0, 0.0, 0.02]) - R_fm @ center_marker)
