@@ -220,3 +220,60 @@ def validate_pair(
     if len(M) < min_poses:
         raise ValueError(f"need at least {min_poses} poses, got {len(M)}")
     return M, N, max(dev_M, dev_N)
+
+
+def check_pose_set(
+    M: np.ndarray,
+    N: np.ndarray,
+    min_axis_spread_deg: float = 0.5,
+    max_screw_mismatch_deg: float = 3.0,
+    max_axis_mismatch_deg: float = 3.0,
+) -> tuple[PoseSpread, float, float]:
+    """Check that a (validated) pose set can determine X and Y: rotations about two axes at
+    least, and M and N consistent (relative rotation angles, then axes, agree).
+
+    Parameters
+    ----------
+    M, N : (n, 4, 4) as :func:`validate_pair` returns them.
+    min_axis_spread_deg, max_screw_mismatch_deg, max_axis_mismatch_deg : float
+        As :func:`calibrate` takes them.
+
+    Returns
+    -------
+    (spread, screw_mismatch_deg, axis_mismatch_deg): :func:`pose_spread` of M and the medians
+    of :func:`screw_mismatch` and :func:`rotation_axis_mismatch` (0 when there are none).
+
+    Raises
+    ------
+    ValueError
+        Saying which check failed and what usually causes it.
+    """
+    spread = pose_spread(M)
+    if spread.axis_spread_deg < min_axis_spread_deg:
+        raise ValueError(
+            "relative rotations are all about one axis (or absent): axis spread "
+            f"{spread.axis_spread_deg:.3f} deg < {min_axis_spread_deg} deg (rotation spread "
+            f"{spread.rotation_spread_deg:.2f} deg); a rotation about that axis is not "
+            "determined. Rotate the flange about at least two different axes"
+        )
+    mism = screw_mismatch(M, N)
+    mism_med = float(np.median(mism)) if mism.size else 0.0
+    if mism_med > max_screw_mismatch_deg:
+        raise ValueError(
+            f"M and N are inconsistent: relative rotation angles of flange and marker differ "
+            f"by {mism_med:.2f} deg (median) > {max_screw_mismatch_deg} deg, which no X, Y can "
+            "explain. Check that M is T_base_flange and N is T_cam_marker, that poses are "
+            "paired in order, and that the board corner ordering did not flip"
+        )
+    axis = rotation_axis_mismatch(M, N)
+    axis_med = float(np.median(axis)) if axis.size else 0.0
+    if axis_med > max_axis_mismatch_deg:
+        raise ValueError(
+            f"M and N are inconsistent: the axes of their relative rotations disagree by "
+            f"{axis_med:.2f} deg (median) > {max_axis_mismatch_deg} deg after the best "
+            "rotation, though the angles agree: one stack is given in the other direction. "
+            "M must be T_base_flange (the flange in the base) and N T_cam_marker (the marker in "
+            "the camera); invert the one that is not (tmsbot calibrate solve --invert-robot / "
+            "--invert-camera)"
+        )
+    return spread, mism_med, axis_med

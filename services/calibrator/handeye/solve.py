@@ -11,9 +11,7 @@ import numpy as np
 
 from tmsbot.services.calibrator.handeye.checks import (
     PoseSpread,
-    pose_spread,
-    rotation_axis_mismatch,
-    screw_mismatch,
+    check_pose_set,
     validate_pair,
 )
 from tmsbot.services.calibrator.handeye.noise import check_N_cov
@@ -172,34 +170,9 @@ def calibrate(
     if folds < 0:
         raise ValueError(f"folds must be >= 0, got {folds}")
     C = check_N_cov(N_cov, n)
-    spread = pose_spread(M)
-    if spread.axis_spread_deg < min_axis_spread_deg:
-        raise ValueError(
-            "relative rotations are all about one axis (or absent): axis spread "
-            f"{spread.axis_spread_deg:.3f} deg < {min_axis_spread_deg} deg (rotation spread "
-            f"{spread.rotation_spread_deg:.2f} deg); a rotation about that axis is not "
-            "determined. Rotate the flange about at least two different axes"
-        )
-    mism = screw_mismatch(M, N)
-    mism_med = float(np.median(mism)) if mism.size else 0.0
-    if mism_med > max_screw_mismatch_deg:
-        raise ValueError(
-            f"M and N are inconsistent: relative rotation angles of flange and marker differ "
-            f"by {mism_med:.2f} deg (median) > {max_screw_mismatch_deg} deg, which no X, Y can "
-            "explain. Check that M is T_base_flange and N is T_cam_marker, that poses are "
-            "paired in order, and that the board corner ordering did not flip"
-        )
-    axis = rotation_axis_mismatch(M, N)
-    axis_med = float(np.median(axis)) if axis.size else 0.0
-    if axis_med > max_axis_mismatch_deg:
-        raise ValueError(
-            f"M and N are inconsistent: the axes of their relative rotations disagree by "
-            f"{axis_med:.2f} deg (median) > {max_axis_mismatch_deg} deg after the best "
-            "rotation, though the angles agree: one stack is given in the other direction. "
-            "M must be T_base_flange (the flange in the base) and N T_cam_marker (the marker in "
-            "the camera); invert the one that is not (tmsbot calibrate solve --invert-robot / "
-            "--invert-camera)"
-        )
+    spread, mism_med, axis_med = check_pose_set(
+        M, N, min_axis_spread_deg, max_screw_mismatch_deg, max_axis_mismatch_deg
+    )
 
     X_qr, Y_qr = qr24(M, N)
     X0, Y0 = qr24(M, N, refit_translation=True)
