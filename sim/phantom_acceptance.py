@@ -133,13 +133,20 @@ def run(
     for profile in profiles:
         started = time.monotonic()
         run_dir = out / profile
+        calibrating = calibration is None
         code = run_demo(demo_options(profile, run_dir, duration_s, calibration, model))
-        if calibration is None and (run_dir / "calibration.json").exists():
+        if calibrating and (run_dir / "calibration.json").exists():
             calibration = out / "calibration.json"  # the first run's, reused by the rest
             shutil.copy(run_dir / "calibration.json", calibration)
+        evaluation = judge(read_recording(run_dir / "run.mcap"), cal, _T_base_cam(calibration))
+        if calibrating and calibration is not None and not evaluation["evaluated"]:
+            # The calibrating run's recording can lack its tracking: on a loaded machine the
+            # recorder fell minutes behind the calibration's IR frames and was stopped with
+            # them queued (a fresh-clone run, 2026-12-24). Once more, calibration reused.
+            print(f"{profile}: {evaluation.get('refused')}; again with the calibration", flush=True)
+            code = run_demo(demo_options(profile, run_dir, duration_s, calibration, model))
+            evaluation = judge(read_recording(run_dir / "run.mcap"), cal, _T_base_cam(calibration))
         report = json.loads((run_dir / "report.json").read_text())
-        T_base_cam = _T_base_cam(calibration)
-        evaluation = judge(read_recording(run_dir / "run.mcap"), cal, T_base_cam)
         (run_dir / "evaluation.json").write_text(json.dumps(evaluation, indent=1) + "\n")
         rows[profile] = {
             "demo_exit": code,
