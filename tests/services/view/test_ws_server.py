@@ -5,6 +5,7 @@ and a slow client losing its oldest messages only."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 
 import pytest
@@ -15,6 +16,22 @@ from tmsbot.services.view import ws_protocol as wsp
 from tmsbot.services.view.ws_server import FoxgloveV1Server
 
 TIMEOUT_S = 5.0
+
+
+@contextlib.asynccontextmanager
+async def serving(name: str, **options):
+    """A server started on a free loopback port, stopped on leaving: ``(server, port)``."""
+    server = FoxgloveV1Server(name, **options)
+    port = await server.start("127.0.0.1", 0)
+    try:
+        yield server, port
+    finally:
+        await server.stop()
+
+
+def connect(port: int):
+    """A client offering the foxglove.websocket.v1 subprotocol (``async with connect(port)``)."""
+    return websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[wsp.SUBPROTOCOL])
 
 
 async def recv_json(ws) -> dict:
@@ -46,15 +63,11 @@ async def settle(server: FoxgloveV1Server, channel_id: int, subscribed: bool) ->
 
 def test_advertises_sends_subscribed_channels_and_stops_on_unsubscribe():
     async def scenario():
-        server = FoxgloveV1Server("test server")
-        port = await server.start("127.0.0.1", 0)
-        try:
+        async with serving("test server") as (server, port):
             tf = server.add_channel(
                 "/viz/tf", "protobuf", "foxglove.FrameTransforms", "protobuf", b"\x01\x02"
             )
-            async with websockets.connect(
-                f"ws://127.0.0.1:{port}", subprotocols=[wsp.SUBPROTOCOL]
-            ) as ws:
+            async with connect(port) as ws:
                 assert ws.subprotocol == wsp.SUBPROTOCOL
                 info = await recv_json(ws)
                 assert (info["op"], info["name"], info["capabilities"]) == (
@@ -95,21 +108,15 @@ def test_advertises_sends_subscribed_channels_and_stops_on_unsubscribe():
                 server.log(tf, b"still", 8)
                 assert await recv_data(ws) == (11, 8, b"still")
             assert server.counts.sent == 3 and server.counts.clients == 1
-        finally:
-            await server.stop()
 
     asyncio.run(scenario())
 
 
 def test_bad_requests_get_a_status_and_the_connection_stays():
     async def scenario():
-        server = FoxgloveV1Server("test")
-        port = await server.start("127.0.0.1", 0)
-        try:
+        async with serving("test") as (server, port):
             channel = server.add_channel("/a", "json", "A", "jsonschema", b"{}")
-            async with websockets.connect(
-                f"ws://127.0.0.1:{port}", subprotocols=[wsp.SUBPROTOCOL]
-            ) as ws:
+            async with connect(port) as ws:
                 await recv_json(ws), await recv_json(ws)
                 await subscribe(ws, (1, 99))
                 status = await recv_json(ws)
@@ -133,34 +140,24 @@ def test_bad_requests_get_a_status_and_the_connection_stays():
                 assert "unsupported client op 'setParameters'" in (await recv_json(ws))["message"]
                 server.log(channel, b"[1]", 3)
                 assert await recv_data(ws) == (1, 3, b"[1]")
-        finally:
-            await server.stop()
 
     asyncio.run(scenario())
 
 
 def test_a_client_offering_another_subprotocol_is_refused():
     async def scenario():
-        server = FoxgloveV1Server("test")
-        port = await server.start("127.0.0.1", 0)
-        try:
+        async with serving("test") as (server, port):
             with pytest.raises(InvalidStatus, match="HTTP 400"):
                 await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
-        finally:
-            await server.stop()
 
     asyncio.run(scenario())
 
 
 def test_a_slow_client_loses_its_oldest_messages_beyond_the_backlog():
     async def scenario():
-        server = FoxgloveV1Server("test", max_queued_messages=3)
-        port = await server.start("127.0.0.1", 0)
-        try:
+        async with serving("test", max_queued_messages=3) as (server, port):
             channel = server.add_channel("/a", "json", "A", "jsonschema", b"{}")
-            async with websockets.connect(
-                f"ws://127.0.0.1:{port}", subprotocols=[wsp.SUBPROTOCOL]
-            ) as ws:
+            async with connect(port) as ws:
                 await recv_json(ws), await recv_json(ws)
                 await subscribe(ws, (0, channel))
                 await settle(server, channel, True)
@@ -170,8 +167,6 @@ def test_a_slow_client_loses_its_oldest_messages_beyond_the_backlog():
                 got = [await recv_data(ws) for _ in range(3)]
                 assert got == [(0, i, json.dumps(i).encode()) for i in (7, 8, 9)]
             assert (server.counts.sent, server.counts.dropped) == (3, 7)
-        finally:
-            await server.stop()
 
     asyncio.run(scenario())
 
