@@ -67,7 +67,13 @@ def test_a_knocked_camera_is_flagged_within_half_a_second_and_the_coil_holds(bum
     moved = [
         k for k, (_, T, _) in enumerate(truth) if np.linalg.norm(T[:3, 3] - cam0[:3, 3]) > 1e-3
     ]
-    assert moved, "the camera was never knocked"
+    if not moved:  # say whether the knock happened and the recording lost it
+        logged = any("event=camera_bump" in f.read_text() for f in (out / "logs").glob("sim*"))
+        killed = "process_kill process=recorder" in done.stdout + done.stderr
+        pytest.fail(
+            f"no knock in {len(truth)} recorded truth messages; the simulator logged one: "
+            f"{logged}; the recorder was killed at the stop (its last chunks lost): {killed}"
+        )
     k_bump = moved[0]
     t_bump = truth[k_bump][0]
     # The knock is of the size asked for (2 mm at the camera).
