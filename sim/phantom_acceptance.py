@@ -139,10 +139,12 @@ def run(
             calibration = out / "calibration.json"  # the first run's, reused by the rest
             shutil.copy(run_dir / "calibration.json", calibration)
         evaluation = judge(read_recording(run_dir / "run.mcap"), cal, _T_base_cam(calibration))
-        if calibrating and calibration is not None and not evaluation["evaluated"]:
-            # The calibrating run's recording can lack its tracking: on a loaded machine the
-            # recorder fell minutes behind the calibration's IR frames and was stopped with
-            # them queued (a fresh-clone run, 2026-12-24). Once more, calibration reused.
+        untracked = any(f["kind"] == "no_tracking" for f in evaluation["findings"])
+        if untracked and calibration is not None:
+            # A recording can lack its tracking: on a loaded machine the recorder fell behind
+            # (the calibration's IR frames above all) and was stopped with its queue unwritten
+            # (a fresh-clone run, 2026-12-24: the calibrating run's file held 39 s of
+            # calibration, another's 33 s of start-up). Once more, the calibration reused.
             print(f"{profile}: {evaluation.get('refused')}; again with the calibration", flush=True)
             code = run_demo(demo_options(profile, run_dir, duration_s, calibration, model))
             evaluation = judge(read_recording(run_dir / "run.mcap"), cal, _T_base_cam(calibration))
