@@ -171,6 +171,7 @@ def test_only_recorder_report_and_the_operator_read_ground_truth():
         "services/recorder/export_ros2.py",  # exports the true frames of a recording
         "services/recorder/force_report.py",  # evaluates the contact force against the truth
         "services/recorder/pulse_report.py",  # scores each pulse's coil error against it
+        "services/recorder/navigation_report.py",  # scores the registration and the plan
         "services/demo/operator.py",  # the neuronavigation stand-in, once, at teach time
     }
     readers = set()
