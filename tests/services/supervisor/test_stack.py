@@ -16,8 +16,10 @@ command = "tmsbot run ik-solver --set model=ur5"
 
 
 #: Services the default stack does not run: the UR controller emulator stands in for a real
-#: controller only when a demo asks for it (``tmsbot demo --robot ur-emulator``).
-ON_DEMAND = {"ur-emulator"}
+#: controller only when a demo asks for it (``tmsbot demo --robot ur-emulator``); the navigator
+#: needs a plan (``tmsbot demo --mri``); the phantom's joint logger a phantom robot
+#: (``make demo-phantom``).
+ON_DEMAND = {"ur-emulator", "navigator", "phantom"}
 
 
 def test_default_stack_lists_every_service_after_the_router():
