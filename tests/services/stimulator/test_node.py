@@ -182,9 +182,13 @@ def test_pulses_fire_on_target_are_held_back_off_target_and_are_recorded(
     assert len(got) == 30 and [p.index for p in got] == list(range(30))
     assert all(p.on_target and p.enabled and p.tracking_state == "TRACKING" for p in got)
     assert max(p.error.distance_mm for p in got) < 1e-6
+    # A stall of this test's own feeder (a loaded machine: it failed so in a clean-clone CI run
+    # at load ~5-15) ages the head pose past the gate's freshness limit, and a pulse then waits
+    # as "stale", as it must; nothing else may hold one back.
     reasons = {p.hold_reason for p in got if p.held_ms > 0}
-    assert reasons == {"off_target", "safety_hold"}, reasons
-    assert state.held_back == {"off_target": 1, "safety_hold": 1} and state.pulses_fired == 30
+    assert {"off_target", "safety_hold"} <= reasons <= {"off_target", "safety_hold", "stale"}
+    held = {k: v for k, v in state.held_back.items() if k != "stale"}
+    assert held == {"off_target": 1, "safety_hold": 1} and state.pulses_fired == 30
     # Each pulse's poses are interpolated between arm samples around its stamp.
     assert all(p.coil_pose_gap_ms == 0 for p in got)
     np.testing.assert_allclose(got[0].T_head_coil.to_matrix(), T_HEAD_TARGET, atol=1e-9)
