@@ -98,16 +98,16 @@ def make_case(
     return Case(phantom, scalp, cloud, T_cam_mri, target_mri_mm)
 
 
-def depth_images(
+def corrected_depth_m(
     head: HeadShape,
     n: int = 10,
     seed: int = 0,
     profile: str = "nominal",
     forehead_hair: bool = False,
 ):
-    """``n`` depth images (H, W) uint16 mm of a still ``head`` (hair on, sim/hair.py),
-    depth-corrected as the camera service does, the renderer's intrinsics and the true
-    ``T_cam_head``."""
+    """``n`` depth images (H, W) float m of a still ``head`` (hair on, sim/hair.py),
+    depth-corrected as the camera service does (0: no measurement), the renderer's intrinsics
+    and ``T_world_cam``."""
     rng = np.random.default_rng(seed)
     v, tri, absorbing = hair_mesh(head, rng, forehead=forehead_hair)
     renderer = DepthRenderer(noise=profile, seed=seed)
@@ -120,9 +120,22 @@ def depth_images(
     for _ in range(n):
         z = renderer.render(T_world_cam, with_truth=False, with_ir=False).depth_mm
         z_m = z.astype(float) * 1e-3
-        corrected = np.where(z > 0, z_m - prof.wiggle_m(z_m), 0.0)
-        images.append(np.rint(corrected * 1e3).astype(np.uint16))
-    return images, renderer.intrinsics, invert(T_world_cam)
+        images.append(np.where(z > 0, z_m - prof.wiggle_m(z_m), 0.0))
+    return images, renderer.intrinsics, T_world_cam
+
+
+def depth_images(
+    head: HeadShape,
+    n: int = 10,
+    seed: int = 0,
+    profile: str = "nominal",
+    forehead_hair: bool = False,
+):
+    """``n`` depth images (H, W) uint16 mm of a still ``head`` (hair on, sim/hair.py),
+    depth-corrected as the camera service does, the renderer's intrinsics and the true
+    ``T_cam_head``."""
+    images, k, T_world_cam = corrected_depth_m(head, n, seed, profile, forehead_hair)
+    return [np.rint(z_m * 1e3).astype(np.uint16) for z_m in images], k, invert(T_world_cam)
 
 
 def camera_frames(
@@ -134,20 +147,10 @@ def camera_frames(
 ) -> tuple[list[np.ndarray], np.ndarray]:
     """``n`` depth frames of a still ``head`` (hair on, sim/hair.py) as camera-frame clouds
     (m), each depth-corrected as the camera service does, and the true ``T_cam_head``."""
-    rng = np.random.default_rng(seed)
-    v, tri, absorbing = hair_mesh(head, rng, forehead=forehead_hair)
-    renderer = DepthRenderer(noise=profile, seed=seed)
-    renderer.add_mesh("head", v, tri, ir_absorbing=absorbing)
-    renderer.set_pose("head", np.eye(4))
-    d = np.asarray(VIEW_DIRECTION_HEAD) / np.linalg.norm(VIEW_DIRECTION_HEAD)
-    T_world_cam = look_at(1.15 * d, np.zeros(3))
-    prof = sensor_profile(profile)
-    k = renderer.intrinsics
+    images, k, T_world_cam = corrected_depth_m(head, n, seed, profile, forehead_hair)
     clouds = []
-    for _ in range(n):
-        z = renderer.render(T_world_cam, with_truth=False, with_ir=False).depth_mm
+    for z in images:
         w, u = np.nonzero(z > 0)
-        z_m = z[w, u].astype(float) * 1e-3
-        z_m = z_m - prof.wiggle_m(z_m)
+        z_m = z[w, u]
         clouds.append(np.stack([(u - k.cx) / k.fx * z_m, (w - k.cy) / k.fy * z_m, z_m], axis=1))
     return clouds, invert(T_world_cam)
