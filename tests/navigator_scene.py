@@ -72,13 +72,7 @@ def make_case(
     scalp = scalp_from_volume(phantom.data, phantom.affine)
     # The camera's head: the same as the MRI's, or another subject's in the same place.
     head = phantom.head if mri_name in (None, name) else head_shape(name)
-    rng = np.random.default_rng(seed)
-    v, tri, absorbing = hair_mesh(head, rng, forehead=forehead_hair)
-    renderer = DepthRenderer(noise=profile, seed=seed)
-    renderer.add_mesh("head", v, tri, ir_absorbing=absorbing)
-    renderer.set_pose("head", np.eye(4))
-    d = np.asarray(VIEW_DIRECTION_HEAD) / np.linalg.norm(VIEW_DIRECTION_HEAD)
-    T_world_cam = look_at(1.15 * d, np.zeros(3))
+    renderer, T_world_cam = still_head_view(head, seed, profile, forehead_hair)
     total = count = None
     for _ in range(frames):
         z = renderer.render(T_world_cam, with_truth=False, with_ir=False).depth_mm.astype(float)
@@ -98,6 +92,18 @@ def make_case(
     return Case(phantom, scalp, cloud, T_cam_mri, target_mri_mm)
 
 
+def still_head_view(head: HeadShape, seed: int, profile, forehead_hair: bool):
+    """A renderer holding ``head`` with hair (sim/hair.py) at the origin, and the camera's
+    ``T_world_cam`` 1.15 m away along the navigator's view direction."""
+    rng = np.random.default_rng(seed)
+    v, tri, absorbing = hair_mesh(head, rng, forehead=forehead_hair)
+    renderer = DepthRenderer(noise=profile, seed=seed)
+    renderer.add_mesh("head", v, tri, ir_absorbing=absorbing)
+    renderer.set_pose("head", np.eye(4))
+    d = np.asarray(VIEW_DIRECTION_HEAD) / np.linalg.norm(VIEW_DIRECTION_HEAD)
+    return renderer, look_at(1.15 * d, np.zeros(3))
+
+
 def corrected_depth_m(
     head: HeadShape,
     n: int = 10,
@@ -108,13 +114,7 @@ def corrected_depth_m(
     """``n`` depth images (H, W) float m of a still ``head`` (hair on, sim/hair.py),
     depth-corrected as the camera service does (0: no measurement), the renderer's intrinsics
     and ``T_world_cam``."""
-    rng = np.random.default_rng(seed)
-    v, tri, absorbing = hair_mesh(head, rng, forehead=forehead_hair)
-    renderer = DepthRenderer(noise=profile, seed=seed)
-    renderer.add_mesh("head", v, tri, ir_absorbing=absorbing)
-    renderer.set_pose("head", np.eye(4))
-    d = np.asarray(VIEW_DIRECTION_HEAD) / np.linalg.norm(VIEW_DIRECTION_HEAD)
-    T_world_cam = look_at(1.15 * d, np.zeros(3))
+    renderer, T_world_cam = still_head_view(head, seed, profile, forehead_hair)
     prof = sensor_profile(profile)
     images = []
     for _ in range(n):
