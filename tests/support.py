@@ -229,3 +229,23 @@ def random_T(rng, scale_m: float = 1.0, scale_rad: float | None = None):
     else:
         R = rotation_from_vector(rng.normal(scale=scale_rad, size=3))
     return make_transform(R, rng.normal(scale=scale_m, size=3))
+
+
+#: A camera facing a head: the head's x toward the camera (camera z reversed), its z up
+#: (camera -y).
+R_CAM_FACING = ((0.0, 1.0, 0.0), (0.0, 0.0, -1.0), (-1.0, 0.0, 0.0))
+
+
+def turning_head_pose(t_s: float):
+    """T_cam_head (4, 4) ``t_s`` seconds after the motion starts: 0.95 m away, 20 mm/s
+    sideways, 6 deg/s about the head's z."""
+    import math
+
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    T = np.eye(4)
+    turn = Rotation.from_rotvec([0.0, 0.0, math.radians(6.0) * t_s]).as_matrix()
+    T[:3, :3] = np.asarray(R_CAM_FACING) @ turn
+    T[:3, 3] = [0.02 - 0.02 * t_s, -0.03 + 0.01 * t_s, 0.95]
+    return T

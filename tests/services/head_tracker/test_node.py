@@ -30,24 +30,13 @@ from tmsbot.services.recorder.evaluate import head_offset, tracking_error
 from tmsbot.sim.head_model import head_mesh
 from tmsbot.sim.kinect import DepthRenderer, Intrinsics, KinectNoise
 
-from support import beat_where, connected, endpoints, ready
+from support import beat_where, connected, endpoints, ready, turning_head_pose
 
 K = Intrinsics()
 INTRINSICS = CameraIntrinsics(
     width=K.width, height=K.height, fx=K.fx, fy=K.fy, cx=K.cx, cy=K.cy, camera_id="test-sim"
 )
-R_CAM_FACING = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
 PERIOD_S = 1 / 30
-
-
-def true_pose(t_s):
-    """T_cam_head at ``t_s`` after the motion starts: 0.95 m away, 20 mm/s sideways, 6 deg/s."""
-    from scipy.spatial.transform import Rotation
-
-    T = np.eye(4)
-    T[:3, :3] = R_CAM_FACING @ Rotation.from_rotvec([0.0, 0.0, math.radians(6.0) * t_s]).as_matrix()
-    T[:3, 3] = [0.02 - 0.02 * t_s, -0.03 + 0.01 * t_s, 0.95]
-    return T
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +48,7 @@ def frames():
     out = {"still": [], "moving": []}
     for name, times in (("still", [0.0] * 10), ("moving", np.arange(1, 46) * PERIOD_S)):
         for t in times:
-            T = true_pose(t)
+            T = turning_head_pose(t)
             r.set_pose("head", T)
             out[name].append((r.render(np.eye(4), with_truth=False).depth_mm, T))
     return out

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 
 import numpy as np
 import pytest
@@ -23,21 +22,12 @@ from tmsbot.services.head_tracker.tracker import HeadTracker
 from tmsbot.sim.head_model import head_mesh
 from tmsbot.sim.kinect import DepthRenderer, Intrinsics, KinectNoise
 
+from support import turning_head_pose
+
 K = Intrinsics()
-R_CAM_FACING = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
 PERIOD_NS = 33_333_333
 T0_NS = 1_700_000_000_000_000_000
 DEPTH, INFO = "/kinect2/sd/image_depth_rect", "/kinect2/sd/camera_info"
-
-
-def true_pose(t_s: float) -> np.ndarray:
-    """T_cam_head: 0.95 m away, 20 mm/s sideways, 6 deg/s about the head's z."""
-    from scipy.spatial.transform import Rotation
-
-    T = np.eye(4)
-    T[:3, :3] = R_CAM_FACING @ Rotation.from_rotvec([0, 0, math.radians(6.0) * t_s]).as_matrix()
-    T[:3, 3] = [0.02 - 0.02 * t_s, -0.03 + 0.01 * t_s, 0.95]
-    return T
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +38,7 @@ def rendered():
     renderer.add_mesh("head", V, F)
     frames = []
     for t in [0.0] * 8 + list(np.arange(1, 23) / 30.0):
-        renderer.set_pose("head", true_pose(t))
+        renderer.set_pose("head", turning_head_pose(t))
         frames.append(renderer.render(np.eye(4), with_truth=False).depth_mm)
     return frames
 
@@ -202,7 +192,7 @@ def test_the_head_tracker_tracks_frames_played_from_a_bag_as_the_simulators(
     from scipy.spatial.transform import Rotation
 
     n0 = len(rendered) - len(poses_bag)
-    T_true = [true_pose(max(0.0, (i - 7) / 30.0)) for i in range(len(rendered))]
+    T_true = [turning_head_pose(max(0.0, (i - 7) / 30.0)) for i in range(len(rendered))]
 
     def turned_deg(T_a, T_b):
         return np.degrees(Rotation.from_matrix(T_a[:3, :3] @ T_b[:3, :3].T).magnitude())
