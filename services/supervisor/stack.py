@@ -78,6 +78,10 @@ class ProcessSpec(BaseModel):
     #: for every process through a whole test suite, so still off by default.
     watchdog_s: float | None = Field(default=None, gt=0)
     enabled: bool = True
+    #: After its SIGTERM, SIGKILL this process only after this long (s); None: the stack's
+    #: ``stop_timeout_s``. The recorder writes its whole queue (up to ``max_queue_bytes``)
+    #: before it finishes the file, which under load took longer than the stack's 5 s.
+    stop_timeout_s: float | None = Field(default=None, gt=0)
     #: Scheduling niceness (-20 .. 19): the latency-critical chain runs below 0, the recorder
     #: and the calibrator above, so two cores serve the loop first. Below 0 needs root.
     nice: int = Field(default=0, ge=-20, le=19)

@@ -2,9 +2,10 @@
 
 :class:`Supervisor` starts processes in dependency order, polls them, restarts one that ended
 according to its :class:`~tmsbot.services.supervisor.stack.RestartPolicy`, and on stop sends
-SIGTERM to every process group, then SIGKILL to the groups still alive after the stop timeout,
-so nothing it started outlives it (short of a SIGKILL of the supervisor itself: run it under
-systemd, or use the units in deploy/systemd, where that matters).
+SIGTERM to every process group, then SIGKILL to each group still alive after its stop timeout
+(the process's own ``stop_timeout_s``, else the stack's), so nothing it started outlives it
+(short of a SIGKILL of the supervisor itself: run it under systemd, or use the units in
+deploy/systemd, where that matters).
 """
 
 from __future__ import annotations
@@ -325,13 +326,23 @@ class Supervisor:
         for m in live:
             if m.proc.poll() is None:
                 _kill_group(m.proc.pid, signal.SIGTERM)
-        deadline = time.monotonic() + self.stack.stack.stop_timeout_s
-        while time.monotonic() < deadline and any(_group_alive(m.proc) for m in live):
-            time.sleep(TICK_S)
-        for m in live:
-            if _group_alive(m.proc):
-                log.warning("event=process_kill process=%s pid=%d", m.spec.name, m.proc.pid)
+        start = time.monotonic()
+        default_s = self.stack.stack.stop_timeout_s
+        deadline = {id(m): start + (m.spec.stop_timeout_s or default_s) for m in live}
+        waiting = [m for m in live if _group_alive(m.proc)]
+        while waiting:
+            now = time.monotonic()
+            for m in [m for m in waiting if now >= deadline[id(m)]]:
+                log.warning(
+                    "event=process_kill process=%s pid=%d after_s=%.1f",
+                    m.spec.name,
+                    m.proc.pid,
+                    now - start,
+                )
                 _kill_group(m.proc.pid, signal.SIGKILL)
+            waiting = [m for m in waiting if now < deadline[id(m)] and _group_alive(m.proc)]
+            if waiting:
+                time.sleep(TICK_S)
         for m in live:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 m.proc.wait(timeout=2.0)

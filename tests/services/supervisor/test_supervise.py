@@ -256,3 +256,45 @@ def test_the_stack_memory_is_sampled_as_pss_shared_pages_once(tmp_path):
     assert seen["pss"] > 40e6, seen  # both blocks, at least
     assert seen["pss"] < seen["rss"] - 10e6, seen  # numpy's shared pages counted once
     assert supervisor.peak_total_pss >= seen["pss"]
+
+
+# Ignores SIGTERM for ``linger_s``, then writes ``done`` and exits: a recorder finishing its queue.
+LINGERING = """
+    import signal, sys, time
+    def finish(*_):
+        time.sleep({linger_s})
+        open({path!r}, "w").write("done")
+        sys.exit(0)
+    signal.signal(signal.SIGTERM, finish)
+    while True:
+        time.sleep(0.05)
+"""
+
+
+def test_a_process_own_stop_timeout_outlasts_the_stack_one(tmp_path, caplog):
+    """The stack's 0.5 s would kill both; the writer's own 10 s lets it finish (1.5 s after its
+    SIGTERM), and the one without its own is killed at the stack's."""
+    done = {name: tmp_path / f"{name}.done" for name in ("writer", "plain")}
+    stack = _stack(
+        _process(
+            "writer",
+            LINGERING.format(linger_s=1.5, path=str(done["writer"])),
+            stop_timeout_s="10.0",
+        ),
+        _process("plain", LINGERING.format(linger_s=1.5, path=str(done["plain"]))),
+        stop_timeout_s=0.5,
+    )
+    assert [p.stop_timeout_s for p in stack.process] == [10.0, None]
+    supervisor = Supervisor(stack, log_dir=tmp_path, out=io.StringIO(), tty=False, monitor=False)
+    started = time.monotonic()
+    with caplog.at_level("WARNING", logger="tmsbot.supervisor"):
+        _run(supervisor, lambda sup: all(m.state == "up" for m in sup.order) and _settled(started))
+    assert done["writer"].read_text() == "done"
+    assert not done["plain"].exists()
+    killed = [r.getMessage() for r in caplog.records if "event=process_kill" in r.getMessage()]
+    assert len(killed) == 1 and "process=plain" in killed[0], killed
+
+
+def _settled(started: float) -> bool:
+    """Both stand-ins have had time to install their SIGTERM handler."""
+    return time.monotonic() - started > 1.0
