@@ -39,7 +39,7 @@ SERVICES: dict[str, str] = {
     "recorder": "tmsbot.services.recorder.node:RecorderService",
     "stimulator": "tmsbot.services.stimulator.node:StimulatorService",
     "navigator": "tmsbot.services.navigator.node:NavigatorService",
-    "ur-emulator": "tmsbot.sim.ur_controller:UREmulatorService",
+    "ur-emulator": "tmsbot.sim.ur_emulator:UREmulatorService",
     "phantom": "tmsbot.services.evaluation.node:PhantomLogService",
 }
 

@@ -191,7 +191,8 @@ class SimService(Service):
         controller (its servers start once; a rebuilt world's arm is handed to it)."""
         if self.settings.arm_control != "ur-emulator":
             return
-        from tmsbot.sim.ur_controller import EmulatedArm, URController, URServers
+        from tmsbot.sim.ur_controller import EmulatedArm, URController
+        from tmsbot.sim.ur_servers import URServers
 
         s = self.settings
         if getattr(self, "ur_controller", None) is None:

@@ -297,7 +297,8 @@ def place_in_renderer(renderer, rig: PhantomRig) -> None:
 def serve_phantom(rig: PhantomRig, host: str):
     """An emulated UR controller over the rig's arm, its RTDE servers on ``host``; the
     controller's clock is the rig's time. Returns the servers (``close()`` them)."""
-    from tmsbot.sim.ur_controller import EmulatedArm, URController, URServers
+    from tmsbot.sim.ur_controller import EmulatedArm, URController
+    from tmsbot.sim.ur_servers import URServers
 
     series = "e-series" if rig.dt <= 0.002 + 1e-12 else "cb3"
     controller = URController(rig.robot, series, model=rig.model.upper(), clock=lambda: rig.t_s)

@@ -40,7 +40,7 @@ SOURCES = {
     "supervisor": "services/supervisor",
     "stimulator": "services/stimulator",
     "navigator": "services/navigator",
-    "ur-emulator": "sim/ur_controller.py",
+    "ur-emulator": "sim/ur_emulator.py",
     "phantom": "services/evaluation/node.py",
 }
 

@@ -14,15 +14,10 @@ import pytest
 
 from tmsbot.services.ports import free_loopback_host
 from tmsbot.sim.robot import SimRobot
-from tmsbot.sim.ur_controller import (
-    DONE,
-    READY,
-    RUNTIME_PLAYING,
-    EmulatedArm,
-    URController,
-    URServers,
-    run_cycles,
-)
+from tmsbot.sim.ur_controller import DONE, READY, EmulatedArm, URController
+from tmsbot.sim.ur_emulator import run_cycles
+from tmsbot.sim.ur_rtde_protocol import RUNTIME_PLAYING
+from tmsbot.sim.ur_servers import URServers
 
 Q0 = np.array([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
 SCRIPT = """def rtde_control():
