@@ -188,7 +188,7 @@ def router(
 
     conf = zenoh.Config.from_file(str(config)) if config else zenoh.Config()
     conf.insert_json5("mode", '"router"')
-    from tmsbot.services.bus import limit_message_size
+    from tmsbot.services.bus_config import limit_message_size
 
     limit_message_size(conf)  # an oversized payload is dropped here, not forwarded to all
     if listen or not config:
@@ -223,7 +223,7 @@ def _watch(key_expr: str, settings, on_sample, seconds: float | None, count: int
 
     import zenoh
 
-    from tmsbot.services.bus import zenoh_config
+    from tmsbot.services.bus_config import zenoh_config
 
     samples: queue.Queue = queue.Queue()
     deadline = None if seconds is None else time.monotonic() + seconds

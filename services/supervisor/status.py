@@ -43,7 +43,7 @@ class HeartbeatMonitor:
     def open(self) -> HeartbeatMonitor:
         import zenoh
 
-        from tmsbot.services.bus import zenoh_config
+        from tmsbot.services.bus_config import zenoh_config
 
         self._session = zenoh.open(zenoh_config(self._settings))
         self._session.declare_subscriber(self.key_expr, self._on_sample)

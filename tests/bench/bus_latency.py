@@ -20,7 +20,8 @@ import numpy as np
 import zenoh
 
 from tmsbot.schemas import DepthFrame, Header, Pose, Target
-from tmsbot.services.bus import Bus, BusSettings, zenoh_config
+from tmsbot.services.bus import Bus, BusSettings
+from tmsbot.services.bus_config import zenoh_config
 from tmsbot.services.ports import free_port
 
 GAP_S = 0.004

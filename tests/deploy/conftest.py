@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from tmsbot.services.bus import BusSettings, zenoh_config
+from tmsbot.services.bus_config import BusSettings, zenoh_config
 from tmsbot.services.security.acl import Layout, router_config
 from tmsbot.services.security.lab import new_passwords, write_json5, write_secrets
 

@@ -14,7 +14,7 @@ import signal
 import zenoh
 
 from tmsbot.schemas.system import Health
-from tmsbot.services.bus import BusSettings, zenoh_config
+from tmsbot.services.bus_config import BusSettings, zenoh_config
 
 from support import wait_until
 

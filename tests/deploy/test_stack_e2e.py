@@ -20,7 +20,7 @@ import pytest
 import zenoh
 
 from tmsbot.schemas.system import Health
-from tmsbot.services.bus import BusSettings, zenoh_config
+from tmsbot.services.bus_config import BusSettings, zenoh_config
 from tmsbot.services.security.lab import read_passwords
 from tmsbot.services.supervisor.config import default_stack_file
 from tmsbot.services.supervisor.stack import load_stack

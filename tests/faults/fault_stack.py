@@ -31,7 +31,8 @@ from tmsbot.schemas import (
     SimTruth,
     Target,
 )
-from tmsbot.services.bus import Bus, BusSettings, zenoh_config
+from tmsbot.services.bus import Bus, BusSettings
+from tmsbot.services.bus_config import zenoh_config
 from tmsbot.services.robot_driver.config import RobotDriverSettings
 
 #: Processes of the stack whose heartbeat names them (supervisor name -> key prefix).

@@ -16,7 +16,7 @@ import pytest
 import zenoh
 
 from tmsbot.schemas import JointState
-from tmsbot.services.bus import zenoh_config
+from tmsbot.services.bus_config import zenoh_config
 from tmsbot.services.ports import free_loopback_host
 
 from support import Processes, connect_bus, free_port, wait_until
