@@ -1,7 +1,7 @@
 """Settings of ``tmsbot plan`` and of the navigator node (env prefix ``TMSBOT_NAVIGATOR_``):
 the head model, the planned targets, the checks' side, the coil's offset, the depth of the
 cortical target, and the node's registration, slip check and live error. The registration's
-own parameters and limits are ``registration.RegistrationSettings``."""
+own parameters and limits are ``registration_types.RegistrationSettings``."""
 
 from __future__ import annotations
 

@@ -214,10 +214,8 @@ class NavigatorService(Service):
 
     # ----------------------------------------------------------------- registration
     async def _register_loop(self) -> None:
-        from tmsbot.services.navigator.registration import (
-            RegistrationRefusedError,
-            register_face,
-        )
+        from tmsbot.services.navigator.registration import register_face
+        from tmsbot.services.navigator.registration_types import RegistrationRefusedError
 
         loop = asyncio.get_running_loop()
         s, session = self.settings, self.session

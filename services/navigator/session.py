@@ -20,11 +20,11 @@ from tmsbot.schemas.geometry import invert
 from tmsbot.services.navigator.cloud import HeadCloud, expected_R_head_ras, fuse_frames
 from tmsbot.services.navigator.head_model import ScalpSurface
 from tmsbot.services.navigator.live_error import CoilErrors, OnTarget, coil_errors
-from tmsbot.services.navigator.registration import (
+from tmsbot.services.navigator.registration import check_registration
+from tmsbot.services.navigator.registration_types import (
     Registration,
     RegistrationRefusedError,
     RegistrationSettings,
-    check_registration,
 )
 from tmsbot.services.navigator.slip import SlipEvent, SlipMonitor
 from tmsbot.services.navigator.targets import PlannedTarget, T_mri_c_m, target_depth_point

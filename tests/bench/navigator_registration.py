@@ -25,11 +25,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from navigator_scene import make_case  # noqa: E402
 
-from tmsbot.services.navigator.registration import (  # noqa: E402
-    RegistrationRefusedError,
-    check_registration,
-    register_face,
-)
+from tmsbot.services.navigator.registration import check_registration, register_face  # noqa: E402
+from tmsbot.services.navigator.registration_types import RegistrationRefusedError  # noqa: E402
 from tmsbot.sim.head_library import HEAD_NAMES  # noqa: E402
 
 

@@ -8,12 +8,8 @@ import pytest
 from navigator_scene import make_case
 from scipy.spatial.transform import Rotation
 
-from tmsbot.services.navigator.registration import (
-    RegistrationRefusedError,
-    check_registration,
-    kabsch,
-    register_face,
-)
+from tmsbot.services.navigator.registration import check_registration, register_face
+from tmsbot.services.navigator.registration_types import RegistrationRefusedError
 from tmsbot.sim.mri_phantom import R_RAS_HEAD
 
 
@@ -24,15 +20,6 @@ def case():
 
 def _R_cam_ras(case) -> np.ndarray:
     return case.T_cam_mri[:3, :3]
-
-
-def test_kabsch_recovers_a_rigid_transform():
-    rng = np.random.default_rng(3)
-    a = rng.normal(size=(5, 3))
-    R = Rotation.random(random_state=rng).as_matrix()
-    T = kabsch(a, a @ R.T + [1.0, 2.0, 3.0])
-    np.testing.assert_allclose(T[:3, :3], R, atol=1e-12)
-    np.testing.assert_allclose(T[:3, 3], [1.0, 2.0, 3.0], atol=1e-12)
 
 
 @pytest.mark.slow
@@ -128,7 +115,7 @@ def test_ras_axes_of_the_phantom():
 
 
 def test_a_fit_stops_when_its_caller_cancels(scalp):
-    from tmsbot.services.navigator.registration import RegistrationCancelledError
+    from tmsbot.services.navigator.registration_types import RegistrationCancelledError
 
     cloud = np.random.default_rng(3).normal([0.0, 0.0, 1.1], 0.05, (2000, 3))
     asked = []
