@@ -153,7 +153,7 @@ class SimWorld:
         seated torso that breathes, a neck, a chair with a headrest, walls, a door frame, a
         cabinet, a cart), laid out by ``scene_seed`` around ``T_base_seat``.
     scene_seed : int
-        The clinic's layout seed (``sim.clinic.clinic_layout``).
+        The clinic's layout seed (``sim.clinic_layout.clinic_layout``).
     view_margin_m : float, optional
         In the clinic, cast and measure only the pixels within this margin of the head's
         bounding sphere (around the seat; moved with the head when the head nears its edge):
@@ -272,7 +272,8 @@ class SimWorld:
             self.T_base_head0 if T_base_seat is None else T_base_seat, "T_base_seat"
         )
         if self.scene == "clinic":
-            from tmsbot.sim.clinic import ClinicScene, clinic_layout
+            from tmsbot.sim.clinic import ClinicScene
+            from tmsbot.sim.clinic_layout import clinic_layout
 
             self.clinic = ClinicScene(
                 clinic_layout(scene_seed),

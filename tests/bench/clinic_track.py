@@ -1,7 +1,7 @@
 """Benchmark: the head tracker on a head moving in the simulator's clinic, scored as a coil
 taught on it would see it; prints one JSON object.
 
-The frames are those the simulator's clinic sends (``sim.clinic.ClinicRig`` with the clinic's
+The frames are those the simulator's clinic sends (``sim.clinic_rig.ClinicRig`` with the clinic's
 view: the head's surroundings cast each frame, the static room from the first 8 whole frames,
 ``SimWorld(view_margin_m=0.15)``); the head follows a motion profile of ``sim.motion`` (as the
 demo's ``--profile``) from its seat. The tracker runs with its defaults, or with the pose
@@ -34,7 +34,7 @@ LEVER_M = np.array([0.0, 0.07, 0.06])
 
 def render(head, motion, motion_seed, layout, noise, n_frames, view_margin_m=0.15):
     """[(stamp_ns, depth_mm, T_cam_head)] of the clinic, the head moving by ``motion``."""
-    from tmsbot.sim.clinic import ClinicRig
+    from tmsbot.sim.clinic_rig import ClinicRig
     from tmsbot.sim.motion import make_profile
     from tmsbot.sim.world import view_box
 

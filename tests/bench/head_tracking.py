@@ -121,7 +121,7 @@ def render(head, profile_s, motion, face, n, seed, scene="empty"):
 
     The sensor profile's scene hints are applied: head distance, head yaw, hair or none.
     ``scene="clinic"``: the same head, the same motion in the camera, seated in the
-    simulator's clinic (``sim.clinic.ClinicRig``, layout ``seed``; torso, neck, chair and
+    simulator's clinic (``sim.clinic_rig.ClinicRig``, layout ``seed``; torso, neck, chair and
     headrest, walls, cabinet, cart), the camera placed so that the head's pose in it is the
     empty scene's, and frames as the simulator's clinic sends them (the view within 0.15 m of
     the head cast each frame, the room around it from the first 8 whole frames).
@@ -154,7 +154,7 @@ def render(head, profile_s, motion, face, n, seed, scene="empty"):
 
 def _render_clinic(head, profile_s, motion, face, n, seed, T_cam_head0):
     """:func:`render` in the clinic (see there)."""
-    from tmsbot.sim.clinic import ClinicRig
+    from tmsbot.sim.clinic_rig import ClinicRig
     from tmsbot.sim.world import T_BASE_HEAD0, view_box
 
     T_world_cam = T_BASE_HEAD0 @ invert(T_cam_head0)

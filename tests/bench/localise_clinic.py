@@ -1,7 +1,7 @@
 """Benchmark: head localisation (``services/head_tracker/localise.py``) on seeded clinic scenes;
 prints one JSON object.
 
-Each seed renders one frame of ``sim.clinic.render_clinic_frame``: the clinic of
+Each seed renders one frame of ``sim.clinic_rig.render_clinic_frame``: the clinic of
 ``clinic_layout(seed)`` (torso, neck, chair and headrest, back wall 1.4-2.7 m and side wall,
 floor, door frame, a cabinet at 1.5-1.7 m cut by the image border, a cart), the head
 ``HEAD_NAMES[seed % 5]`` of ``sim.head_library`` varied by ``head_seed=seed``, under each noise
@@ -21,7 +21,7 @@ on a shared machine the wall time includes waiting for a core, the CPU time does
 
 Usage: ``python tests/bench/localise_clinic.py [--seeds 0:200] [--profiles nominal,harsh]
 [--cache DIR] [--legacy REV] [--set NAME=VALUE ...]``. ``--cache DIR`` keeps the rendered
-frames (``.npz``) so a rerun only localises (delete it when ``sim/clinic.py`` changes);
+frames (``.npz``) so a rerun only localises (delete it when ``sim/clinic*.py`` change);
 ``--legacy REV`` instead runs the localiser of git revision ``REV`` (e.g. the band-based
 filter before issue 28, ``2091960``) on the same frames; ``--set`` overrides a
 ``LocaliseSettings`` field (JSON value) for an ablation.
@@ -78,7 +78,7 @@ def render(seed: int, profile: str, cache: str | None):
     if path and os.path.exists(path):
         z = np.load(path)
         return z["depth_mm"], tuple(z["k"]), z["centre"], head
-    from tmsbot.sim.clinic import render_clinic_frame
+    from tmsbot.sim.clinic_rig import render_clinic_frame
 
     T_world_cam, T_world_head = scene_poses(seed)
     fr = render_clinic_frame(

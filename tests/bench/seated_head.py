@@ -14,7 +14,7 @@ The tracker runs with its defaults (the localiser's default band, which holds th
 with a band cut 0.3 m behind the head every row was the same to the last digit).
 
 ``--clinic`` renders the same head motion in the simulator's clinic scene instead
-(``sim.clinic.ClinicRig``, layout ``--seed``: a breathing torso, a neck that bends with the
+(``sim.clinic_rig.ClinicRig``, layout ``--seed``: a breathing torso, a neck that bends with the
 head, the chair, walls, cabinet and cart).
 
 Usage: ``python tests/bench/seated_head.py [--head average] [--noise nominal] [--seed 1]
@@ -189,14 +189,14 @@ def render_clinic(
     blank_body=False,
     view_margin_m=None,
 ):
-    """The same head motion in the simulator's clinic (``sim.clinic.ClinicRig``, layout
+    """The same head motion in the simulator's clinic (``sim.clinic_rig.ClinicRig``, layout
     ``seed``): torso breathing and drifting, the neck bending with the head, chair, headrest,
     walls, cabinet, cart; same output as :func:`render_seated` (the truth in the camera that
     saw the frame). ``bump_at``: from this frame on the camera is knocked by
     :func:`camera_bump`; ``blank_body`` as in :func:`render_seated` (the frame's head mask);
     ``view_margin_m``: only the view around the seated head is cast and measured, as the
     simulator's clinic does (``sim.world.SimWorld(view_margin_m=...)``), None the whole image."""
-    from tmsbot.sim.clinic import ClinicRig
+    from tmsbot.sim.clinic_rig import ClinicRig
     from tmsbot.sim.world import view_box
 
     rig = ClinicRig(seed, head_name, noise)

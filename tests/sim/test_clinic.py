@@ -7,14 +7,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from tmsbot.schemas.geometry import invert
-from tmsbot.sim.clinic import (
-    ELEMENTS,
-    PREFIX,
-    ClinicRig,
-    box_mesh,
-    clinic_layout,
-    render_clinic_frame,
-)
+from tmsbot.sim.clinic import ELEMENTS, PREFIX
+from tmsbot.sim.clinic_layout import clinic_layout
+from tmsbot.sim.clinic_meshes import box_mesh
+from tmsbot.sim.clinic_rig import ClinicRig, render_clinic_frame
 from tmsbot.sim.config import SimSettings
 from tmsbot.sim.kinect import KINECT_V2, KinectNoise
 from tmsbot.sim.world import T_BASE_CAM, T_BASE_HEAD0, SimWorld

@@ -49,7 +49,7 @@ def test_a_bump_of_the_camera_is_flagged_within_half_a_second_and_its_return_too
     from bench.seated_head import FPS, HOLD, neck_motion
 
     from tmsbot.services.head_tracker.tracker import TRACKING, HeadTracker, TrackerSettings
-    from tmsbot.sim.clinic import ClinicRig
+    from tmsbot.sim.clinic_rig import ClinicRig
 
     rig = ClinicRig(1, "average", noise)
     T_world_cam0 = rig.T_world_cam.copy()

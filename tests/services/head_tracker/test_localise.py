@@ -273,7 +273,7 @@ def test_clinic_scenes(seed, head, noise):
     cart) at the default camera, default settings: the head centre within 40 mm (the bench,
     tests/bench/localise_clinic.py, runs 200 of them a profile). The band-based filter was
     393 mm off on seed 3 (the chest) and 4 mm on seed 8; run once against that code."""
-    from tmsbot.sim.clinic import render_clinic_frame
+    from tmsbot.sim.clinic_rig import render_clinic_frame
 
     fr = render_clinic_frame(seed, head=head, noise=noise)
     k = fr.intrinsics
