@@ -3,7 +3,7 @@
 Plausibility starts here: no float on the bus is NaN, infinite or larger in magnitude than
 :data:`MAX_MAGNITUDE` in its unit, and no position lies outside :data:`WORKSPACE_RADIUS_M`.
 What needs the clock (a stamp's age, a publisher's order) is checked by the bus runtime
-(``services/bus.py``), which knows when a message arrived and from whom.
+(``services/bus_admission.py``), which knows when a message arrived and from whom.
 """
 
 from __future__ import annotations

@@ -19,7 +19,8 @@ import re
 
 from tmsbot.schemas.base import Message
 from tmsbot.schemas.keys import KeySpec
-from tmsbot.services.bus import ANONYMOUS, Admission, BusSettings, Counters
+from tmsbot.services.bus_admission import ANONYMOUS, Admission, Counters
+from tmsbot.services.bus_config import BusSettings
 from tmsbot.services.publisher_lock import LiveSessions
 
 #: The recording's topic of liveliness token changes (payload :func:`liveliness_payload`).

@@ -21,7 +21,8 @@ from tmsbot.schemas import (
     Target,
 )
 from tmsbot.schemas.keys import REGISTRY
-from tmsbot.services.bus import Bus, BusSettings, Counters
+from tmsbot.services.bus import Bus, BusSettings
+from tmsbot.services.bus_admission import Counters
 from tmsbot.services.bus_config import MAX_MESSAGE_BYTES, zenoh_config
 from tmsbot.services.service import RefusalEvents
 
