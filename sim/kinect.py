@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tmsbot.schemas.geometry import check_transform  # noqa: F401 - re-exported
-from tmsbot.sim.kinect_noise import KinectV2Model, SensorProfile, sensor_profile
+from tmsbot.sim.kinect_noise import SensorProfile, sensor_profile
+from tmsbot.sim.kinect_v2_model import KinectV2Model
 
 
 @dataclass(frozen=True)

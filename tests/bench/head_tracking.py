@@ -501,13 +501,13 @@ def field_floor(noise_names, trials=200) -> dict:
     """The floor the correlated depth field sets, per profile and head (``--field-floor``).
 
     For each head at the profile's scene (distance, yaw), its pixels and depths in a frame
-    without sensor error give ``kinect_noise.field_common_mode_rms_m``: the RMS of the field's
+    without sensor error give ``kinect_fields.field_common_mode_rms_m``: the RMS of the field's
     mean over the head relative to the reference's 8 frames, over a run as long as the
     matrix's (130 frames). That mean moves the whole head along its line of sight and no
     tracker that sees only the head's depth can tell it from motion: a floor on the
     translation error whatever the method.
     """
-    from tmsbot.sim.kinect_noise import field_common_mode_rms_m
+    from tmsbot.sim.kinect_fields import field_common_mode_rms_m
 
     _, noises = noise_profiles()
     _, head_list = heads()

@@ -8,12 +8,8 @@ from scipy.spatial.transform import Rotation
 from tmsbot.sim.head_library import head_shape
 from tmsbot.sim.head_model import head_mesh
 from tmsbot.sim.kinect import KINECT_V2, DepthRenderer, KinectNoise
-from tmsbot.sim.kinect_noise import (
-    PROFILE_NAMES,
-    SensorProfile,
-    field_common_mode_rms_m,
-    sensor_profile,
-)
+from tmsbot.sim.kinect_fields import field_common_mode_rms_m
+from tmsbot.sim.kinect_noise import PROFILE_NAMES, SensorProfile, sensor_profile
 
 IDEAL = sensor_profile("ideal")
 NOMINAL = sensor_profile("nominal")
