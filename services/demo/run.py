@@ -18,7 +18,7 @@ from pathlib import Path
 
 from tmsbot.services.demo.operator import DemoOperator, StageError
 from tmsbot.services.ports import free_port
-from tmsbot.services.recorder.report import (  # TARGETS: the benches read them here
+from tmsbot.services.recorder.targets import (  # TARGETS: the benches read them here
     TARGETS,  # noqa: F401
     TargetCheck,
     check_targets,

@@ -13,7 +13,8 @@ def report_file(file: Path, plots: Path | None = None, html: Path | None = None)
     ``report.html`` (summary table and plots inline) at ``html`` (needs ``plots``)."""
     from tmsbot.services.recorder import pulse_report
     from tmsbot.services.recorder.reader import RecordingReader
-    from tmsbot.services.recorder.report import collect, summarise
+    from tmsbot.services.recorder.report import summarise
+    from tmsbot.services.recorder.report_data import collect
 
     reader = RecordingReader(file)
     stimulation = pulse_report.PulseCollector()

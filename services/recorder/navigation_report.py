@@ -29,7 +29,7 @@ def admitted_messages(recording: Path, topics: Iterable[str]) -> list[tuple[str,
     """(key expression, payload) of each message on ``topics`` that the report's admission
     took, in its order."""
     from tmsbot.services.recorder.reader import RecordingReader
-    from tmsbot.services.recorder.report import collect
+    from tmsbot.services.recorder.report_data import collect
 
     wanted = tuple("/" + t for t in topics)
     taken: list[tuple[str, bytes]] = []

@@ -3,7 +3,7 @@ across gaps, stacked latency per stage, error histograms; and one ``report.html`
 
 matplotlib (Agg backend) is imported here and nowhere else. Times on every x axis are seconds
 since the recording's first message; the phases (calibrate, approach, track) are the goal
-intervals of :func:`~tmsbot.services.recorder.report.phases`.
+intervals of :func:`~tmsbot.services.recorder.analyses.phases`.
 """
 
 from __future__ import annotations
@@ -15,19 +15,21 @@ from typing import Any
 
 import numpy as np
 
-from tmsbot.services.recorder.report import (
-    TARGET_P50_MS,
-    TARGET_P99_MS,
-    TARGETS,
-    ReportData,
-    check_targets,
+from tmsbot.services.recorder.analyses import (
     coil_errors,
     frame_breakdown,
     head_errors,
     phases,
     primary_rig,
-    summary_rows,
     tracking_states_in_window,
+)
+from tmsbot.services.recorder.report_data import ReportData
+from tmsbot.services.recorder.targets import (
+    TARGET_P50_MS,
+    TARGET_P99_MS,
+    TARGETS,
+    check_targets,
+    summary_rows,
 )
 
 PHASE_COLOURS = {

@@ -28,7 +28,7 @@ import tomllib
 from pathlib import Path
 
 from tmsbot.services.demo.run import TARGETS, DemoOptions, run_demo
-from tmsbot.services.recorder.report import check_targets
+from tmsbot.services.recorder.targets import check_targets
 from tmsbot.services.supervisor.config import default_stack_file
 
 #: ``--sched rt``: the simulator stands for hardware and runs first, then the chain from depth

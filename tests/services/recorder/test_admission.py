@@ -9,7 +9,8 @@ from tmsbot.schemas import CoilGoal, Header, Pose, SimTruth
 from tmsbot.schemas.keys import key
 from tmsbot.services.publisher_lock import token_key
 from tmsbot.services.recorder.admission import LIVELINESS_TOPIC, liveliness_payload
-from tmsbot.services.recorder.report import CONTESTED, build_report, check_targets
+from tmsbot.services.recorder.report import build_report
+from tmsbot.services.recorder.targets import CONTESTED, check_targets
 
 MS = 1_000_000
 T0 = 1_700_000_000_000_000_000

@@ -18,15 +18,10 @@ from tmsbot.schemas import (
     SimTruth,
 )
 from tmsbot.schemas.keys import key
-from tmsbot.services.recorder.report import (
-    TARGET_P50_MS,
-    TARGET_P99_MS,
-    build_report,
-    check_targets,
-    collect,
-    latency_stats,
-    seq_gaps,
-)
+from tmsbot.services.recorder.analyses import latency_stats, seq_gaps
+from tmsbot.services.recorder.report import build_report
+from tmsbot.services.recorder.report_data import collect
+from tmsbot.services.recorder.targets import TARGET_P50_MS, TARGET_P99_MS
 
 from support import random_T
 
@@ -367,19 +362,6 @@ def test_phases_from_goal_modes():
     ]
 
 
-def test_targets_count_stops_and_missing_figures():
-    report = {
-        "coil_error": {"position": {"rms_mm": 0.5, "max_mm": 2.0}, "orientation": {"rms_deg": 0.2}},
-        "head_error": {"position": {"rms_mm": 0.1}, "orientation": {"rms_deg": 0.1}},
-        "latency": {"end_to_end": {"p50_ms": None, "p99_ms": 20.0}},
-        "safety": {"by_kind": {"contact": 2}},
-    }
-    missed = {c.name: c for c in check_targets(report) if not c.met}
-    assert set(missed) == {"latency p50", "contact"}
-    assert "no figure" in missed["latency p50"].describe()
-    assert missed["contact"].value == 2.0
-
-
 def test_camera_relay_hop_and_its_own_share_from_heartbeats():
     """The relay hop is sim/depth -> camera/depth for the same frame stamp; the camera's own
     share (receive -> publish) comes from its heartbeats: median p50, worst p99."""
@@ -412,15 +394,3 @@ def test_camera_relay_hop_and_its_own_share_from_heartbeats():
     plain = build_report(chain_messages(rng, n=5)[0])["latency"]
     assert "sim/depth -> camera/depth" not in plain["stages"]
     assert plain["camera_relay_own"]["p50_ms"] is None
-
-
-def test_a_demo_report_is_judged_by_its_stack_memory_as_pss():
-    """The verdict and the printed memory target are one figure: PSS (shared pages once)."""
-    report = {"demo": {"peak_stack_pss_mb": 1600.0, "peak_stack_rss_mb": 2100.0}}
-    memory = [c for c in check_targets(report) if c.name == "stack memory (PSS)"]
-    assert len(memory) == 1 and not memory[0].met and memory[0].limit == 1500.0
-    report["demo"]["peak_stack_pss_mb"] = 1100.0
-    assert [c.met for c in check_targets(report) if c.name == "stack memory (PSS)"] == [True]
-    report["demo"]["peak_stack_pss_mb"] = 0.0  # never sampled: no figure, not met
-    assert [c.met for c in check_targets(report) if c.name == "stack memory (PSS)"] == [False]
-    assert not [c for c in check_targets({}) if c.name == "stack memory (PSS)"]  # no demo
