@@ -30,12 +30,8 @@ from tmsbot.schemas import (
 )
 from tmsbot.schemas.geometry import invert, rotation_angle_rad
 from tmsbot.services.head_tracker.config import HeadTrackerSettings
-from tmsbot.services.head_tracker.tracker import (
-    TRACKING,
-    CapsuleExclusion,
-    Exclusion,
-    HeadTracker,
-)
+from tmsbot.services.head_tracker.exclusions import CapsuleExclusion, Exclusion
+from tmsbot.services.head_tracker.tracker import TRACKING, HeadTracker
 from tmsbot.services.service import Service
 
 log = logging.getLogger("tmsbot.head_tracker")

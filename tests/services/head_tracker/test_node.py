@@ -267,7 +267,7 @@ def test_the_coil_and_the_arm_are_placed_in_the_camera_for_the_self_filter(liste
     """robot_driver/coil_pose, robot_driver/joint_state and the calibration, over the bus."""
     from tmsbot.robot import forward, link_segments
     from tmsbot.schemas import CalibrationResult, JointState, Pose, ResidualStats, Transform
-    from tmsbot.services.head_tracker.tracker import CapsuleExclusion, Exclusion
+    from tmsbot.services.head_tracker.exclusions import CapsuleExclusion, Exclusion
     from tmsbot.sim.world import T_BASE_CAM, T_FLANGE_COIL
 
     q = (2.685, -0.112, -1.887, -3.843, 1.16, -0.189)  # an elbow-down branch seen in a demo
