@@ -175,8 +175,9 @@ class Admission(Generic[M]):
         """The validated message, or None (counted by the kind of refusal).
 
         ``payload`` is the sample's bytes, or, from a publisher in this process
-        (:class:`LocalExchange`), the message object itself: built through its model, so
-        validated already; the stamp and order checks (3, 4) still apply.
+        (:class:`~tmsbot.services.bus_exchange.LocalExchange`), the message object itself:
+        built through its model, so validated already; the stamp and order checks (3, 4) still
+        apply.
         """
         if isinstance(payload, Message):
             message = payload

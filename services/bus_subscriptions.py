@@ -74,7 +74,7 @@ class Subscription(Generic[M]):
 
     def _arrived(self, payload: bytes | M, source: str, recv_ns: int) -> None:  # pragma: no cover
         """Admit and keep one sample: its bytes (zenoh), or a message object from a publisher
-        in this process (:class:`LocalExchange`)."""
+        in this process (:class:`~tmsbot.services.bus_exchange.LocalExchange`)."""
         raise NotImplementedError
 
     def _take(self) -> M | None:  # pragma: no cover - the next message, if any

@@ -23,7 +23,8 @@ from pydantic_settings import BaseSettings
 from tmsbot.schemas.base import now_ns
 from tmsbot.schemas.keys import REGISTRY
 from tmsbot.schemas.system import Health, SafetyEvent
-from tmsbot.services.bus import Bus, BusSettings, LocalExchange
+from tmsbot.services.bus import Bus, BusSettings
+from tmsbot.services.bus_exchange import LocalExchange
 
 log = logging.getLogger("tmsbot.service")
 
@@ -200,7 +201,7 @@ async def serve_composed(
     """Run one or more services in this process until one ends, fails, or SIGINT/SIGTERM.
 
     With several, they share one zenoh session and hand messages to each other as objects
-    (:class:`~tmsbot.services.bus.LocalExchange`); each keeps its own bus counters,
+    (:class:`~tmsbot.services.bus_exchange.LocalExchange`); each keeps its own bus counters,
     heartbeat and refusal events, as if it were its own process. One failing stops them all
     (exit code 1), so a supervisor restarts the container whole. Returns an exit code.
     """

@@ -1,5 +1,5 @@
-"""Composition (services/bus.py LocalExchange, services/service.py serve_composed, the CLI's
-``tmsbot run a b c``): real zenoh sessions on loopback, real processes."""
+"""Composition (services/bus_exchange.py LocalExchange, services/service.py serve_composed, the
+CLI's ``tmsbot run a b c``): real zenoh sessions on loopback, real processes."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ import time
 import pytest
 
 from tmsbot.schemas import OperatorRequest, Pose, Target
-from tmsbot.services.bus import Bus, LocalExchange
+from tmsbot.services.bus import Bus
+from tmsbot.services.bus_exchange import LocalExchange
 
 from support import connected, tmsbot_command
 
