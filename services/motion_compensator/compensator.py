@@ -35,7 +35,9 @@ Modes (``Compensator.mode``):
   the operator's next request.
 
 Each mode is one entry of ``_POSE_MODES`` (driven by head poses) or ``_TICK_MODES`` (driven by
-the clock ticks): another control mode is one more entry and one more handler.
+the clock ticks): another control mode is one more entry and one more handler. The class is
+composed of two parts beside the modes: the gates (:mod:`goal_gates`) and the contact session
+(:mod:`contact`); its inputs and outputs are the values of :mod:`compensator_io`.
 
 Every goal passes the gates of :mod:`safety`, in this order: inputs present (calibration,
 target, a head pose), head reference unchanged since the teach, LOST, age (``max_pose_age_ms``),
@@ -51,93 +53,29 @@ from __future__ import annotations
 
 import collections
 import logging
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from tmsbot.schemas.geometry import check_transform, invert, pose_from_vector
 from tmsbot.services.motion_compensator import approach, goal, safety
+from tmsbot.services.motion_compensator.compensator_io import (
+    CoilPose,
+    Event,
+    Goal,
+    HeadSample,
+    Output,
+)
 from tmsbot.services.motion_compensator.config import MotionCompensatorSettings
+from tmsbot.services.motion_compensator.contact import ContactSession
 from tmsbot.services.motion_compensator.force import ForceLimits, ForceLoop
-from tmsbot.services.motion_compensator.predict import PoseHistory, fit_pose, predict
+from tmsbot.services.motion_compensator.goal_gates import GoalGates
+from tmsbot.services.motion_compensator.predict import PoseHistory, fit_pose
 from tmsbot.services.safety_types import SafetyLatch, Verdict
 
 log = logging.getLogger("tmsbot.motion_compensator")
 
 
-@dataclass(frozen=True)
-class HeadSample:
-    """One head pose from the tracker.
-
-    Attributes
-    ----------
-    stamp_ns : int
-        When the depth frame was measured (ns since the epoch).
-    T_cam_head : (4, 4) ndarray or None
-        Head in the camera frame (m); present (and used) only while ``state`` is TRACKING.
-    reference_stamp_ns : int
-        Identifies the tracker's head frame H: a new reference is a new H.
-    state : str
-        The tracker's state (``TRACKING``, ``LOST``, ...).
-    source_stamp_ns : int
-        Stamp of the depth frame the pose derives from (latency is measured from it); 0: unknown.
-    frame_id : str
-        Frame the pose is expressed in; must be the settings' ``camera_frame_id``.
-    """
-
-    stamp_ns: int
-    T_cam_head: np.ndarray | None
-    reference_stamp_ns: int
-    state: str = "TRACKING"
-    source_stamp_ns: int = 0
-    frame_id: str = "cam"
-    #: The tracker saw the camera move (the static scene displaced): T_base_cam no longer holds.
-    camera_moved: bool = False
-
-    @property
-    def tracking(self) -> bool:
-        return self.state == "TRACKING"
-
-
-@dataclass(frozen=True)
-class CoilPose:
-    """The coil as the robot measures it: ``T_base_coil`` (4, 4), m, measured at ``stamp_ns``."""
-
-    stamp_ns: int
-    T_base_coil: np.ndarray
-
-
-@dataclass(frozen=True)
-class Goal:
-    """A goal to send: ``T_base_coil`` (4, 4) m, the goal ``mode`` (``track``, ``approach``,
-    ``retract``), the head pose's ``stamp_ns`` and ``source_stamp_ns`` it was computed from."""
-
-    T_base_coil: np.ndarray
-    mode: str
-    stamp_ns: int
-    source_stamp_ns: int = 0
-
-
-@dataclass(frozen=True)
-class Event:
-    """A safety event to publish: ``kind``, ``action`` (hold, retract, stop, resume), detail."""
-
-    kind: str
-    action: str
-    detail: str
-    stamp_ns: int
-
-
-@dataclass
-class Output:
-    """What one input caused: goals and events in order, and whether the target changed."""
-
-    goals: list[Goal] = field(default_factory=list)
-    events: list[Event] = field(default_factory=list)
-    target_changed: bool = False
-
-
-class Compensator:
+class Compensator(GoalGates, ContactSession):
     """Coil goals from head poses, with the gates and modes described in the module docstring.
 
     Parameters
@@ -358,116 +296,11 @@ class Compensator:
         handler = self._TICK_MODES.get(self.mode)
         if handler is not None and not self.estop:
             getattr(self, handler)(dt_s, t_now_ns)
-        self.force.step_release(dt_s)
-        if self.mode == "contact" and not self.estop:
-            if self.force.state == "engaged":
-                verdict = self.force.check_age(t_now_ns)
-                if verdict is not None:
-                    self._force_fault(verdict, t_now_ns, budgeted=False)
-            elif self.force.state == "idle":
-                verdict = self.force.engage(t_now_ns)
-                if verdict is None and self._rearming is not None:
-                    self.force_latch.active = None
-                    self._event(
-                        "force", "resume",
-                        f"contact again after: {self._rearming}; F/T re-zeroed in free air",
-                        t_now_ns,
-                    )  # fmt: skip
-                    self._rearming = None
-                else:
-                    self._force_announce(verdict, "hold", t_now_ns)
-        elif self.mode == "hold" and self._reapproach_ns is not None and not self.estop:
-            self._reapproach(t_now_ns)
-        return self._end()
-
-    def on_wrench(
-        self, stamp_ns: int, wrench_flange: np.ndarray, t_now_ns: int, coil: CoilPose | None
-    ) -> Output:
-        """A flange F/T reading (6,): force N, torque N m, flange frame, bias not removed.
-
-        In ``contact`` mode it moves the force loop's axial offset; a force above the limit
-        backs the coil off and holds, a reading not to be trusted returns it to hover."""
-        self._begin(coil)
-        result = self.force.on_reading(stamp_ns, wrench_flange)
-        reason, verdict = result if result is not None else (None, None)
-        if reason == "limit" and not self.estop:
-            # Once per excursion above the limit: back off along the axis from the last goal.
-            if not self._over_limit:
-                self._force_announce(verdict, "retract", t_now_ns)
-                self._retract(t_now_ns)
-                self.force.reset()
-                self._goal_dz_m, self._rearming = 0.0, None
-                if self._may_rearm(t_now_ns, verdict.detail):
-                    self._reapproach_ns = t_now_ns + int(self.settings.force_reapproach_s * 1e9)
-            self._over_limit = True
-            return self._end()
-        if reason is None:
-            self._over_limit = False  # a fault reading says nothing of the force
-        if reason == "fault" and self.force.state == "engaged" and not self.estop:
-            self._force_fault(verdict, t_now_ns)
+        self._force_tick(dt_s, t_now_ns)
         return self._end()
 
     def _tracking_mode(self) -> str:
         return "contact" if self.settings.target_mode == "contact" else "track"
-
-    def _force_fault(self, verdict: Verdict, t_now_ns: int, budgeted: bool = True) -> None:
-        """Stop the force loop; the coil returns to hover and keeps tracking there. Contact
-        mode stays: back at hover the loop zeroes on fresh free-air readings and engages
-        again; past the re-arm budget (a sensor fault; a stale wrench, the link's, is not
-        counted: a starved machine went stale 4 times in 6 s) the mode is ``track``."""
-        self._force_announce(verdict, "retract", t_now_ns)
-        self.force.release()
-        if self.mode == "contact":
-            if not budgeted or self._may_rearm(t_now_ns, verdict.detail):
-                self._rearming = verdict.detail
-            else:
-                self.mode, self._rearming = "track", None
-        log.warning("event=force_loop_stopped detail=%r", verdict.detail)
-
-    def _may_rearm(self, t_now_ns: int, why: str) -> bool:
-        """Whether one more automatic re-arm fits the budget (and count it); else announce
-        that contact waits for the operator."""
-        s = self.settings
-        window_ns = int(s.force_rearm_window_s * 1e9)
-        while self._rearms and t_now_ns - self._rearms[0] > window_ns:
-            self._rearms.popleft()
-        if len(self._rearms) >= s.force_max_rearms:
-            self._event(
-                "force", "hold",
-                f"{len(self._rearms)} automatic re-arms within {s.force_rearm_window_s:g} s "
-                f"(last: {why}): contact waits for the operator's request",
-                t_now_ns,
-            )  # fmt: skip
-            return False
-        self._rearms.append(t_now_ns)
-        return True
-
-    def _reapproach(self, t_now_ns: int) -> None:
-        """After a force-limit retract: once ``force_reapproach_s`` has passed and a fresh
-        reading says the coil is off the scalp, approach the target again (contact follows)."""
-        if t_now_ns < self._reapproach_ns:
-            return
-        last = self.force.last
-        if self.force.check_age(t_now_ns) is not None or last is None:
-            return
-        if self._inputs_verdict() or self._pose_verdict(t_now_ns):
-            return  # the head is not followed yet (lost, stale, too fast)
-        if self.force.bias is not None and last[1] > 0.5 * self.settings.contact_force_n:
-            return  # still pushed: the head is against the coil
-        self._reapproach_ns = None
-        self.mode, self.path = "approach", None
-        self.force_latch.active = None
-        self._event("force", "resume", "off the scalp and the head followed again: approaching "
-                    "the scalp", t_now_ns)  # fmt: skip
-
-    def _force_announce(self, verdict: Verdict | None, action: str, t_now_ns: int) -> None:
-        """A force verdict through the force loop's latch (an event per transition); a
-        retract is always announced, even repeated."""
-        if verdict is not None and action == "retract":
-            self.force_latch.active = None
-        transition = self.force_latch.update(verdict, action)
-        if transition is not None:
-            self._event(transition.kind, transition.action, transition.detail, t_now_ns)
 
     def refuse(self, verdict: Verdict, t_now_ns: int) -> Output:
         """Announce an input refused before it reached the logic (e.g. ``invalid``)."""
@@ -478,19 +311,6 @@ class Compensator:
     # ----------------------------------------------------------------- modes
     def _track(self, t_now_ns: int) -> None:
         self._send(self._with_offset(self.T_head_coil), "track", t_now_ns)
-
-    def _contact(self, t_now_ns: int) -> None:
-        if self.force.state == "engaged":
-            self._force_announce(None, "resume", t_now_ns)
-        self._send(self._with_offset(self.T_head_coil), "contact", t_now_ns)
-
-    def _with_offset(self, T_head_coil: np.ndarray | None) -> np.ndarray | None:
-        """The target moved along its own z by the force loop's offset (0 in hover)."""
-        if T_head_coil is None or self.force.dz_m == 0.0:
-            return T_head_coil
-        T = T_head_coil.copy()
-        T[:3, 3] += self.force.dz_m * T[:3, 2]
-        return T
 
     def _follow_path(self, dt_s: float, t_now_ns: int) -> None:
         if self.path is None and not self._plan(t_now_ns):
@@ -595,130 +415,6 @@ class Compensator:
         log.info("event=path_planned mode=%s duration_s=%.2f", self.mode, self.path.duration_s)
         return True
 
-    def _inputs_verdict(self, need_target: bool = True) -> Verdict | None:
-        if self.T_base_cam is None:
-            return Verdict("no_calibration", "no T_base_cam yet")
-        if need_target and self.T_head_coil is None:
-            return Verdict("no_target", "no target taught or set")
-        if self.latest is None:
-            return Verdict("lost", "no head pose yet")
-        return None
-
-    def _pose_verdict(self, t_now_ns: int) -> Verdict | None:
-        pose, max_age_ns = self.latest, int(self.settings.max_pose_age_ms * 1e6)
-        if pose.camera_moved:
-            # No system we compare with sees this: they would follow the apparent head motion.
-            return Verdict(
-                "camera_moved",
-                "the camera moved (the room moved against its reference): holding; re-check "
-                "the calibration (it holds again only if the camera returns)",
-            )
-        taught_in = self.target_reference_ns
-        if taught_in is not None and pose.reference_stamp_ns != taught_in:
-            return Verdict(
-                "lost", "the head reference changed since the target was taught: teach again"
-            )
-        return (
-            safety.gate_lost(pose.state)
-            or safety.gate_age(pose.stamp_ns, t_now_ns, max_age_ns)
-            or self.speed_verdict
-        )
-
-    def goal_for(
-        self, T_head_coil: np.ndarray | None, t_now_ns: int
-    ) -> tuple[np.ndarray | None, Verdict | None]:
-        """(T_base_coil, None) for the newest head pose, or (None, Verdict) when a gate refuses.
-
-        ``T_head_coil`` (4, 4) is the coil in the head frame to reach (the target while
-        tracking, a path's point while approaching).
-        """
-        s = self.settings
-        verdict = self._inputs_verdict(T_head_coil is None) or self._pose_verdict(t_now_ns)
-        if verdict is not None:
-            return None, verdict
-        pose = self.latest
-        T_cam_head = pose.T_cam_head
-        T_cam_head_ahead = T_cam_head
-        if s.predict:
-            source_ns = pose.source_stamp_ns or pose.stamp_ns
-            horizon_s = (t_now_ns - source_ns) * 1e-9 + s.downstream_delay_ms * 1e-3
-            horizon_s = min(max(horizon_s, 0.0), s.max_predict_ms * 1e-3)
-            velocity = self.history.velocity(s.predict_window, int(s.predict_max_gap_ms * 1e6))
-            T_cam_head_ahead = predict(T_cam_head, velocity, horizon_s)
-        T_base_coil = goal.coil_goal(self.T_base_cam, T_cam_head_ahead, T_head_coil)
-        verdict = safety.gate_workspace(T_base_coil, self.lower, self.upper)
-        if verdict is None:
-            # Proximity against the head as measured: a prediction (or a path) that would
-            # push the coil deeper than the target into the current head is refused.
-            T_head_base = invert(self.T_base_cam @ T_cam_head)
-            T_head_goal = T_head_base @ T_base_coil
-            reference = safety.proximity_reference_m(
-                self.head, self.T_head_coil if self.T_head_coil is not None else T_head_coil,
-                s.min_clearance_m,
-            ) - max(self.force.dz_m, 0.0)  # fmt: skip
-            T_base_coil_now = self._coil_pose(t_now_ns)
-            from_m = None
-            if T_base_coil_now is not None:
-                T_head_coil_now = T_head_base @ T_base_coil_now
-                from_m = self.head.point_distance_m(T_head_coil_now[:3, 3])
-            verdict = safety.gate_proximity(
-                T_head_goal, self.head, reference, s.proximity_tolerance_m, from_m
-            )
-        if verdict is None:
-            verdict = self._step_verdict(T_base_coil, t_now_ns)
-        if verdict is not None:
-            return None, verdict
-        return self._speed_limited(T_base_coil, t_now_ns), None
-
-    def _speed_limited(self, T_base_coil: np.ndarray, t_now_ns: int) -> np.ndarray:
-        """The goal, no faster than the coil speed limit from the last goal (or the coil)."""
-        s = self.settings
-        if self.last_goal is not None and (
-            t_now_ns - self.last_goal[0] <= s.step_reference_max_age_ms * 1e6
-        ):
-            reference = self.last_goal[1]
-            # One frame's worth at most: after a pause the catch-up stays at the speed limit.
-            dt_s = min(max((t_now_ns - self.last_goal[0]) * 1e-9, 1.0 / 30.0), 0.05)
-        else:
-            reference, dt_s = self._coil_pose(t_now_ns), 1.0 / 30.0
-        if reference is None:
-            return T_base_coil
-        return safety.limit_step(
-            reference,
-            T_base_coil,
-            s.max_goal_speed_m_s * dt_s,
-            np.radians(s.max_goal_speed_deg_s) * dt_s,
-        )
-
-    def _step_verdict(self, T_base_coil: np.ndarray, t_now_ns: int) -> Verdict | None:
-        s = self.settings
-        reference, elapsed_s = None, 0.0
-        if self.last_goal is not None:
-            elapsed_s = (t_now_ns - self.last_goal[0]) * 1e-9
-            if elapsed_s <= s.step_reference_max_age_ms * 1e-3:
-                reference = self.last_goal[1]
-        self._step_after_pause_ms = None
-        if reference is None:
-            reference, elapsed_s = self._coil_pose(t_now_ns), 0.0
-            if reference is not None and self.last_goal is not None:
-                self._step_after_pause_ms = (t_now_ns - self.last_goal[0]) * 1e-6
-        if reference is None:
-            return None  # nothing to compare with; the ik-solver's joint-step gate still holds
-        shift_m = self.force.dz_m - self._goal_dz_m
-        if shift_m != 0.0:
-            # The force loop's own axial move since that goal is no jump (the speed limit
-            # paces it). Counted as one, a release to hover during a gap in the head poses
-            # (a goal 10 mm from the coil, the last goal over 500 ms old) was refused for
-            # good: the coil stayed pressed while the head moved on (a demo at load 18).
-            reference = reference.copy()
-            reference[:3, 3] += shift_m * reference[:3, 2]
-        return safety.gate_step(
-            reference,
-            T_base_coil,
-            s.max_step_m + s.max_head_speed_m_s * elapsed_s,
-            np.radians(s.max_step_deg + s.max_head_speed_deg_s * elapsed_s),
-        )
-
     def _send(self, T_head_coil: np.ndarray | None, mode: str, t_now_ns: int) -> bool:
         T_base_coil, verdict = self.goal_for(T_head_coil, t_now_ns)
         if verdict is not None:
@@ -753,17 +449,6 @@ class Compensator:
         self._announce(None, t_now_ns)
         return True
 
-    def _retract_from(self, verdict: Verdict, t_now_ns: int) -> None:
-        """:meth:`_retract`; in contact the force loop also starts again from hover, after
-        an approach once the head may be followed again (within the re-arm budget)."""
-        in_contact = self.mode == "contact"
-        self._retract(t_now_ns)
-        if in_contact:
-            self.force.reset()
-            self._goal_dz_m, self._rearming = 0.0, None
-            if self._may_rearm(t_now_ns, verdict.detail):
-                self._reapproach_ns = t_now_ns + int(self.settings.force_reapproach_s * 1e9)
-
     def _retract(self, t_now_ns: int) -> None:
         """One goal backed off along the coil axis from the last goal; then hold."""
         if self.last_goal is None:
@@ -774,69 +459,6 @@ class Compensator:
         self._out.goals.append(Goal(T, "retract", max(stamp, t_now_ns - 1)))
         self.mode, self.last_goal, self._goal_dz_m = "hold", (t_now_ns, T), self.force.dz_m
         self._rejoining = None
-
-    def _closing_in(self, t_now_ns: int) -> bool:
-        """While holding: is the measured head closer to the coil than the target allows?
-
-        A held coil stays still; a head that keeps moving (too fast to follow, say) may come
-        into it. Measured with the newest tracked pose and the coil's own pose.
-        """
-        s = self.settings
-        pose = self.latest
-        if not s.retract_when_closer or self.T_head_coil is None or self.T_base_cam is None:
-            return False
-        if pose is None or not pose.tracking:
-            return False
-        T_base_coil = self._coil_pose(t_now_ns)
-        if T_base_coil is None:
-            return False
-        T_head_coil_now = invert(self.T_base_cam @ pose.T_cam_head) @ T_base_coil
-        reference = safety.proximity_reference_m(self.head, self.T_head_coil, s.min_clearance_m)
-        reference -= max(self.force.dz_m, 0.0)  # in contact the coil is meant to be deeper
-        if (
-            self.target_reference_ns is not None
-            and pose.reference_stamp_ns != self.target_reference_ns
-        ):
-            # A new head frame (the tracker restarted): the taught target's depth was measured
-            # in the old one, and the new frame's origin sits a few mm elsewhere on the same
-            # head. Compared with it, a held coil looked "closer" by that shift alone: 3 of 6
-            # head-tracker restarts in the fault suite retracted for it (jumps up to 3.7 mm).
-            # The bar is the coil's own clearance at the new frame's first pose instead: a
-            # head that then comes into the held coil still backs it off.
-            clearance_m = self.head.point_distance_m(T_head_coil_now[:3, 3])
-            if self._closing_bar is None or self._closing_bar[0] != pose.reference_stamp_ns:
-                self._closing_bar = (pose.reference_stamp_ns, min(reference, clearance_m))
-            reference = self._closing_bar[1]
-        return (
-            safety.gate_proximity(T_head_coil_now, self.head, reference, s.retract_margin_m)
-            is not None
-        )
-
-    def _rejoins(self, verdict: Verdict) -> bool:
-        """Whether a refusal while tracking starts a re-approach: a step from the held coil
-        after a pause, with ``resume=auto``. A jump between two goals in quick succession
-        (a calibration that moved, a glitch) stays a hold: only a pause lets the head move
-        on while the coil stood still."""
-        return (
-            verdict.kind == "step"
-            and self.settings.resume == "auto"
-            and self._step_after_pause_ms is not None
-        )
-
-    def _retracts(self, verdict: Verdict) -> bool:
-        """Whether this refusal backs the coil off (else the arm only holds where it is)."""
-        s = self.settings
-        # In contact the coil is pressed into the scalp: held there while the head goes on
-        # (too fast to follow, say), the head presses it. In the fault suite a head at
-        # 111 deg/s, held at 3 N, went to 17 N in 50 ms: faster than the force limit can
-        # act (a reading, a goal, the arm), so the arm's own stop came first.
-        return s.retract_on_hold or verdict.kind in s.retract_on_kinds or self.mode == "contact"
-
-    def _coil_pose(self, t_now_ns: int) -> np.ndarray | None:
-        coil = self._coil
-        if coil is None or t_now_ns - coil.stamp_ns > self.settings.max_coil_pose_age_ms * 1e6:
-            return None
-        return coil.T_base_coil
 
     # ----------------------------------------------------------------- output
     def _begin(self, coil: CoilPose | None) -> None:

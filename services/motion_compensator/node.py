@@ -23,12 +23,8 @@ from tmsbot.schemas import (
     now_ns,
 )
 from tmsbot.schemas.navigation import NavigationRegistration
-from tmsbot.services.motion_compensator.compensator import (
-    CoilPose,
-    Compensator,
-    HeadSample,
-    Output,
-)
+from tmsbot.services.motion_compensator.compensator import Compensator
+from tmsbot.services.motion_compensator.compensator_io import CoilPose, HeadSample, Output
 from tmsbot.services.motion_compensator.config import MotionCompensatorSettings
 from tmsbot.services.safety_types import Verdict
 from tmsbot.services.service import Service

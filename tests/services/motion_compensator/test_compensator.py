@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from tmsbot.schemas.geometry import invert
-from tmsbot.services.motion_compensator.compensator import CoilPose, Compensator, HeadSample
+from tmsbot.services.motion_compensator.compensator import Compensator
+from tmsbot.services.motion_compensator.compensator_io import CoilPose, HeadSample
 from tmsbot.services.motion_compensator.config import MotionCompensatorSettings
 from tmsbot.services.safety_types import Verdict
 

@@ -7,7 +7,8 @@ import numpy as np
 from tmsbot.schemas import Pose, now_ns
 from tmsbot.schemas.base import Header
 from tmsbot.schemas.navigation import NavigationRegistration
-from tmsbot.services.motion_compensator.compensator import CoilPose, Compensator, HeadSample
+from tmsbot.services.motion_compensator.compensator import Compensator
+from tmsbot.services.motion_compensator.compensator_io import CoilPose, HeadSample
 from tmsbot.services.motion_compensator.config import MotionCompensatorSettings
 
 T_BASE_CAM = np.array([[0, 0, 1, -0.3], [-1, 0, 0, 0.6], [0, -1, 0, 0.4], [0, 0, 0, 1.0]])
