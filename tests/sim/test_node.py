@@ -164,7 +164,7 @@ def test_only_recorder_report_and_the_operator_read_ground_truth():
     """Truth is for evaluation: no service of the loop may look at it."""
     allowed = {
         "schemas/keys.py",  # declares it
-        "services/recorder/report.py",  # evaluates it
+        "services/recorder/report_data.py",  # collects it for the report
         "services/recorder/play.py",  # can skip it on playback
         "services/recorder/cli.py",  # the play command's --skip-truth
         "services/recorder/foxglove.py",  # draws the true frames beside the tracked ones
