@@ -7,6 +7,10 @@ requests), and a pump converts and sends what arrived, ``rate_hz`` times a secon
 viewer or a burst never queues more than one message per stream key, and clouds and images are
 throttled by the converter (``cloud_hz``, ``image_hz``).
 
+Given ``admit`` (:class:`~tmsbot.services.view.admitted.LiveAdmission`), a sample a consumer
+of its key would refuse (a second publisher, an invalid, stale or replayed message) is counted
+and never shown.
+
 Every channel goes to foxglove-sdk's server (``foxglove.sdk.v1``) and, given a ``mirror``
 (:class:`~tmsbot.services.view.ws_server.FoxgloveV1Server`), to the ``foxglove.websocket.v1``
 clients too: the same bytes, schemas and log times on both.
@@ -22,6 +26,7 @@ import time
 from dataclasses import dataclass
 
 from tmsbot.schemas.keys import SMALL_PAYLOAD_BYTES, spec_for_key
+from tmsbot.services.bus_admission import ANONYMOUS
 from tmsbot.services.recorder.foxglove import FoxgloveConverter, schemas
 
 log = logging.getLogger("tmsbot.view")
@@ -32,6 +37,7 @@ class ViewCounts:
     """Samples received from the bus, kept (newest per key or queued), sent to Foxglove."""
 
     received: int = 0
+    refused: int = 0
     replaced: int = 0
     sent: int = 0
 
@@ -48,11 +54,15 @@ class ViewBridge:
     mirror
         A second server fed the same channels (``add_channel`` and ``log``, as
         :class:`~tmsbot.services.view.ws_server.FoxgloveV1Server`), or None.
+    admit
+        ``admit(key_expr, payload, source, recv_ns) -> bool``: whether a consumer would take
+        the sample (:class:`~tmsbot.services.view.admitted.LiveAdmission`); None: all shown.
     """
 
-    def __init__(self, converter: FoxgloveConverter, context=None, mirror=None) -> None:
+    def __init__(self, converter: FoxgloveConverter, context=None, mirror=None, admit=None) -> None:
         self.converter = converter
         self.mirror = mirror
+        self.admit = admit
         #: Channel id on the mirror of each SDK channel's topic.
         self._mirror_ids: dict[str, int] = {}
         self.counts = ViewCounts()
@@ -65,9 +75,15 @@ class ViewBridge:
             topic: self._channel(topic, schema, "protobuf") for topic, schema in schemas().items()
         }
 
-    def on_sample(self, key_expr: str, payload: bytes, recv_ns: int) -> None:
-        """On the event loop: keep the newest payload of a stream key, queue a command."""
+    def on_sample(
+        self, key_expr: str, payload: bytes, recv_ns: int, source: str = ANONYMOUS
+    ) -> None:
+        """On the event loop: keep the newest admitted payload of a stream key, queue a
+        command (``source``: the publisher the sample says it comes from)."""
         self.counts.received += 1
+        if self.admit is not None and not self.admit(key_expr, payload, source, recv_ns):
+            self.counts.refused += 1
+            return
         spec = spec_for_key(key_expr)
         if spec is not None and spec.kind == "command":
             self._queued.append((key_expr, payload, recv_ns))

@@ -41,6 +41,7 @@ def register(app: typer.Typer) -> None:
         from tmsbot.services.bus import Bus
         from tmsbot.services.recorder.foxglove import FoxgloveConverter
         from tmsbot.services.service import configure_logging
+        from tmsbot.services.view.admitted import LiveAdmission
         from tmsbot.services.view.bridge import ViewBridge
         from tmsbot.services.view.front import SubprotocolFront
         from tmsbot.services.view.ws_server import FoxgloveV1Server
@@ -66,9 +67,14 @@ def register(app: typer.Typer) -> None:
                 cloud_hz=cloud_hz, image_hz=image_hz, robot_model=robot, rig=bus_config.rig
             )
             bridge = ViewBridge(converter, context, mirror=v1_server)
+            admission = None
             try:
                 async with Bus(bus_config, service="view") as bus:
-                    bus.subscribe_raw(f"tmsbot/{bus_config.rig}/**", bridge.on_sample)
+                    # Shown only what a consumer would take: a forger's samples are counted.
+                    bridge.admit = admission = LiveAdmission(bus)
+                    bus.subscribe_raw(
+                        f"tmsbot/{bus_config.rig}/**", bridge.on_sample, with_source=True
+                    )
                     typer.echo(
                         f"event=view_up url=ws://{host}:{bound_port} rig={bus_config.rig} "
                         "subprotocols=foxglove.sdk.v1,foxglove.websocket.v1",
@@ -80,6 +86,7 @@ def register(app: typer.Typer) -> None:
                 await v1_server.stop()
             return {
                 "received": bridge.counts.received,
+                "refused": admission.refused() if admission is not None else {},
                 "sent": bridge.counts.sent,
                 "convert_errors": converter.errors,
                 "connections": dict(front.connections),
