@@ -7,13 +7,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from tmsbot.sim.head_model import head_mesh
-from tmsbot.sim.kinect import (
-    KINECT_V2,
-    DepthRenderer,
-    Intrinsics,
-    KinectNoise,
-    board_inner_corners,
-)
+from tmsbot.sim.kinect import KINECT_V2, DepthRenderer, Intrinsics, KinectNoise
+from tmsbot.sim.kinect_scene import board_inner_corners
 
 # Head facing the camera: head +x (nose) -> camera -z, head +y (left ear) -> camera +x,
 # head +z (up) -> camera -y.
