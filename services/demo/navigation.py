@@ -201,12 +201,13 @@ def navigator_process(after: list[str]):
     )
 
 
-def report_navigation(report: dict, options, recording: Path) -> list[str]:
-    """Add the navigation section to ``report`` and print it; the names of missed targets."""
+def report_navigation(report: dict, options, messages: list[tuple[str, bytes]]) -> list[str]:
+    """Add the navigation section to ``report`` and print it; the names of missed targets.
+    ``messages``: the report's admitted ones on the section's topics (``NavigationCollector``)."""
     plan = plan_files(options.mri, options.target, options.extra_sets, options.out)
     from tmsbot.services.recorder.navigation_report import navigation_report
 
-    nav = navigation_report(recording, plan.truth)
+    nav = navigation_report(messages, plan.truth)
     nav["plan"] = {"mri": str(plan.mri), "target": str(plan.target), "truth": str(plan.truth)}
     report["navigation"] = nav
     lines, missed = navigation_summary(nav)

@@ -231,6 +231,7 @@ def _interrupt(signum, frame) -> None:
 def run_demo(options: DemoOptions) -> int:
     """Run the demo; returns the exit code (non-zero: a stage failed, said why)."""
     from tmsbot.services.recorder.cli import report_file
+    from tmsbot.services.recorder.navigation_report import NavigationCollector
     from tmsbot.services.recorder.report import report_json
     from tmsbot.services.supervisor.supervise import Supervisor
 
@@ -308,7 +309,13 @@ def run_demo(options: DemoOptions) -> int:
             file=sys.stderr,
         )
         return EXIT_NO_RECORDING
-    report = report_file(recording, out / "plots", out / "report.html")
+    navigation_messages = NavigationCollector()  # with --mri, from the report's one pass
+    report = report_file(
+        recording,
+        out / "plots",
+        out / "report.html",
+        on_admitted=navigation_messages.passing if options.mri is not None else None,
+    )
     report["demo"] = {
         "duration_s": options.duration_s,
         "profile": options.profile,
@@ -330,7 +337,7 @@ def run_demo(options: DemoOptions) -> int:
     if options.mri is not None:
         from tmsbot.services.demo import navigation
 
-        missed += navigation.report_navigation(report, options, recording)
+        missed += navigation.report_navigation(report, options, navigation_messages.taken)
         (out / "report.json").write_text(report_json(report) + "\n")
     print(
         f"whole stack peak memory: {peak_pss_mb:.0f} MB PSS, shared pages counted once "

@@ -2,15 +2,23 @@
 
 import asyncio
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 
-def report_file(file: Path, plots: Path | None = None, html: Path | None = None) -> dict:
+def report_file(
+    file: Path,
+    plots: Path | None = None,
+    html: Path | None = None,
+    on_admitted: Callable[[str, int, bytes], object] | None = None,
+) -> dict:
     """The report of a recording, with its ``file`` section; PNG plots into ``plots`` and one
-    ``report.html`` (summary table and plots inline) at ``html`` (needs ``plots``)."""
+    ``report.html`` (summary table and plots inline) at ``html`` (needs ``plots``).
+    ``on_admitted``: also called ``(key, log_time_ns, payload)`` for every message the report's
+    one pass admitted (the demo's navigation section: ``NavigationCollector.passing``)."""
     from tmsbot.services.recorder import pulse_report
     from tmsbot.services.recorder.reader import RecordingReader
     from tmsbot.services.recorder.report import summarise
@@ -18,9 +26,15 @@ def report_file(file: Path, plots: Path | None = None, html: Path | None = None)
 
     reader = RecordingReader(file)
     stimulation = pulse_report.PulseCollector()
+
+    def admitted(key: str, log_time_ns: int, payload: bytes) -> None:
+        stimulation.passing(key, log_time_ns, payload)
+        if on_admitted is not None:
+            on_admitted(key, log_time_ns, payload)
+
     data = collect(
         ((m.key, m.log_time_ns, m.payload, m.publisher) for m in reader.messages()),
-        on_admitted=stimulation.passing,
+        on_admitted=admitted,
     )
     result = summarise(data)
     pulses, states, truth = stimulation.messages()

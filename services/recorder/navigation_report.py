@@ -1,9 +1,10 @@
 """The report's navigation section: the registration's real error at the planned target and
 the coil's against the plan, scored against the simulator's truth (``tmsbot demo --mri``).
 
-It reads only what a consumer would have admitted (the report's own admission, with the
-recording's liveliness tokens), like the rest of the report: a forged registration or truth
-from a second session never enters these figures.
+It reads only what a consumer would have admitted, taken from the report's one pass over the
+recording (``report_file(..., on_admitted=NavigationCollector.passing)``: the bus's own
+admission with the recording's liveliness tokens), like the rest of the report: a forged
+registration or truth from a second session never enters these figures.
 """
 
 from __future__ import annotations
@@ -25,25 +26,18 @@ TOPICS = (
 )
 
 
-def admitted_messages(recording: Path, topics: Iterable[str]) -> list[tuple[str, bytes]]:
-    """(key expression, payload) of each message on ``topics`` that the report's admission
-    took, in its order."""
-    from tmsbot.services.recorder.reader import RecordingReader
-    from tmsbot.services.recorder.report_data import collect
+class NavigationCollector:
+    """Keeps, from the report's admitted messages as they pass (``collect``'s ``on_admitted``),
+    the ``(key expression, payload)`` of those on :data:`TOPICS`, in their order (``taken``)."""
 
-    wanted = tuple("/" + t for t in topics)
-    taken: list[tuple[str, bytes]] = []
+    def __init__(self, topics: Iterable[str] = TOPICS) -> None:
+        self._wanted = tuple("/" + t for t in topics)
+        self.taken: list[tuple[str, bytes]] = []
 
-    def keep(key_expr: str, _log_ns: int, payload: bytes) -> None:
-        if key_expr.endswith(wanted):
-            taken.append((key_expr, payload))
-
-    reader = RecordingReader(recording)
-    collect(
-        ((m.key, m.log_time_ns, m.payload, m.publisher) for m in reader.messages()),
-        on_admitted=keep,
-    )
-    return taken
+    def passing(self, key_expr: str, log_time_ns: int, payload: bytes) -> None:
+        """Look at one admitted ``(key, log_time_ns, payload)``; keep it if it is wanted."""
+        if key_expr.endswith(self._wanted):
+            self.taken.append((key_expr, payload))
 
 
 def _pose(d: dict) -> np.ndarray:
@@ -52,8 +46,11 @@ def _pose(d: dict) -> np.ndarray:
     return Pose.model_validate(d).to_matrix()
 
 
-def navigation_report(recording: Path, truth: Path | None, depth_mm: float = 20.0) -> dict:
-    """The navigation section of the report, from the recording and the simulator's truth.
+def navigation_report(
+    messages: Iterable[tuple[str, bytes]], truth: Path | None, depth_mm: float = 20.0
+) -> dict:
+    """The navigation section of the report, from the recording's admitted messages on
+    :data:`TOPICS` (:attr:`NavigationCollector.taken`) and the simulator's truth.
 
     - ``registration``: the accepted registration's figures (predicted TRE, RMS, fit time,
       time from the first tracked head pose of its reference to the acceptance).
@@ -69,7 +66,7 @@ def navigation_report(recording: Path, truth: Path | None, depth_mm: float = 20.
     from tmsbot.schemas.geometry import invert
 
     regs, poses, truths, goals, errors, plan = [], {}, [], [], [], None
-    for key, payload in admitted_messages(recording, TOPICS):
+    for key, payload in messages:
         topic = key.split("/", 2)[-1]
         if topic == "navigator/registration":
             regs.append(json.loads(payload))
