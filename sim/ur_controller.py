@@ -5,7 +5,8 @@ What a ``ur_rtde`` client (``rtde_control.RTDEControlInterface``,
 ``rtde_receive.RTDEReceiveInterface``) talks to on a real controller, emulated well enough for the
 real, unmodified library to connect, stream and stop: the servers it connects to are
 ``sim.ur_servers`` (RTDE, script and dashboard), the wire format ``sim.ur_rtde_protocol``, the
-``tmsbot run ur-emulator`` service ``sim.ur_emulator``.
+``tmsbot run ur-emulator`` service ``sim.ur_emulator``, the trajectories it generates
+``sim.ur_motions``.
 
 - **Script** (port 30003): the URScript program ``ur_rtde`` uploads. There is no URScript
   interpreter here: the program is recognised as ``ur_rtde``'s control script (``def
@@ -41,11 +42,11 @@ import logging
 import re
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 
+from tmsbot.sim.ur_motions import MoveJ, Ramp
 from tmsbot.sim.ur_rtde_protocol import (
     JOINT_MODE_RUNNING,
     N_REGISTERS,
@@ -79,74 +80,6 @@ CONTROLLERS = {
     "e-series": ((5, 11, 6, 108249), 0.002, "URSoftware 5.11.6.108249 (Apr 13 2023)"),
     "cb3": ((3, 15, 8, 106339), 0.008, "URSoftware 3.15.8.106339 (Jul 19 2023)"),
 }
-
-
-# ----- motions the controller generates --------------------------------------------------------
-@dataclass
-class _Ramp:
-    """Joints toward velocity ``qd_target`` (rad/s) at ``acc`` (rad/s^2) of the leading joint."""
-
-    qd_target: np.ndarray
-    acc: float
-    #: Done when the target velocity is reached (stops); speedJ runs until replaced.
-    finishes: bool
-
-    def advance(self, q: np.ndarray, qd: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        dv = self.qd_target - qd
-        scale = min(1.0, self.acc * dt / max(float(np.abs(dv).max()), 1e-12))
-        qd_next = qd + dv * scale
-        return q + 0.5 * (qd + qd_next) * dt, qd_next
-
-    def done(self, qd: np.ndarray) -> bool:
-        return self.finishes and bool(np.all(np.abs(qd - self.qd_target) < 1e-9))
-
-
-@dataclass
-class _MoveJ:
-    """Trapezoidal joint move: all joints start and end together; the leading joint moves at
-    ``speed`` (rad/s) and ``acc`` (rad/s^2), as URScript's ``movej(q, a, v)`` from rest."""
-
-    q_start: np.ndarray
-    q_goal: np.ndarray
-    speed: float
-    acc: float
-    t_s: float = 0.0
-    t_acc: float = field(init=False)
-    t_total: float = field(init=False)
-
-    def __post_init__(self) -> None:
-        d = float(np.abs(self.q_goal - self.q_start).max())
-        self.t_acc = self.speed / self.acc
-        if d < self.speed * self.t_acc:  # triangular: never reaches the speed
-            self.t_acc = float(np.sqrt(d / self.acc))
-            self.t_total = 2.0 * self.t_acc
-        else:
-            self.t_total = d / self.speed + self.t_acc
-        self._d = max(d, 1e-12)
-
-    def _s(self, t: float) -> tuple[float, float]:
-        """Path fraction (0..1) and its rate (1/s) at time ``t``."""
-        a, ta, T = self.acc / self._d, self.t_acc, self.t_total
-        v = a * ta
-        if t <= 0.0:
-            return 0.0, 0.0
-        if t >= T:
-            return 1.0, 0.0
-        if t < ta:
-            return 0.5 * a * t * t, a * t
-        if t <= T - ta:
-            return 0.5 * a * ta * ta + v * (t - ta), v
-        r = T - t
-        return 1.0 - 0.5 * a * r * r, a * r
-
-    def advance(self, q: np.ndarray, qd: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        self.t_s += dt
-        s, ds = self._s(self.t_s)
-        span = self.q_goal - self.q_start
-        return self.q_start + s * span, ds * span
-
-    def done(self, qd: np.ndarray) -> bool:
-        return self.t_s >= self.t_total
 
 
 class URController:
@@ -251,7 +184,7 @@ class URController:
                 return
             self.program_running = False
             self._servo, self._blocking = None, None
-            self._motion = _Ramp(np.zeros(6), float(np.min(self.robot.a_max)), finishes=True)
+            self._motion = Ramp(np.zeros(6), float(np.min(self.robot.a_max)), finishes=True)
         log.info("event=program_stopped reason=%s", reason)
 
     # ----- safety -------------------------------------------------------------------------
@@ -366,13 +299,13 @@ class URController:
             qd = self._in_doubles(0, 6)
             acc = float(self._in_doubles(6, 1)[0])
             self._servo = None
-            self._motion = _Ramp(qd, max(acc, 1e-6), finishes=False)
+            self._motion = Ramp(qd, max(acc, 1e-6), finishes=False)
         elif cmd == CMD_MOVEJ:
             q = self._in_doubles(0, 6)
             speed, acc = (float(x) for x in self._in_doubles(6, 2))
             self._servo = None
             start = self._set_q if self._motion is not None and self._set_q is not None else q_now
-            self._motion = _MoveJ(start, q, max(speed, 1e-6), max(acc, 1e-6))
+            self._motion = MoveJ(start, q, max(speed, 1e-6), max(acc, 1e-6))
             if self._in_int(1) != 1:  # synchronous: done when the arm has arrived
                 self._blocking = self._motion
         elif cmd in (CMD_SERVO_STOP, CMD_SPEED_STOP, CMD_STOPJ, CMD_STOPL):
@@ -380,7 +313,7 @@ class URController:
             if self._servo is not None or self._motion is None:
                 self._set_q, self._set_qd = q_now, qd_now
             self._servo = None
-            self._motion = _Ramp(np.zeros(6), dec, finishes=True)
+            self._motion = Ramp(np.zeros(6), dec, finishes=True)
             if cmd in (CMD_SERVO_STOP, CMD_SPEED_STOP) or self._in_int(1) != 1:
                 self._blocking = self._motion
         elif cmd == CMD_PROTECTIVE_STOP:
@@ -411,7 +344,7 @@ class URController:
         self._set_q, self._set_qd = self._motion.advance(self._set_q, self._set_qd, robot.dt)
         robot.command(self._set_q, time.time_ns(), self._set_qd)
         if self._motion.done(self._set_qd):
-            if isinstance(self._motion, _Ramp) and not self._motion.finishes:
+            if isinstance(self._motion, Ramp) and not self._motion.finishes:
                 return  # speedJ goes on at its speed
             self._motion = None
             robot.command(self._set_q, time.time_ns())  # hold there
