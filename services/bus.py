@@ -31,13 +31,15 @@ from tmsbot.services.bus_admission import ANONYMOUS, Admission, Counters, M, sou
 from tmsbot.services.bus_config import BusSettings, zenoh_config
 from tmsbot.services.bus_exchange import LocalExchange
 from tmsbot.services.bus_subscriptions import (
-    CallbackStream,
-    CommandQueue,
-    LazyStream,
-    NewestStream,
+    Handoff,
+    LazyNewest,
+    LoopWake,
+    Newest,
+    Polled,
+    Queue,
+    Slot,
     Subscription,
-    UnwokenQueue,
-    UnwokenStream,
+    Unread,
 )
 from tmsbot.services.publisher_lock import LiveSessions, token_expr, token_key
 
@@ -239,14 +241,17 @@ class Bus:
     ) -> Subscription[M]:
         """Typed subscription to a registered key; streams keep the newest, commands queue.
 
-        The flags pick the class: streams (``latest``, the default for stream keys)
-        :class:`NewestStream`, or :class:`LazyStream` with ``eager=False`` (a stream only
-        looked at now and then: decoded only when taken); commands :class:`CommandQueue`
-        (at most ``maxsize`` waiting). ``wake=False`` for a fast stream only read with
-        ``peek()``, admitted on zenoh's thread and never waking the loop:
-        :class:`UnwokenStream`, or :class:`UnwokenQueue` with ``latest=False`` (``drain()``).
-        ``callback``: every valid sample handed to ``callback(message, recv_ns)`` on zenoh's
-        thread (:class:`CallbackStream`; the other flags do not apply).
+        The flags pick what is kept and how the reader wakes
+        (``services/bus_subscriptions.py``): streams (``latest``, the default for stream keys)
+        keep the newest (:class:`Newest`), or with ``eager=False`` (a stream only looked at
+        now and then) the newest undecoded, decoded only when taken (:class:`LazyNewest`);
+        commands queue (:class:`Queue`, at most ``maxsize`` waiting); each wakes the loop
+        (:class:`LoopWake`). ``wake=False`` for a fast stream only read with ``peek()``,
+        admitted on zenoh's thread and never waking the loop (:class:`Polled`): the newest in
+        one assignment (:class:`Slot`), or with ``latest=False`` a queue read with
+        ``drain()``. ``callback``: every valid sample handed to ``callback(message, recv_ns)``
+        on zenoh's thread (:class:`Handoff`, never read: :class:`Unread`; the other flags do
+        not apply).
         """
         if name not in REGISTRY:
             raise ValueError(f"unknown key {name!r}")
@@ -258,19 +263,19 @@ class Bus:
             key_expr, model or spec.model, spec, self.settings, self.counters, self.sessions
         )
         if callback is not None:
-            sub = CallbackStream(self, key_expr, admission, callback)
+            storage, waker = Handoff(admission, callback), Unread()
         elif not wake:
-            sub = (
-                UnwokenStream(self, key_expr, admission)
-                if latest
-                else UnwokenQueue(self, key_expr, admission, maxsize)
-            )
-        elif not latest:
-            sub = CommandQueue(self, key_expr, admission, maxsize)
-        elif eager:
-            sub = NewestStream(self, key_expr, admission)
+            storage = Slot(admission) if latest else Queue(admission, self.counters, maxsize)
+            waker = Polled()
         else:
-            sub = LazyStream(self, key_expr, admission)
+            if not latest:
+                storage = Queue(admission, self.counters, maxsize)
+            elif eager:
+                storage = Newest(admission)
+            else:
+                storage = LazyNewest(admission)
+            waker = LoopWake(self.loop)
+        sub = Subscription(self, key_expr, admission, storage, waker)
         self._closables.append(sub)
         return sub
 

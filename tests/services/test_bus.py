@@ -241,6 +241,8 @@ def test_unwoken_stream_keeps_the_newest_valid_and_counts_every_bad_one(
             assert (await sub.get(timeout=2)).T_head_coil.position_m[2] == 0.7
             with pytest.raises(ValueError, match="drain"):
                 sub.drain()
+            with pytest.raises(TypeError, match="woken"):
+                await sub.wait(0.1)
 
     asyncio.run(main())
 
@@ -282,6 +284,39 @@ def test_a_callback_subscription_hands_each_valid_message_over_on_zenohs_thread(
             assert sub.peek().T_head_coil.position_m[2] == 0.4 and sub.poll() is None
             with pytest.raises(TypeError, match="not read with get"):
                 await sub.get(timeout=0.1)
+
+    asyncio.run(main())
+
+
+def test_a_lazy_stream_decodes_only_the_newest_and_only_when_taken(
+    listen_settings, connect_settings
+):
+    """eager=False: samples wait undecoded and only the newest is admitted, when taken: a bad
+    one superseded before anything took it is never parsed (not counted), a bad newest is
+    counted when taken and leaves peek() at the last good one."""
+
+    async def main():
+        async with Bus(listen_settings, "a") as a, Bus(connect_settings, "b") as b:
+            sub = b.subscribe("motion_compensator/target", eager=False)
+            pub = a.publisher("motion_compensator/target")
+            await connected(sub, pub, lambda: target(pub))
+            await asyncio.sleep(0.2)
+            while sub.poll() is not None:  # what meeting delivered
+                pass
+            pub.put_raw(b"{not json")  # superseded by the good ones below, never parsed
+            for i in range(5):
+                pub.put(target(pub, z=i / 10))  # metres: inside the workspace
+            await asyncio.sleep(0.3)
+            assert b.counters.invalid[sub.key_expr] == 0
+            assert sub.poll().T_head_coil.position_m[2] == 0.4
+            assert sub.poll() is None  # taken once
+            pub.put_raw(b"{not json")
+            await asyncio.sleep(0.3)
+            assert b.counters.invalid[sub.key_expr] == 0  # not taken yet: not parsed
+            assert sub.poll() is None and b.counters.invalid[sub.key_expr] == 1
+            assert sub.peek().T_head_coil.position_m[2] == 0.4
+            pub.put(target(pub, z=0.7))
+            assert (await sub.get(timeout=2)).T_head_coil.position_m[2] == 0.7
 
     asyncio.run(main())
 

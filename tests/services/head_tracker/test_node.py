@@ -326,7 +326,7 @@ def test_the_frame_loop_lets_the_other_tasks_run_while_frames_keep_coming(
                 pass
             seq = 0
             async with asyncio.timeout(10):  # one at a time until six wait (none is lost)
-                while len(svc.depth_sub._queue) < 6:
+                while len(svc.depth_sub._storage._queue) < 6:
                     pub.put(frame_msg(seq := seq + 1, now_ns(), depth))
                     await asyncio.sleep(0.05)
             ticks = 0
