@@ -20,6 +20,10 @@ A camera that moved (camera_motion.py: the still room registered to its referenc
 flagged on every result (``TrackResult.camera_moved``, ``T_cam_cam0``) whatever the state:
 the head poses it reports are then in a camera that is no longer where the calibration put it.
 
+The tracker is the state machine over two parts: the live points it registers
+(live_points.py) and the model it keeps current (model_upkeep.py); known objects in view
+are blanked or dropped by exclusions.py.
+
 Frames that are empty, all invalid or show no head give LOST (or keep INITIALISING from
 restarting), never an exception; only malformed inputs (not a 2-D uint16 image, stamps going
 backwards is tolerated) raise ValueError.
@@ -32,12 +36,14 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from tmsbot.schemas.geometry import invert, rotation_angle_rad, rotation_vector
+from tmsbot.schemas.geometry import rotation_angle_rad, rotation_vector
 
 from .camera_motion import CameraMotionMonitor, CameraMotionSettings
-from .cloud import check_depth, depth_to_points
+from .cloud import check_depth
 from .exclusions import mask_exclusions
+from .live_points import LivePoints
 from .localise import HeadBox, LocaliseSettings, localise_head
+from .model_upkeep import ModelUpkeep
 from .reference import (
     FusedReference,
     FusionSettings,
@@ -46,7 +52,7 @@ from .reference import (
     ReferenceSettings,
 )
 from .register import HeadRegistrar, RegisterSettings, Registration, se3_exp
-from .segment import MotionSegmenter, SegmentSettings, below_jaw_ok, on_background
+from .segment import MotionSegmenter, SegmentSettings
 from .smooth import PoseFilter, SmoothingSettings
 
 INITIALISING = "INITIALISING"
@@ -175,7 +181,7 @@ class TrackResult:
     T_cam_cam0: np.ndarray | None = None
 
 
-class HeadTracker:
+class HeadTracker(LivePoints, ModelUpkeep):
     """Tracks one head through depth frames.
 
     Parameters
@@ -263,135 +269,6 @@ class HeadTracker:
         T[:3, :3] = D[:3, :3] @ T1[:3, :3]
         T[:3, 3] = T1[:3, 3] + a * (T1[:3, 3] - T0[:3, 3])
         return T
-
-    def _head_region(self) -> tuple[int, int, int, int] | None:
-        """Pixel box around the last tracked head (reference radius + 5 cm), None if unknown."""
-        if self.reference is None or self._last is None:
-            return None
-        fx, fy, cx, cy = self.k
-        c = self._last[1][:3, 3]
-        z = max(float(c[2]), 0.1)
-        r = self.reference.radius_m + 0.05
-        hu, hv = fx * r / max(z - r, 0.05), fy * r / max(z - r, 0.05)
-        u, v = fx * c[0] / z + cx, fy * c[1] / z + cy
-        return int(u - hu), int(v - hv), int(np.ceil(u + hu)) + 1, int(np.ceil(v + hv)) + 1
-
-    def _cloud_near(
-        self, depth_mm: np.ndarray, centre_cam: np.ndarray, radius_m: float, exclude: tuple = ()
-    ):
-        """Live points within ``radius_m`` of ``centre_cam``, from its projected bounding box,
-        none inside an exclusion of ``exclude``."""
-        fx, fy, cx, cy = self.k
-        z = max(float(centre_cam[2]), 0.1)
-        u = fx * centre_cam[0] / z + cx
-        v = fy * centre_cam[1] / z + cy
-        hu, hv = fx * radius_m / max(z - radius_m, 0.05), fy * radius_m / max(z - radius_m, 0.05)
-        roi = (int(u - hu), int(v - hv), int(np.ceil(u + hu)) + 1, int(np.ceil(v + hv)) + 1)
-        p = depth_to_points(depth_mm, fx, fy, cx, cy, roi=roi, stride=self.s.stride)
-        d = p - centre_cam.astype(np.float32)
-        keep = np.einsum("ij,ij->i", d, d) < radius_m * radius_m
-        for box in exclude:
-            if box.near(centre_cam, radius_m):
-                keep &= ~box.inside(p)
-        return np.compress(keep, p, axis=0)  # 4x faster than p[keep] on (n, 3) rows
-
-    def _register(self, p: np.ndarray, T_cam_head: np.ndarray, **kw) -> Registration:
-        """Register ``p`` to the model from a guess of T_cam_head; the result is T_cam_head."""
-        reg = self._registrar.register(p, T_cam_head @ self._T_head_model, **kw)
-        return Registration(
-            reg.T_cam_head @ self.T_model_head,
-            reg.fitness,
-            reg.inlier_rmse_m,
-            reg.iterations,
-            reg.n_points,
-            reg.cov_head,
-        )
-
-    def fuse_pending(self) -> None:
-        """Fuse the last accepted frame into the model (a no-op when it is done already).
-
-        :meth:`update` leaves the fusion of the frame it tracked pending, so that a caller on a
-        latency-critical path publishes the pose first and fuses after (the node does); the
-        next :meth:`update` fuses whatever is still pending before it registers, so the poses
-        are the same either way.
-        """
-        pending, self._pending_fusion = self._pending_fusion, None
-        if pending is not None:
-            self._fuse(*pending)
-        camera, self._pending_camera = self._pending_camera, None
-        if camera is not None and self._camera is not None and self._camera.ready:
-            centre = None if self._last is None else self._last[1][:3, 3]
-            self._camera.check(camera[0], centre, self.reference.radius_m, camera[1])
-
-    def _fuse(self, p: np.ndarray, T_cam_head: np.ndarray, depth_mm: np.ndarray) -> None:
-        """Fuse an accepted frame into the model; refresh the registrar and the anchor."""
-        model, f = self.model, self.s.fusion
-        self._tracked += 1
-        if self._tracked % f.fuse_every:
-            return
-        self._segment(depth_mm, T_cam_head)
-        if model is None:
-            return
-        T_cam_model = T_cam_head @ self._T_head_model
-        model.fuse(p, invert(T_cam_model))
-        if model.frames_fused % f.refresh_every == 0:
-            model.refresh()
-            self._registrar.set_surface(model.depth_grid_m, model.normal_grid, model.rigid_weight)
-        if model.frames_fused % f.anchor_every == 0:
-            # The initial reference's points (H_track) registered to the model give T_model_head.
-            anchor = self._anchor_points
-            if self.not_head is not None:
-                anchor = anchor[~self.not_head.ravel()[self._anchor_px]]
-            reg = self._registrar.register(anchor, self._T_head_model, max_iterations=5)
-            self._T_head_model = reg.T_cam_head  # "camera" = H_track here: T_head_model
-            self.T_model_head = invert(self._T_head_model)
-
-    def _segment(self, depth_mm: np.ndarray, T_cam_head: np.ndarray) -> None:
-        """Weigh the frame's evidence of which model pixels stay still while the head moves;
-        drop those found still from the model, the registrar's surface and the anchor, and
-        make them background (segment.MotionSegmenter)."""
-        seg = self._segmenter
-        if seg is None:
-            return
-        ref = self.reference
-        model_z = ref.depth_grid_m if self.model is None else self.model.depth_grid_m
-        if self.not_head is not None and self.model is None:
-            model_z = np.where(self.not_head, 0.0, model_z)
-        T_model_cam0 = np.eye(4)
-        T_model_cam0[:3, 3] = -ref.T_cam_head0[:3, 3]
-        drop = seg.update(depth_mm, model_z, T_cam_head @ self._T_head_model, T_model_cam0)
-        if self.not_head is not None:
-            drop &= ~self.not_head
-        if not drop.any():
-            return
-        self.not_head = drop if self.not_head is None else self.not_head | drop
-        self._background[drop] = model_z[drop]  # still: its depth in the camera is the model's
-        if self.model is not None:
-            self.model.drop(drop)
-            m = self.model
-            self._registrar.set_surface(m.depth_grid_m, m.normal_grid, m.rigid_weight)
-        else:
-            keep = ~self.not_head
-            self._registrar.set_surface(
-                np.where(keep, ref.depth_grid_m, 0.0), ref.normal_grid * keep[..., None]
-            )
-
-    def _head_points(
-        self, p: np.ndarray, centre_cam: np.ndarray, T_cam_head: np.ndarray | None
-    ) -> np.ndarray:
-        """The live points ``p`` (n, 3) that may be head (segment.py): not on the still
-        background, not deeper than the head centre ``centre_cam`` (3,) by ``behind_origin_m``
-        and (given the predicted ``T_cam_head``) not below the jaw."""
-        if self._background is None:
-            return p
-        ref, s = self.reference, self.s.segment
-        keep = ~on_background(p, self._background, ref.origin_px, self.k, s.background_tol_m)
-        keep &= p[:, 2] <= np.float32(centre_cam[2] + s.behind_origin_m)
-        if T_cam_head is not None:
-            R, t = T_cam_head[:3, :3], T_cam_head[:3, 3]
-            q = (p - t.astype(np.float32)) @ R[:, 1:].astype(np.float32)  # H_track's y, z
-            keep &= below_jaw_ok(q[:, 0], q[:, 1], s)
-        return np.compress(keep, p, axis=0)
 
     def _accept(
         self, stamp_ns: int, T: np.ndarray, reg: Registration, p=None, depth_mm=None
