@@ -265,7 +265,8 @@ def run_demo(options: DemoOptions) -> int:
     supervisor = Supervisor(stack, log_dir=out / "logs", out=supervisor_log, tty=False)
     codes: list[int] = []
     thread = threading.Thread(target=lambda: codes.append(supervisor.run()), daemon=True)
-    progress(f"starting {len(stack.process)} processes, router tcp/127.0.0.1:{port}")
+    router_at = json.loads(stack.stack.env["TMSBOT_BUS_CONNECT"])[0]
+    progress(f"starting {len(stack.process)} processes, router {router_at}")
     progress(f"logs in {out / 'logs'}")
     thread.start()
     failure = None

@@ -19,6 +19,12 @@ from pathlib import Path
 from tmsbot.services.security.acl import Layout, client_config, router_config
 from tmsbot.services.security.policy import USERS, user
 
+#: The lab hosts of a one-machine TLS bus, as the policy names them (all on this machine).
+ONE_MACHINE_HOSTS = ("robot-pc", "camera-pc")
+#: The host whose certificate the stack-wide client config presents (the supervisor's, the
+#: operator's): the robot PC's.
+STACK_HOST = "robot-pc"
+
 #: Stack process name -> bus user (``tmsbot run <service>`` logs in as that service).
 PROCESS_USERS = {u.name: u.name for u in USERS}
 
@@ -91,6 +97,27 @@ def lab_passwords(folder: Path | None = None) -> tuple[dict[str, str], Path]:
     return passwords, users_file
 
 
+def lab_certificates(folder: Path | None = None) -> Path:
+    """The lab CA and a certificate for each of :data:`ONE_MACHINE_HOSTS` in ``folder``
+    (default ``<state_dir>/certs``, mode 700; keys 600), made now when any is missing
+    (:mod:`~tmsbot.services.security.certs`, the ``openssl`` command), else kept. Returns
+    the folder."""
+    import fcntl
+
+    from tmsbot.services.security.certs import Host, make_lab
+
+    folder = (folder or state_dir() / "certs").resolve()
+    folder.mkdir(parents=True, exist_ok=True)
+    folder.chmod(0o700)
+    with open(folder / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        files = ["ca.pem", *(f"{h}.{ext}" for h in ONE_MACHINE_HOSTS for ext in ("pem", "key"))]
+        if not all((folder / name).exists() for name in files):
+            # The host certificates name 127.0.0.1 (and localhost) whatever the IP given.
+            make_lab(folder, [Host(h, "127.0.0.1") for h in ONE_MACHINE_HOSTS])
+    return folder
+
+
 def example_passwords(passwords: dict[str, str]) -> list[str]:
     """The users whose password is one of the committed examples (``change-me-*``)."""
     return sorted(n for n, p in passwords.items() if p.startswith(EXAMPLE_PASSWORD_PREFIX))
@@ -123,30 +150,51 @@ def write_json5(path: Path, config: dict) -> Path:
 
 
 def secure_demo_stack(
-    stack, out: Path, port: int, secrets_dir: Path | None = None
+    stack, out: Path, port: int, secrets_dir: Path | None = None, certs_dir: Path | None = None
 ) -> dict[str, object]:
     """Put ``stack`` (the demo's, or ``tmsbot up``'s) on a secured router: the passwords of
     :func:`lab_passwords` (``secrets_dir``, default the user's state folder: made at the
     first start, then kept), the router config in ``out/zenoh``, every process a client with
-    its own user.
+    its own user. With the stack's ``tls`` the router listens on TLS (mutual, loopback) with
+    the certificates of :func:`lab_certificates` (``certs_dir``, default the state folder's),
+    and every process presents its user's host's certificate (``out/zenoh/client-<host>.json5``).
 
     Returns the bus settings overrides of the demo's own session (the operator's).
     """
     out = out.resolve()
     passwords, users_file = lab_passwords(secrets_dir)
-    layout = Layout(port=port, users_file=str(users_file))
-    config = write_json5(out / "zenoh" / "router.json5", router_config(layout, tls=False))
+    tls = bool(stack.stack.tls)
+    if tls:
+        layout = Layout(
+            router_address="127.0.0.1",
+            port=port,
+            users_file=str(users_file),
+            certs_dir=str(lab_certificates(certs_dir)),
+            router_host=STACK_HOST,
+        )
+        endpoint = f"tls/127.0.0.1:{port}"
+    else:
+        layout = Layout(port=port, users_file=str(users_file))
+        endpoint = f"tcp/127.0.0.1:{port}"
+    router = router_config(layout, tls=tls)
+    router["listen"] = {"endpoints": [endpoint]}  # loopback only, on one machine
+    config = write_json5(out / "zenoh" / "router.json5", router)
     # The client config waits for the router (the supervisor's monitor and the demo's own
     # session open while it is still starting) and logs in as the supervisor: the supervisor's
     # monitor reads only the stack-wide env, and a key given both stack-wide and per process
     # is an error of the supervisor, so each process's own user comes on top, from its env.
-    client = client_config(layout, None)
-    client["transport"] = {
-        "auth": {"usrpwd": {"user": "supervisor", "password": passwords["supervisor"]}}
+    host_files: dict[str, Path] = {}
+    for host in ONE_MACHINE_HOSTS if tls else ():
+        # Without a password: each process's own user comes from its env.
+        host_files[host] = write_json5(
+            out / "zenoh" / f"client-{host}.json5", client_config(layout, host)
+        )
+    client = client_config(layout, STACK_HOST if tls else None)
+    client.setdefault("transport", {})["auth"] = {
+        "usrpwd": {"user": "supervisor", "password": passwords["supervisor"]}
     }
     client_file = write_json5(out / "zenoh" / "client.json5", client)
     client_file.chmod(0o600)
-    endpoint = f"tcp/127.0.0.1:{port}"
     stack.stack.env |= {
         "TMSBOT_BUS_MODE": "client",
         "TMSBOT_BUS_LISTEN": "[]",
@@ -166,6 +214,10 @@ def secure_demo_stack(
         if name is None:
             raise ValueError(f"stack process {spec.name!r} has no bus user (services/security)")
         spec.env |= {"TMSBOT_BUS_USER": name, "TMSBOT_BUS_PASSWORD": passwords[name]}
+        host = user(name).hosts[0]
+        if tls and host != STACK_HOST:
+            # The one key a process overrides: its host's certificate, not the robot PC's.
+            spec.env["TMSBOT_BUS_CONFIG_FILE"] = str(host_files[host])
     operator = user("operator").name
     return {
         "mode": "client",

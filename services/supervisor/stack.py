@@ -164,6 +164,11 @@ class StackSettings(BaseModel):
     stop_timeout_s: float = Field(default=5.0, gt=0)
     #: Environment given to every process (each process's own ``env`` wins).
     env: dict[str, str] = Field(default_factory=dict)
+    #: The secured bus on mutual TLS (``tmsbot demo`` / ``tmsbot up``; nothing with
+    #: ``--open``): a lab CA and a certificate per lab host, made at the first TLS start in
+    #: the user's state folder and kept, and every process presenting its user's host's
+    #: certificate, so the router's access control binds each user to its host's name too.
+    tls: bool = False
 
 
 class Stack(BaseModel):
