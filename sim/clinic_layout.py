@@ -2,13 +2,13 @@
 patient's torso, neck, chair, headrest, walls, floor, door, cabinet and cart, and the torso's
 breathing and drift, in the seat frame S of ``sim.clinic``.
 
-Layout. ``clinic_layout(seed)`` draws every dimension: the back wall 0.35-1.3 m behind the
-head, a side wall, the floor, a door frame in the back wall, a cabinet whose front face is
-1.5-1.7 m from the camera (the far edge of the head tracker's depth band) and which the image
-border cuts, a cart beside the patient inside the band, the torso's size and lean, the
-chair's, the breathing and drift. The walls stand behind the cabinet (pushed back if needed).
-With the default camera and head pose, over seeds 0-199: walls 1.1-3.2 m from the camera, the
-cabinet cut by the border in every one, not one head pixel hidden by the scene (head at rest).
+What it draws: the back wall 0.35-1.3 m behind the head, a side wall, the floor, a door frame
+in the back wall, a cabinet whose front face is 1.5-1.7 m from the camera (the far edge of the
+head tracker's depth band) and which the image border cuts, a cart beside the patient inside
+the band, the torso's size and lean, the chair's, the breathing and drift. The walls stand
+behind the cabinet (pushed back if needed). With the default camera and head pose, over seeds
+0-199: walls 1.1-3.2 m from the camera, the cabinet cut by the border in every one, not one head
+pixel hidden by the scene (head at rest).
 """
 
 from __future__ import annotations

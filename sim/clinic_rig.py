@@ -1,9 +1,8 @@
 """One-shot clinic frames for tests and benches: ``ClinicRig`` renders a head in the clinic,
 without the arm, as a sequence from one renderer; ``render_clinic_frame`` one seeded frame.
 
-``render_clinic_frame`` renders one seeded frame (head + clinic, no arm) for other modules'
-tests and benches; ``ClinicRig`` renders a sequence from one renderer (the sensor's noise keeps
-its time correlation); ``sim.world.SimWorld(scene="clinic")`` adds the scene to the full rig.
+A rig's frames come from one renderer, so the sensor's noise keeps its time correlation;
+``sim.world.SimWorld(scene="clinic")`` instead adds the scene to the full rig.
 """
 
 from __future__ import annotations
