@@ -83,6 +83,22 @@ def connect_bus(port: int):
     return BusSettings(connect=[f"tcp/127.0.0.1:{port}"], listen=[], multicast_scouting=False)
 
 
+def target(pub, z: float = 0.1):
+    """A valid Target from ``pub`` (its next header, stamped now): the coil ``z`` m from the
+    head along its z (the bus tests' message)."""
+    from tmsbot.schemas import Pose, Target
+
+    return Target(
+        header=pub.header(stamp_ns=time.time_ns(), frame_id="head"),
+        T_head_coil=Pose(position_m=(0, 0, z), orientation_xyzw=(0, 0, 0, 1)),
+    )
+
+
+def refused(bus, sub, kind: str) -> int:
+    """How many messages of ``sub``'s key ``bus`` refused as ``kind`` (``"stale"``, ...)."""
+    return bus.counters.snapshot()["refused"].get(sub.key_expr, {}).get(kind, 0)
+
+
 class SimCalibrationRig:
     """The calibration procedure's Rig on an in-process ``SimWorld`` (no stack): IK by
     ``tmsbot.robot.nearest``, joint targets fed in steps small enough for the simulated
