@@ -36,8 +36,9 @@ Modes (``Compensator.mode``):
 
 Each mode is one entry of ``_POSE_MODES`` (driven by head poses) or ``_TICK_MODES`` (driven by
 the clock ticks): another control mode is one more entry and one more handler. The class is
-composed of two parts beside the modes: the gates (:mod:`goal_gates`) and the contact session
-(:mod:`contact`); its inputs and outputs are the values of :mod:`compensator_io`.
+composed of three parts beside the inputs and the teach: the gates (:mod:`goal_gates`), the
+contact session (:mod:`contact`) and the path modes (:mod:`path_following`); its inputs and
+outputs are the values of :mod:`compensator_io`.
 
 Every goal passes the gates of :mod:`safety`, in this order: inputs present (calibration,
 target, a head pose), head reference unchanged since the teach, LOST, age (``max_pose_age_ms``),
@@ -56,7 +57,7 @@ import logging
 
 import numpy as np
 
-from tmsbot.schemas.geometry import check_transform, invert, pose_from_vector
+from tmsbot.schemas.geometry import check_transform, pose_from_vector
 from tmsbot.services.motion_compensator import approach, goal, safety
 from tmsbot.services.motion_compensator.compensator_io import (
     CoilPose,
@@ -69,13 +70,14 @@ from tmsbot.services.motion_compensator.config import MotionCompensatorSettings
 from tmsbot.services.motion_compensator.contact import ContactSession
 from tmsbot.services.motion_compensator.force import ForceLimits, ForceLoop
 from tmsbot.services.motion_compensator.goal_gates import GoalGates
+from tmsbot.services.motion_compensator.path_following import PathFollowing
 from tmsbot.services.motion_compensator.predict import PoseHistory, fit_pose
 from tmsbot.services.safety_types import SafetyLatch, Verdict
 
 log = logging.getLogger("tmsbot.motion_compensator")
 
 
-class Compensator(GoalGates, ContactSession):
+class Compensator(GoalGates, ContactSession, PathFollowing):
     """Coil goals from head poses, with the gates and modes described in the module docstring.
 
     Parameters
@@ -312,19 +314,6 @@ class Compensator(GoalGates, ContactSession):
     def _track(self, t_now_ns: int) -> None:
         self._send(self._with_offset(self.T_head_coil), "track", t_now_ns)
 
-    def _follow_path(self, dt_s: float, t_now_ns: int) -> None:
-        if self.path is None and not self._plan(t_now_ns):
-            return
-        if self._send(self.path.pose_at(self.path_t_s), self.mode, t_now_ns):
-            self.path_t_s += dt_s
-            if self.path_t_s >= self.path.duration_s + dt_s:
-                done = self.settings.after_approach if self.mode == "approach" else "hold"
-                if self._rejoining is not None:
-                    done, self._rejoining = "track", None  # a re-approach resumes tracking
-                done = self._tracking_mode() if done == "track" else done
-                log.info("event=path_done mode=%s next=%s", self.mode, done)
-                self.mode, self.path = done, None
-
     # ----------------------------------------------------------------- teach
     def _teach(self, stamp: int, T_base_coil: np.ndarray | None, t_now_ns: int) -> None:
         s = self.settings
@@ -365,56 +354,7 @@ class Compensator(GoalGates, ContactSession):
         self._out.target_changed = True
         log.info("event=target_taught offset_ms=%.1f", (found[0] - stamp) / 1e6)
 
-    # ----------------------------------------------------------------- goals and gates
-    def _plan(self, t_now_ns: int) -> bool:
-        """Plan the approach (or retreat) from the current coil pose; False if not possible."""
-        verdict = self._inputs_verdict(need_target=self.mode == "approach")
-        T_base_coil = self._coil_pose(t_now_ns)
-        if verdict is None and T_base_coil is None:
-            verdict = Verdict("stale", "no fresh coil pose to plan from")
-        if verdict is None:
-            verdict = self._pose_verdict(t_now_ns)
-        if verdict is not None:
-            self._announce(verdict, t_now_ns)
-            return False
-        if self._steady < self.settings.plan_steady_poses:
-            return False  # a moment: the head pose to plan in must be a steady one
-        T_head_start = invert(self.T_base_cam @ self.latest.T_cam_head) @ T_base_coil
-        s = self.settings
-        try:
-            if self.mode == "approach" and self._rejoining is not None:
-                self.path, direct = approach.plan_rejoin(
-                    T_head_start, self.T_head_coil, self.head, s.approach_margin_m,
-                    s.approach_standoff_m, self.limits, s.rejoin_max_dip_m,
-                )  # fmt: skip
-                start_m = float(np.linalg.norm(T_head_start[:3, 3] - self.T_head_coil[:3, 3]))
-                self.latch.active = None  # this event is the resume; the path's goals say none
-                self._event(
-                    "resume", "resume",
-                    f"re-approach after a step hold ({self._rejoining}): "
-                    f"{'straight' if direct else 'round by the standoff'}, "
-                    f"{start_m * 1e3:.1f} mm from the target, {self.path.duration_s:.2f} s",
-                    t_now_ns,
-                )  # fmt: skip
-            elif self.mode == "approach":
-                self.path = approach.plan_approach(
-                    T_head_start, self.T_head_coil, self.head, s.approach_margin_m,
-                    s.approach_standoff_m, self.limits,
-                )  # fmt: skip
-            else:
-                self.path = approach.plan_retreat(
-                    T_head_start, self.head, s.approach_margin_m, s.approach_standoff_m,
-                    self.limits,
-                )  # fmt: skip
-        except ValueError as error:
-            self._announce(Verdict("proximity", f"no path: {error}"[:200]), t_now_ns)
-            self.mode, self._rejoining = "hold", None
-            return False
-        self.path_t_s = 0.0
-        self.last_goal, self._goal_dz_m = (t_now_ns, T_base_coil), self.force.dz_m
-        log.info("event=path_planned mode=%s duration_s=%.2f", self.mode, self.path.duration_s)
-        return True
-
+    # ----------------------------------------------------------------- goals sent
     def _send(self, T_head_coil: np.ndarray | None, mode: str, t_now_ns: int) -> bool:
         T_base_coil, verdict = self.goal_for(T_head_coil, t_now_ns)
         if verdict is not None:
