@@ -63,9 +63,10 @@ class KeySpec:
 
     ``producers``: ``one`` (every key but a few): only the producer service (the name's first
     chunk, :attr:`producer`) publishes it, and every consumer locks the key to one publisher
-    session (``services/bus.py``, :class:`~tmsbot.services.bus.PublisherLock`); ``many``: the
-    keys anyone may send (the operator's input and the e-stop: a console, the demo, the
-    router's e-stop relay), where only access control decides who may put.
+    session (``services/bus_admission.py``,
+    :class:`~tmsbot.services.publisher_lock.PublisherLock`); ``many``: the keys anyone may
+    send (the operator's input and the e-stop: a console, the demo, the router's e-stop
+    relay), where only access control decides who may put.
     """
 
     name: str
