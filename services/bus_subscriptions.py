@@ -185,9 +185,11 @@ class Queue(Storage[M]):
     def drain(self) -> list[tuple[M, int]]:
         """Every valid message queued since the last call, oldest first, each with its receive
         time (ns, ``time.time_ns``)."""
-        out = []
-        while (message := self.take()) is not None:
-            out.append((message, self.last_recv_ns))
+        with self._lock:
+            out = list(self._queue)
+            self._queue.clear()
+        if out:
+            self.last, self.last_recv_ns = out[-1]
         return out
 
 
