@@ -1,6 +1,6 @@
 """Checks every imported coil target passes before anything moves: a rigid, right-handed 4x4
 (a shear once warped coils in SimNIBS), millimetres, the coil on the scalp with z into the head,
-and the side of the head its name or the planner declares.
+its face and rims clear of the scalp, and the side of the head its name or the planner declares.
 
 Targets are SimNIBS ``matsimnibs``: columns x, y, z (unit axes; z into the head, y along the
 handle) and the coil centre (mm) in the T1's world coordinates (RAS). A refusal raises
@@ -26,6 +26,10 @@ MAX_SCALP_DISTANCE_MM = 40.0
 MIDLINE_MM = 5.0
 #: The coil's z must be within this angle of the scalp's inward normal (deg).
 MAX_NORMAL_ANGLE_DEG = 60.0
+#: The coil's face and rims must stay this far off the MRI's scalp (mm): ~3x the head
+#: tracker's error at the coil (0.7-1 mm RMS at nominal noise). The long_narrow head's C3 plan
+#: left a rim 1.6 mm off and it touched as tracking began.
+MIN_COIL_CLEARANCE_MM = 3.0
 
 
 class TargetRefusedError(ValueError):
@@ -119,6 +123,37 @@ def check_axes_into_head(M: np.ndarray, scalp: ScalpSurface, name: str = "target
     return angle
 
 
+def check_clearance(
+    M: np.ndarray,
+    scalp: ScalpSurface,
+    name: str = "target",
+    min_clearance_mm: float = MIN_COIL_CLEARANCE_MM,
+) -> float:
+    """The coil's smallest distance (mm) to the scalp over its face and wing rims; refuse a
+    target that leaves less than ``min_clearance_mm`` (the centre's distance alone can hide a
+    rim near the scalp on a curved head).
+
+    Raises
+    ------
+    TargetRefusedError
+        The clearance is below ``min_clearance_mm``; the message gives the rim's clearance and
+        how much further out the coil would have to go.
+    """
+    from tmsbot.services.navigator.clearance import coil_clearance_mm, offset_for_clearance
+
+    clearance, _ = coil_clearance_mm(M, scalp)
+    if clearance >= min_clearance_mm:
+        return clearance
+    moved, reached = offset_for_clearance(M, scalp, min_clearance_mm)
+    out_mm = float(np.linalg.norm(moved[:3, 3] - np.asarray(M)[:3, 3]))
+    raise TargetRefusedError(
+        f"{name}: the coil's face comes {clearance:.1f} mm from the scalp (at least "
+        f"{min_clearance_mm:g} mm: the head tracker's error could press it on the head); "
+        f"move the coil {out_mm:.1f} mm further out along its z (a larger distance from the "
+        f"scalp: {reached:.1f} mm clearance then), or tilt it to follow the scalp"
+    )
+
+
 _TEN_TWENTY = re.compile(r"^(fp|af|f|fc|ft|c|cp|t|tp|p|po|o|i)(\d+|z)$")
 
 
@@ -182,6 +217,7 @@ def check_target(
     scalp: ScalpSurface,
     name: str = "target",
     expected_side: str | None = None,
+    min_clearance_mm: float = MIN_COIL_CLEARANCE_MM,
 ) -> tuple[np.ndarray, dict]:
     """Every check of an imported target; the cleaned pose and what was measured.
 
@@ -192,7 +228,8 @@ def check_target(
     matsimnibs : (4, 4) float64
         The pose, re-orthonormalised within rounding.
     report : dict
-        ``scalp_distance_mm``, ``normal_angle_deg``, ``side``, ``expected_side``.
+        ``scalp_distance_mm``, ``normal_angle_deg``, ``coil_clearance_mm``, ``side``,
+        ``expected_side``.
 
     Raises
     ------
@@ -204,9 +241,11 @@ def check_target(
     angle = check_axes_into_head(A, scalp, name)
     expected = side_from_name(name) if expected_side is None else expected_side
     side = check_side(A, scalp, expected, name)
+    clearance = check_clearance(A, scalp, name, min_clearance_mm)
     return A, {
         "scalp_distance_mm": dist,
         "normal_angle_deg": angle,
+        "coil_clearance_mm": clearance,
         "side": side,
         "expected_side": expected,
     }

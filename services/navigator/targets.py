@@ -23,6 +23,9 @@ DEFAULT_OFFSET_MM = 4.0
 #: Radius (mm) over which the scalp's normal under the coil is averaged: a coil's footprint,
 #: so a facet's tilt does not tilt the coil.
 NORMAL_RADIUS_MM = 10.0
+#: A target made here keeps the coil's face and rims this far off the scalp (mm): 1 mm above
+#: what the import checks refuse (``checks.MIN_COIL_CLEARANCE_MM``).
+PLAN_CLEARANCE_MM = 4.0
 
 
 @dataclass(frozen=True)
@@ -108,7 +111,9 @@ def target_from_cortical_point(
     name: str = "target",
 ) -> PlannedTarget:
     """The coil centred on the scalp above a cortical point, z along the local inward normal,
-    y along the handle, ``offset_mm`` out from the skin (hair and coil casing).
+    y along the handle, ``offset_mm`` out from the skin (hair and coil casing), or further
+    out where a rim of the coil would otherwise come nearer the scalp than
+    ``PLAN_CLEARANCE_MM`` (a curved head under a flat coil).
 
     "Above" is the scalp point nearest the cortical point (SimNIBS projects a centre the same
     way, to the nearest skin node); the normal is averaged over ``NORMAL_RADIUS_MM``.
@@ -152,6 +157,9 @@ def target_from_cortical_point(
     M = np.eye(4)
     M[:3, 0], M[:3, 1], M[:3, 2] = x, y, z
     M[:3, 3] = skin + offset_mm * normal
+    from tmsbot.services.navigator.clearance import offset_for_clearance
+
+    M, _ = offset_for_clearance(M, scalp, PLAN_CLEARANCE_MM)
     return PlannedTarget(name, M, source="cortical point")
 
 
