@@ -43,13 +43,18 @@ def test_a_user_declares_only_its_own_liveliness_token(secured_router):
         forged = camera.liveliness().declare_token(token_key("bench", "sim", zid))
         own = camera.liveliness().declare_token(token_key("bench", "camera", zid))
         got = set()
-        deadline = time.monotonic() + 3
+        wanted = (token_key("bench", "camera", zid), True)
+        # Until its own token arrives (3 s was too short at load 7-14), then 1 s more for
+        # the forged one, declared first, to show up if the router let it through.
+        deadline = time.monotonic() + 15
         while time.monotonic() < deadline:
+            if wanted in got:
+                deadline = min(deadline, time.monotonic() + 1.0)
             try:
                 got.add(seen.get(timeout=0.1))
             except queue.Empty:
                 continue
-        assert (token_key("bench", "camera", zid), True) in got
+        assert wanted in got
         assert not any("/sim/" in key for key, _ in got), got
         forged.undeclare()
         own.undeclare()

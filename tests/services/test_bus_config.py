@@ -32,16 +32,26 @@ def test_zenoh_drops_messages_beyond_the_largest_legal_payload(listen_settings, 
             b.subscribe_raw("tmsbot/**", lambda k, p, t: seen.append(len(p)), in_loop=False)
             pub = a.publisher("camera/depth")
             await pub.wait_matched(5)
-            for size in (8_000_000, MAX_MESSAGE_BYTES - 4096, 10):
-                pub.put_raw(b"x" * size)
-            # The last one's arrival, not a fixed second (a loaded machine took longer).
+            key = b.key("camera/depth")
+
+            def oversized() -> int:
+                return b.counters.snapshot()["refused"].get(key, {}).get("oversized", 0)
+
+            pub.put_raw(b"x" * 8_000_000)
+            # A depth frame's key drops under congestion (CongestionControl.DROP): on a loaded
+            # machine one of these was lost in transit, so each is sent until it arrives.
+            for _ in range(50):
+                pub.put_raw(b"x" * (MAX_MESSAGE_BYTES - 4096))
+                await asyncio.sleep(0.1)
+                if oversized():
+                    break
             for _ in range(100):
+                pub.put_raw(b"x" * 10)
+                await asyncio.sleep(0.1)
                 if 10 in seen:
                     break
-                await asyncio.sleep(0.1)
             assert 8_000_000 not in seen and seen[-1] == 10, seen
-            key = b.key("camera/depth")
             # What zenoh let through but the key does not allow: dropped unparsed, counted.
-            assert b.counters.snapshot()["refused"][key]["oversized"] == 1
+            assert oversized() >= 1
 
     asyncio.run(main())
