@@ -107,7 +107,8 @@ class RecordAdmission:
             by_kind.update(kinds)
         return {
             "what": "the recording replayed through the bus's admission "
-            "(services/bus_admission.py): only what a consumer would have taken counts in the figures",
+            "(services/bus_admission.py): only what a consumer would have taken counts in the "
+            "figures",
             "refused_total": int(sum(by_kind.values())),
             "refused_by_kind": dict(sorted(by_kind.items())),
             "refused": {k: dict(sorted(v.items())) for k, v in sorted(refused.items())},
