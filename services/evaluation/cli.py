@@ -17,8 +17,12 @@ def evaluate(
     ] = None,
     out: Annotated[Path | None, typer.Option(help="Write the JSON here (else stdout).")] = None,
     stamp_sigma_ms: Annotated[
-        float, typer.Option(help="1-sigma of the phantom log's stamps against the coil's (ms).")
-    ] = 2.0,
+        float | None,
+        typer.Option(
+            help="1-sigma of the phantom log's stamps against the coil's (ms); default: the "
+            "evaluation's STAMP_SIGMA_MS (3 ms, services/evaluation/evaluate.py)."
+        ),
+    ] = None,
 ) -> None:
     """The coil's error relative to the phantom head from the recording and the calibrations
     only (never the simulator's truth): RMS, max, lag, moving vs at rest, with its predicted
@@ -42,7 +46,8 @@ def evaluate(
     except (ValueError, OSError) as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(1) from None
-    result = judge(read_recording(recording), cal, T_base_cam, stamp_sigma_ms=stamp_sigma_ms)
+    given = {} if stamp_sigma_ms is None else {"stamp_sigma_ms": stamp_sigma_ms}
+    result = judge(read_recording(recording), cal, T_base_cam, **given)
     result["recording"] = str(recording)
     text = json.dumps(result, indent=1)
     if out is None:

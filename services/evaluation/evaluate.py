@@ -25,6 +25,12 @@ import numpy as np
 from tmsbot import robot as kin
 from tmsbot.schemas.geometry import check_transform, invert, pose_error, rotation_from_vector
 
+#: 1-sigma (ms) of the phantom log's stamps against the coil log's, in the predicted
+#: uncertainty. The shift of the phantom log that best matched the simulator's truth
+#: (2026-12-24, tmsbot.sim's phantom rig): -2.8, 0.0 and +2.5 ms in three runs with turns
+#: (RMS 2.2 ms; the turn in orientation +4.0), then -2 and -3 ms in two runs not used to
+#: choose it; 2 ms had left a turn's difference outside two sigma.
+STAMP_SIGMA_MS = 3.0
 #: The head counts as moving above these speeds (its target point, mm/s; its turn, deg/s).
 MOTION_MM_S = 2.0
 MOTION_DEG_S = 2.0
@@ -231,7 +237,7 @@ def coil_figures(
     coil: JointLog,
     cal: RobotsCalibration,
     window_ns: tuple[int, int],
-    stamp_sigma_ms: float = 2.0,
+    stamp_sigma_ms: float = STAMP_SIGMA_MS,
     propagate: bool = True,
 ) -> dict:
     """The coil's error relative to the phantom head over ``window_ns`` (module docstring).

@@ -7,6 +7,7 @@ import numpy as np
 
 from tmsbot.services.evaluation import checks
 from tmsbot.services.evaluation.evaluate import (
+    STAMP_SIGMA_MS,
     JointLog,
     RobotsCalibration,
     coil_figures,
@@ -58,7 +59,7 @@ def judge(
     logs: RecordedLogs,
     cal: RobotsCalibration,
     T_base_cam: np.ndarray | None = None,
-    stamp_sigma_ms: float = 2.0,
+    stamp_sigma_ms: float = STAMP_SIGMA_MS,
 ) -> dict:
     """The evaluation of one recording (the CLI writes it as JSON)."""
     a = arrays(logs)
