@@ -127,7 +127,13 @@ def run(
     if robots is not None:
         shutil.copy(robots, robots_path)
     else:
-        robots_path = calibrate_robots(out, model)
+        # In a child process: the simulated touches load PyBullet and the simulator (123 MB
+        # PSS), which would stay in this process, the demo's supervisor, through every
+        # profile (the phantom stack's PSS was 1519-1534 MB against 1500).
+        import multiprocessing
+
+        with multiprocessing.get_context("spawn").Pool(1) as pool:
+            robots_path = pool.apply(calibrate_robots, (out, model))
     cal = robots_file.load(robots_path)
     rows = {}
     for profile in profiles:
