@@ -56,6 +56,8 @@ class Managed:
     last_error: str = ""
     delays_s: list[float] = field(default_factory=list)
     pids: list[int] = field(default_factory=list)
+    #: The pid whose ``ready_tcp`` port once accepted: not probed again while it lives.
+    tcp_ready_pid: int | None = None
     #: Kills by the heartbeat watchdog (:attr:`ProcessSpec.watchdog_s`).
     watchdog_kills: int = 0
 
@@ -227,7 +229,17 @@ class Supervisor:
         if m.state != "up" or m.proc is None or m.proc.poll() is not None:
             return False
         if m.spec.ready_tcp is not None:
-            return _tcp_ready(m.spec.ready_tcp)
+            # Once per pid: every probe is a TCP connection that never speaks, and a TLS
+            # router counts each as a failed handshake and pauses its accept loop 100 ms
+            # (eclipse-zenoh/zenoh#2685, open upstream). Probed on every tick for every
+            # waiting dependant, no new TLS session got in until they stopped (the TLS
+            # demo's services timed out twice, 30 s each).
+            if m.tcp_ready_pid == m.proc.pid:
+                return True
+            if _tcp_ready(m.spec.ready_tcp):
+                m.tcp_ready_pid = m.proc.pid
+                return True
+            return False
         if m.spec.heartbeat is not None and self.monitor is not None:
             beat = self.monitor.latest(m.spec.heartbeat)
             return beat is not None and beat.health.pid == m.proc.pid

@@ -298,3 +298,47 @@ def test_a_process_own_stop_timeout_outlasts_the_stack_one(tmp_path, caplog):
 def _settled(started: float) -> bool:
     """Both stand-ins have had time to install their SIGTERM handler."""
     return time.monotonic() - started > 1.0
+
+
+# Listens on a port and counts the connections it accepts, into a file: a router's port.
+COUNTING_LISTENER = """
+    import socket
+    server = socket.socket()
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    server.bind(("127.0.0.1", {port}))
+    server.listen(64)
+    n = 0
+    while True:
+        conn, _ = server.accept()
+        conn.close()
+        n += 1
+        open({path!r}, "w").write(str(n))
+"""
+
+
+def test_a_ready_port_is_probed_once_while_dependants_wait(tmp_path):
+    """A dependant waiting 2 s for another dependency does not probe the router's port on
+    every tick (a TLS router took each probe as a failed handshake and throttled new
+    sessions): one accepted probe marks that pid ready."""
+    from support import free_port
+
+    port, count = free_port(), tmp_path / "accepted"
+    stack = _stack(
+        _process(
+            "router",
+            COUNTING_LISTENER.format(port=port, path=str(count)),
+            ready_tcp=json.dumps(f"127.0.0.1:{port}"),
+        ),
+        _process(
+            "never",
+            "import time; time.sleep(60)",
+            ready_tcp=json.dumps(f"127.0.0.1:{free_port()}"),
+            ready_timeout_s="2.0",
+        ),
+        _process("dependant", "import time; time.sleep(60)", depends_on='["router", "never"]'),
+    )
+    sup = Supervisor(stack, log_dir=tmp_path, out=io.StringIO(), tty=False, monitor=False)
+    _run(sup, lambda s: s.table["dependant"].state == "up", timeout_s=20)
+    assert sup.table["dependant"].pids, "the dependant never started"
+    assert wait_until(lambda: count.exists(), 5)
+    assert int(count.read_text()) == 1, count.read_text()
