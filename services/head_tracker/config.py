@@ -62,15 +62,19 @@ class HeadTrackerSettings(BaseSettings):
     camera_max_rotation_deg: float = Field(default=0.15, gt=0)
     # smoothing (smooth.SmoothingSettings)
     #: The head's acceleration spread the pose filter allows (white between frames): smaller
-    #: smooths more, and lags more in a sudden turn. On the Kinect v2 nominal profile (whose
-    #: per-frame noise is spatially correlated: a frame registers ~0.8 deg off, white in time)
-    #: 30 deg/s^2 and 0.02 m/s^2 cut the error a taught coil sees at C3 (tests/bench/
-    #: clinic_track.py, RMS mm) 1.39 -> 1.05, 1.63 -> 1.31 (random_smooth, seeds 0 and 1, tuned
-    #: on), 1.33 -> 1.18 (default head, layout 0, never tuned on), 1.68 -> 1.45 on sudden turns;
-    #: on the simple noise they lag a 10 deg sudden turn (0.07 -> 0.28 deg RMS,
-    #: tests/services/head_tracker/test_fusion.py's motion), so the defaults stay.
-    smooth_accel_deg_s2: float = Field(default=200.0, gt=0)
-    smooth_accel_m_s2: float = Field(default=0.2, gt=0)
+    #: smooths more, and lags more in a sudden turn. The filter's measurement spread is the
+    #: registrations' own, measured over the last frames (``smooth_adaptive_noise``,
+    #: jitter.py), so a clean sensor is still followed closely: with it, 30 deg/s^2 and
+    #: 0.03 m/s^2 cut the error a taught coil sees at C3 on the Kinect v2 nominal profile in the
+    #: clinic (tests/bench/clinic_track.py, RMS mm) 1.39 -> 1.05 (average head, seed 0, tuned
+    #: on), and on rows never tuned on 1.33 -> 1.10 (default head), 1.50 -> 1.31, 1.46 -> 1.05,
+    #: 1.17 -> 0.97 (long_narrow, flat_face, large_broad), 1.59 -> 1.37 (sudden turns); a
+    #: 12 deg turn 1.33 -> 1.34. On the ideal sensor sudden turns stay at 0.06 mm (without the
+    #: measured spread this acceleration lagged them to 0.11).
+    smooth_accel_deg_s2: float = Field(default=30.0, gt=0)
+    smooth_accel_m_s2: float = Field(default=0.03, gt=0)
+    #: Match the filter's measurement spread to the registrations' measured one (jitter.py).
+    smooth_adaptive_noise: bool = True
     # reference (reference.ReferenceSettings)
     #: Still frames averaged into the reference model.
     reference_frames: int = Field(default=8, ge=1, le=100)
@@ -116,6 +120,7 @@ class HeadTrackerSettings(BaseSettings):
                 base.smoothing,
                 accel_sigma_rad_s2=math.radians(self.smooth_accel_deg_s2),
                 accel_sigma_m_s2=self.smooth_accel_m_s2,
+                adaptive_noise=self.smooth_adaptive_noise,
             ),
             register=replace(
                 base.register,

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tmsbot.schemas.geometry import rotation_from_vector, rotation_vector
+from tmsbot.services.head_tracker.jitter import JitterEstimate
 
 
 @dataclass(frozen=True)
@@ -50,17 +51,25 @@ class SmoothingSettings:
     max_gap_s : float
         A gap between frames longer than this restarts the filter at the measurement (the
         velocity is not extrapolated over a stalled camera).
+    adaptive_noise : bool
+        Scale the measurement covariance to the registrations' own frame-to-frame spread,
+        measured over the last ``noise_window`` frames (``jitter.JitterEstimate``): a noisy
+        sensor is smoothed as its noise asks, a clean one followed closely.
+    noise_window : int
+        Frames the measured spread is taken over (its median of second differences).
     """
 
     enabled: bool = True
     meas_sigma_rad: float = float(np.radians(0.15))
     meas_sigma_m: float = 0.00015
-    accel_sigma_rad_s2: float = float(np.radians(200.0))
-    accel_sigma_m_s2: float = 0.2
+    accel_sigma_rad_s2: float = float(np.radians(30.0))
+    accel_sigma_m_s2: float = 0.03
     cov_scale: float = 5.0
     floor_sigma_rad: float = float(np.radians(0.02))
     floor_sigma_m: float = 0.00002
     max_gap_s: float = 0.2
+    adaptive_noise: bool = True
+    noise_window: int = 45
 
     def __post_init__(self) -> None:
         values = (self.meas_sigma_rad, self.meas_sigma_m, self.accel_sigma_rad_s2,
@@ -68,6 +77,8 @@ class SmoothingSettings:
                   self.floor_sigma_m, self.max_gap_s)  # fmt: skip
         if min(values) <= 0.0:
             raise ValueError(f"smoothing sigmas and max_gap_s must be > 0, got {values}")
+        if self.noise_window < 15:
+            raise ValueError(f"noise_window must be >= 15 frames, got {self.noise_window}")
 
 
 class PoseFilter:
@@ -90,6 +101,7 @@ class PoseFilter:
         self._r2 = np.array([s.meas_sigma_rad] * 3 + [s.meas_sigma_m] * 3) ** 2  # (6,)
         self._floor2 = np.array([s.floor_sigma_rad] * 3 + [s.floor_sigma_m] * 3) ** 2
         self._q2 = np.array([s.accel_sigma_rad_s2] * 3 + [s.accel_sigma_m_s2] * 3) ** 2
+        self.jitter = JitterEstimate(window=s.noise_window, min_samples=15)
         self.reset()
 
     def reset(self) -> None:
@@ -98,6 +110,7 @@ class PoseFilter:
         self.velocity = np.zeros(6)  # (omega_cam rad/s, v_cam m/s)
         self._P = np.zeros((12, 12))
         self._stamp_ns: int | None = None
+        self.jitter.reset()
 
     def _meas_cov(self, T_meas: np.ndarray, cov_head: np.ndarray | None) -> np.ndarray:
         """(6, 6) measurement covariance in the filter's coordinates."""
@@ -108,6 +121,19 @@ class PoseFilter:
         A = np.zeros((6, 6))
         A[:3, :3] = A[3:, 3:] = -T_meas[:3, :3]
         return self.s.cov_scale**2 * (A @ cov_head @ A.T) + np.diag(self._floor2)
+
+    def _matched(self, R_meas: np.ndarray) -> np.ndarray:
+        """``R_meas`` (6, 6) with its rotation and translation blocks each scaled so that their
+        mean per-axis variance is the measured jitter's (at least the floor's); its shape,
+        which directions a frame pins better, is kept. Unscaled before the jitter is known."""
+        scale = np.ones(6)
+        blocks = ((slice(0, 3), self.jitter.sigma_rad(), self.s.floor_sigma_rad),
+                  (slice(3, 6), self.jitter.sigma_m(), self.s.floor_sigma_m))  # fmt: skip
+        for block, sigma, floor in blocks:
+            level = float(np.trace(R_meas[block, block])) / 3.0
+            if sigma is not None and level > 0.0:
+                scale[block] = np.sqrt(max(sigma, floor) ** 2 / level)
+        return R_meas * np.outer(scale, scale)
 
     def _start(self, T: np.ndarray, stamp_ns: int, R_meas: np.ndarray) -> np.ndarray:
         self.T_cam_head = np.array(T, dtype=np.float64)
@@ -144,6 +170,11 @@ class PoseFilter:
             return self.T_cam_head.copy()
         R_meas = self._meas_cov(T_meas, cov_head)
         T_pred = self.predict(stamp_ns)
+        if T_pred is None:
+            self.jitter.reset()
+        if self.s.adaptive_noise:
+            self.jitter.add(T_meas[:3, :3], T_meas[:3, 3], stamp_ns)
+            R_meas = self._matched(R_meas)
         if T_pred is None:
             return self._start(T_meas, stamp_ns, R_meas)
         dt = (int(stamp_ns) - self._stamp_ns) * 1e-9
