@@ -14,7 +14,12 @@ from typing import Literal
 from tmsbot.schemas.base import Message
 from tmsbot.schemas.force import Wrench
 from tmsbot.schemas.geometry import Transform
-from tmsbot.schemas.navigation import NavigationError, NavigationPlan, NavigationRegistration
+from tmsbot.schemas.navigation import (
+    NavigationError,
+    NavigationPlan,
+    NavigationRegistration,
+    ScalpMesh,
+)
 from tmsbot.schemas.robot import JointCommand, JointState, ServoCommand
 from tmsbot.schemas.sensors import CameraIntrinsics, DepthFrame, InfraredFrame
 from tmsbot.schemas.stimulation import Pulse, StimulationRequest, StimulatorState
@@ -130,6 +135,7 @@ _SPECS = [
     KeySpec("navigator/plan", NavigationPlan, "stream", "head model and planned coil targets"),
     KeySpec("navigator/registration", NavigationRegistration, "stream", "T_head_mri, TRE"),
     KeySpec("navigator/error", NavigationError, "stream", "coil vs plan, on-target flag"),
+    KeySpec("navigator/scalp", ScalpMesh, "stream", "the plan's scalp for viewers, MRI m"),
     KeySpec("phantom/joint_state", JointState, "stream", "the phantom robot's joints, own clock"),
 ] + [
     KeySpec(f"{service}/health", Health, "stream", f"heartbeat of {service}")
@@ -165,6 +171,7 @@ _LIMITS: dict[str, dict[str, object]] = {
     "motion_compensator/target": {"max_age_s": None},
     "navigator/plan": {"max_age_s": None},
     "navigator/registration": {"max_age_s": None},
+    "navigator/scalp": {"max_age_s": None, "max_payload_bytes": FRAME_PAYLOAD_BYTES},
     "sim/truth/state": _SLOW,
     "sim/truth/wrench": _SLOW,
     "operator/estop": _SLOW | {"producers": "many"},

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, field_validator
+import numpy as np
+from pydantic import Field, field_validator, model_validator
 
 from tmsbot.schemas.base import MAX_INT64, Finite, Header, Message, NonNegativeFinite
 from tmsbot.schemas.geometry import Pose
@@ -57,6 +58,66 @@ class NavigationPlan(Message):
         if targets is not None and value >= len(targets):
             raise ValueError(f"active must index targets (0..{len(targets) - 1}), got {value}")
         return value
+
+
+#: Most triangles a drawn scalp may have (``ScalpMesh``): enough for a viewer, small on the bus.
+MAX_DRAWN_TRIANGLES = 20_000
+
+
+class ScalpMesh(Message):
+    """The plan's scalp surface as a viewer draws it (``navigator/scalp``), in the T1's world
+    (RAS) in metres, ``header.frame_id`` "mri": the surface registration used, decimated.
+
+    ``vertices`` is (V, 3) float32 little-endian metres, ``triangles`` (F, 3) uint32
+    little-endian vertex indices.
+    """
+
+    header: Header
+    #: The head model it was drawn from (as the plan's ``head_model``).
+    head_model: str = Field(default="", max_length=512)
+    vertex_count: int = Field(ge=3, le=3 * MAX_DRAWN_TRIANGLES)
+    triangle_count: int = Field(ge=1, le=MAX_DRAWN_TRIANGLES)
+    vertices: bytes
+    triangles: bytes
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if len(self.vertices) != self.vertex_count * 12:
+            raise ValueError(
+                f"vertices must hold {self.vertex_count} x 3 float32 = "
+                f"{self.vertex_count * 12} bytes, got {len(self.vertices)}"
+            )
+        if len(self.triangles) != self.triangle_count * 12:
+            raise ValueError(
+                f"triangles must hold {self.triangle_count} x 3 uint32 = "
+                f"{self.triangle_count * 12} bytes, got {len(self.triangles)}"
+            )
+        v, f = self.to_arrays()
+        if not np.all(np.isfinite(v)):
+            raise ValueError("vertices must be finite")
+        if int(f.max()) >= self.vertex_count:
+            raise ValueError(f"a triangle indexes vertex {int(f.max())} of {self.vertex_count}")
+        return self
+
+    def to_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(V, 3) float32 metres and (F, 3) uint32 indices, read-only views."""
+        v = np.frombuffer(self.vertices, dtype="<f4").reshape(self.vertex_count, 3)
+        f = np.frombuffer(self.triangles, dtype="<u4").reshape(self.triangle_count, 3)
+        return v, f
+
+    @classmethod
+    def from_arrays(
+        cls, header: Header, vertices_m: np.ndarray, triangles: np.ndarray, head_model: str = ""
+    ) -> ScalpMesh:
+        """From (V, 3) vertices (m) and (F, 3) vertex indices."""
+        v = np.ascontiguousarray(vertices_m, dtype="<f4")
+        f = np.ascontiguousarray(triangles, dtype="<u4")
+        if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+            raise ValueError(f"need (V, 3) vertices and (F, 3) triangles, got {v.shape}, {f.shape}")
+        return cls(
+            header=header, head_model=head_model[:512], vertex_count=len(v),
+            triangle_count=len(f), vertices=v.tobytes(), triangles=f.tobytes(),
+        )  # fmt: skip
 
 
 RegistrationState = Literal["registering", "accepted", "refused", "slipped"]

@@ -36,6 +36,7 @@ from tmsbot.schemas.navigation import (
     NavigationPlan,
     NavigationRegistration,
     PlannedCoil,
+    ScalpMesh,
 )
 from tmsbot.services.navigator.cloud import back_project
 from tmsbot.services.navigator.config import NavigatorSettings
@@ -45,6 +46,8 @@ from tmsbot.services.service import Service
 log = logging.getLogger("tmsbot.navigator")
 
 PLAN_REPUBLISH_S = 1.0
+#: The drawn scalp goes with every this many plans (5 s).
+SCALP_REPUBLISH_EVERY = 5
 
 
 def load_plan(s: NavigatorSettings):
@@ -94,6 +97,8 @@ class NavigatorService(Service):
         self.plan_pub = bus.publisher("navigator/plan", NavigationPlan)
         self.registration_pub = bus.publisher("navigator/registration", NavigationRegistration)
         self.error_pub = bus.publisher("navigator/error", NavigationError)
+        self.scalp_pub = bus.publisher("navigator/scalp", ScalpMesh)
+        self.scalp: ScalpMesh | None = None
         self.safety_pub = bus.publisher("navigator/safety", SafetyEvent)
 
     # ----------------------------------------------------------------- inputs
@@ -119,6 +124,7 @@ class NavigatorService(Service):
             s.crop_radius_m, s.max_axes_deg, s.slip_window, s.slip_min_mm,
         )  # fmt: skip
         self.plan = self._plan_message(scalp, targets, active)
+        self.scalp = await loop.run_in_executor(None, self._scalp_message, scalp)
         log.info("event=plan head_model=%s target=%s", scalp.source, target.name)
         await asyncio.gather(
             self._republish_plan(),
@@ -156,10 +162,20 @@ class NavigatorService(Service):
             active=active,
         )
 
+    def _scalp_message(self, scalp) -> ScalpMesh:
+        from tmsbot.services.navigator.drawn_scalp import scalp_message
+
+        return scalp_message(self.scalp_pub.header(now_ns(), "mri"), scalp)
+
     async def _republish_plan(self) -> None:
+        n = 0
         while True:
             self.plan_pub.put(self.plan.model_copy(update={"header": self.plan_pub.header(
                 now_ns(), "mri")}))  # fmt: skip
+            if n % SCALP_REPUBLISH_EVERY == 0:  # for viewers only, and ~240 kB: less often
+                header = self.scalp_pub.header(now_ns(), "mri")
+                self.scalp_pub.put(self.scalp.model_copy(update={"header": header}))
+            n += 1
             if self.last is not None:  # late joiners (the compensator restarted) get it too
                 # A new header (seq) each time: a stream's repeated seq is refused as replayed.
                 header = self.registration_pub.header(self.last.header.stamp_ns, "head")

@@ -14,7 +14,9 @@ Frames (``frame_id``; parent -> child), as the loop sees them, then the simulato
 (robot_driver/flange_pose, coil_pose), ``base -> goal`` (motion_compensator/goal),
 ``base -> arm/<link>`` (the URDF's link frames from the robot model, ``tmsbot.robot``, at
 robot_driver/joint_state), ``base -> truth/{camera, head, flange, coil, target}``
-(sim/truth/state).
+(sim/truth/state); with neuronavigation ``head -> mri`` (an accepted navigator/registration)
+and ``mri -> plan`` (the active planned coil, navigator/plan), the MRI scalp on ``mri``
+(navigator/scalp; ``foxglove_navigation.py``).
 """
 
 from __future__ import annotations
@@ -210,7 +212,11 @@ class FoxgloveConverter:
             "robot_driver/joint_state": self._joints,
             "sim/truth/state": self._truth,
             "operator/request": self._operator,
+            "navigator/plan": self._navigation_plan,
+            "navigator/scalp": self._navigation_scalp,
+            "navigator/registration": self._navigation_registration,
         }
+        self._navigation = None
 
     # ------------------------------------------------------------------ entry points
 
@@ -419,6 +425,30 @@ class FoxgloveConverter:
             name="operator",
         )
         return [self._msg("/viz/log", entry, log_ns, request.header.stamp_ns)]
+
+    # ------------------------------------------------------------------ navigation
+
+    def _drawn(self, pairs, log_ns: int, stamp_ns: int) -> list[VizMessage]:
+        return [self._msg(topic, message, log_ns, stamp_ns) for topic, message in pairs]
+
+    def _navigation_drawing(self):
+        if self._navigation is None:
+            from tmsbot.services.recorder.foxglove_navigation import NavigationDrawing
+
+            self._navigation = NavigationDrawing(self.fm, resend_s=SCENE_PERIOD_S)
+        return self._navigation
+
+    def _navigation_plan(self, plan, log_ns: int) -> list[VizMessage]:
+        pairs = self._navigation_drawing().plan(plan, log_ns)
+        return self._drawn(pairs, log_ns, plan.header.stamp_ns)
+
+    def _navigation_scalp(self, mesh, log_ns: int) -> list[VizMessage]:
+        pairs = self._navigation_drawing().scalp(mesh, log_ns)
+        return self._drawn(pairs, log_ns, mesh.header.stamp_ns)
+
+    def _navigation_registration(self, registration, log_ns: int) -> list[VizMessage]:
+        pairs = self._navigation_drawing().registration(registration, log_ns)
+        return self._drawn(pairs, log_ns, registration.header.stamp_ns)
 
     # ------------------------------------------------------------------ the static scene
 

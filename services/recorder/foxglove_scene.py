@@ -30,6 +30,26 @@ def _simulated_head() -> tuple[np.ndarray, np.ndarray] | None:
         return None
 
 
+def frame_mesh_entity(fm, frame_id: str, entity_id: str, mesh, rgba, stamp_ns: int):
+    """A frame-locked ``SceneEntity`` of one triangle mesh ((V, 3) m, (F, 3) indices) on
+    ``frame_id``, coloured ``rgba`` (0-1)."""
+    vertices, faces = mesh
+    return fm.SceneEntity(
+        timestamp=_stamp(fm, stamp_ns),
+        frame_id=frame_id,
+        id=entity_id,
+        frame_locked=True,
+        triangles=[
+            fm.TriangleListPrimitive(
+                pose=_pose(fm, np.eye(4)),
+                points=[fm.Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in vertices],
+                color=fm.Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]),
+                indices=np.asarray(faces, dtype=np.int64).ravel().tolist(),
+            )
+        ],
+    )
+
+
 def scene_entities(fm, stamp_ns: int, arm_meshes) -> list:
     """Foxglove ``SceneEntity`` messages of the static models, each frame-locked.
 
@@ -45,24 +65,9 @@ def scene_entities(fm, stamp_ns: int, arm_meshes) -> list:
     from tmsbot.robot.coil import coil_mesh
 
     ts = _stamp(fm, stamp_ns)
-    eye = _pose(fm, np.eye(4))
-
-    def triangles(vertices, faces, rgba):
-        return fm.TriangleListPrimitive(
-            pose=eye,
-            points=[fm.Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in vertices],
-            color=fm.Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]),
-            indices=np.asarray(faces, dtype=np.int64).ravel().tolist(),
-        )
 
     def mesh_on(frame_id, entity_id, mesh, rgba):
-        return fm.SceneEntity(
-            timestamp=ts,
-            frame_id=frame_id,
-            id=entity_id,
-            frame_locked=True,
-            triangles=[triangles(*mesh, rgba)],
-        )
+        return frame_mesh_entity(fm, frame_id, entity_id, mesh, rgba, stamp_ns)
 
     coil = coil_mesh(24)
     head = _simulated_head()

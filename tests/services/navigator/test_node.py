@@ -19,7 +19,12 @@ from tmsbot.schemas import (
     Transform,
 )
 from tmsbot.schemas.geometry import invert, make_transform
-from tmsbot.schemas.navigation import NavigationError, NavigationPlan, NavigationRegistration
+from tmsbot.schemas.navigation import (
+    NavigationError,
+    NavigationPlan,
+    NavigationRegistration,
+    ScalpMesh,
+)
 from tmsbot.services.bus import Bus
 from tmsbot.services.navigator.targets import T_mri_c_m, load_targets
 from tmsbot.sim.head_library import head_shape
@@ -56,6 +61,7 @@ def test_the_navigator_registers_reports_the_error_and_flags_a_slip(scene, liste
     async def main():
         async with Bus(listen_settings, "test") as bus:
             plans = bus.subscribe("navigator/plan", NavigationPlan)
+            scalps = bus.subscribe("navigator/scalp", ScalpMesh)
             regs = bus.subscribe("navigator/registration", NavigationRegistration, latest=False)
             errors = bus.subscribe("navigator/error", NavigationError)
             safety = bus.subscribe("navigator/safety", SafetyEvent, latest=False)
@@ -75,6 +81,11 @@ def test_the_navigator_registers_reports_the_error_and_flags_a_slip(scene, liste
             np.testing.assert_allclose(
                 plan.targets[0].T_mri_coil.to_matrix(), T_mri_c_m(M), atol=1e-9
             )
+            # The scalp a viewer draws: the plan's surface, decimated, in MRI metres.
+            scalp = await scalps.get(timeout=10)
+            assert scalp.header.frame_id == "mri" and 1000 < scalp.triangle_count <= 10_000
+            v, _ = scalp.to_arrays()
+            assert 0.1 < float(np.ptp(v[:, 1])) < 0.3, np.ptp(v, axis=0)  # a head, in metres
             await asyncio.gather(depth_pub.wait_matched(10), pose_pub.wait_matched(10))
             state = {"T_cam_head": T_cam_htrack, "i": 0}
 
