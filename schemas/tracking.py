@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from tmsbot.schemas.base import (
     MAX_INT64,
@@ -18,6 +18,9 @@ from tmsbot.schemas.geometry import Pose
 from tmsbot.schemas.sensors import MAX_PIXELS, CameraIntrinsics
 
 TrackingState = Literal["INITIALISING", "TRACKING", "LOST"]
+#: Beyond these a head velocity is no measurement (a head shakes at a few rad/s at most).
+MAX_HEAD_RAD_S = 20.0
+MAX_HEAD_M_S = 5.0
 
 
 class HeadPose(Message):
@@ -47,6 +50,21 @@ class HeadPose(Message):
     camera_moved: bool = False
     camera_shift_mm: NonNegativeFinite = Field(default=0.0, le=1e4)
     camera_turn_deg: NonNegativeFinite = Field(default=0.0, le=180.0)
+    #: The tracker's filtered velocity of the head frame, in the camera frame: angular
+    #: (rad/s about the camera axes, ``R_cam_head`` turning as exp([w] dt) R) then linear (m/s
+    #: of the head frame's origin); what a consumer predicts the pose ahead with. None: the
+    #: tracker has no filter (or is not TRACKING).
+    velocity_cam: tuple[Finite, Finite, Finite, Finite, Finite, Finite] | None = None
+
+    @field_validator("velocity_cam")
+    @classmethod
+    def _plausible_velocity(cls, v):
+        if v is not None and (max(map(abs, v[:3])) > MAX_HEAD_RAD_S or
+                              max(map(abs, v[3:])) > MAX_HEAD_M_S):  # fmt: skip
+            raise ValueError(
+                f"velocity_cam beyond any head's ({MAX_HEAD_RAD_S} rad/s, {MAX_HEAD_M_S} m/s): {v}"
+            )
+        return v
 
     @model_validator(mode="after")
     def _pose_when_tracking(self):

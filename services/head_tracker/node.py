@@ -51,6 +51,18 @@ def _finite_or_zero(x: float) -> float:
     return float(x) if math.isfinite(x) and x >= 0 else 0.0
 
 
+def _velocity(result, state: str) -> tuple[float, ...] | None:
+    """HeadPose.velocity_cam of a TRACKING result (None without one, or one no head has)."""
+    from tmsbot.schemas.tracking import MAX_HEAD_M_S, MAX_HEAD_RAD_S
+
+    v = None if result is None or state != "TRACKING" else result.velocity_cam
+    if v is None or not np.all(np.isfinite(v)):
+        return None
+    if np.abs(v[:3]).max() > MAX_HEAD_RAD_S or np.abs(v[3:]).max() > MAX_HEAD_M_S:
+        return None
+    return tuple(float(x) for x in v)
+
+
 def _camera_motion(result) -> dict:
     """The HeadPose fields of the tracker's camera watch (TrackResult.camera_moved and the
     camera's displacement ``T_cam_cam0``: shift in mm, turn in degrees)."""
@@ -243,6 +255,7 @@ class HeadTrackerService(Service):
             n_points=0 if result is None else int(result.n_points),
             reason=reason[:256],
             compute_ns=compute_ns,
+            velocity_cam=_velocity(result, state),
             **_camera_motion(result),
         )
 

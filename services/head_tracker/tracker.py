@@ -169,6 +169,10 @@ class TrackResult:
     T_cam_cam0 : (4, 4) float64 or None
         The camera's displacement: the reference-time camera in the current one (identity
         while it has not moved), None before the static scene is known.
+    velocity_cam : (6,) float64 or None
+        The pose filter's velocity of H_track (rad/s about the camera axes, a left
+        perturbation of R_cam_head, then m/s of its origin in the camera); None unless
+        TRACKING with the filter on.
     """
 
     state: str
@@ -179,6 +183,7 @@ class TrackResult:
     reason: str
     camera_moved: bool = False
     T_cam_cam0: np.ndarray | None = None
+    velocity_cam: np.ndarray | None = None
 
 
 class HeadTracker(LivePoints, ModelUpkeep):
@@ -229,6 +234,7 @@ class HeadTracker(LivePoints, ModelUpkeep):
     def _result(self, state, T=None, reg: Registration | None = None, n=0, reason="ok"):
         self.state = state
         cam = self._camera
+        filtered = self.s.smoothing.enabled and self._filter.T_cam_head is not None
         return TrackResult(
             state,
             None if T is None else T.copy(),
@@ -238,6 +244,7 @@ class HeadTracker(LivePoints, ModelUpkeep):
             reason,
             cam is not None and cam.moved,
             cam.T_cam_cam0.copy() if cam is not None and cam.ready else None,
+            self._filter.velocity.copy() if state == TRACKING and filtered else None,
         )
 
     def _lose(self, reason: str, reg: Registration | None = None, n: int = 0) -> TrackResult:

@@ -26,6 +26,9 @@ class HeadSample:
         Stamp of the depth frame the pose derives from (latency is measured from it); 0: unknown.
     frame_id : str
         Frame the pose is expressed in; must be the settings' ``camera_frame_id``.
+    velocity_cam : (6,) ndarray or None
+        The tracker's filtered velocity (rad/s about the camera axes, then m/s of the head
+        frame's origin; ``HeadPose.velocity_cam``), or None.
     """
 
     stamp_ns: int
@@ -36,6 +39,7 @@ class HeadSample:
     frame_id: str = "cam"
     #: The tracker saw the camera move (the static scene displaced): T_base_cam no longer holds.
     camera_moved: bool = False
+    velocity_cam: np.ndarray | None = None
 
     @property
     def tracking(self) -> bool:

@@ -55,6 +55,13 @@ class MotionCompensatorSettings(BaseSettings):
     #: velocity, add no lag of their own). Measured on 30 deg/s turns: 66 -> 74 ms took the
     #: coil's max error from 3.6 to 2.3 mm.
     downstream_delay_ms: float = Field(default=74.0, ge=0)
+    #: The velocity the head is predicted ahead with: "tracker", the head tracker's filtered
+    #: velocity where the pose carries one (``HeadPose.velocity_cam``), else the fit below;
+    #: "fit", always the fit. On the Kinect v2 nominal profile the fit over 5 poses amplifies
+    #: the poses' jitter (clinic demo: the goal's own jitter 0.87 mm / 0.49 deg unpredicted,
+    #: 1.47 mm / 0.81 deg predicted at C3); the tracker's filter weighs each frame by its
+    #: measured noise.
+    predict_velocity: Literal["tracker", "fit"] = "tracker"
     #: Poses the constant-velocity fit uses, and the largest gap it spans.
     predict_window: int = Field(default=5, ge=2)
     predict_max_gap_ms: float = Field(default=120.0, gt=0)

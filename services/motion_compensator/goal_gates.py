@@ -8,7 +8,7 @@ import numpy as np
 
 from tmsbot.schemas.geometry import invert
 from tmsbot.services.motion_compensator import goal, safety
-from tmsbot.services.motion_compensator.predict import predict
+from tmsbot.services.motion_compensator.predict import Velocity, predict
 from tmsbot.services.safety_types import Verdict
 
 
@@ -65,7 +65,12 @@ class GoalGates:
             source_ns = pose.source_stamp_ns or pose.stamp_ns
             horizon_s = (t_now_ns - source_ns) * 1e-9 + s.downstream_delay_ms * 1e-3
             horizon_s = min(max(horizon_s, 0.0), s.max_predict_ms * 1e-3)
-            velocity = self.history.velocity(s.predict_window, int(s.predict_max_gap_ms * 1e6))
+            if s.predict_velocity == "tracker" and pose.velocity_cam is not None:
+                v = pose.velocity_cam
+                velocity = Velocity(linear_m_s=v[3:], angular_rad_s=v[:3], span_s=0.0)
+            else:
+                window, gap_ns = s.predict_window, int(s.predict_max_gap_ms * 1e6)
+                velocity = self.history.velocity(window, gap_ns)
             T_cam_head_ahead = predict(T_cam_head, velocity, horizon_s)
         T_base_coil = goal.coil_goal(self.T_base_cam, T_cam_head_ahead, T_head_coil)
         verdict = safety.gate_workspace(T_base_coil, self.lower, self.upper)

@@ -143,6 +143,7 @@ class MotionCompensatorService(Service):
             source_stamp_ns=pose.header.source_stamp_ns,
             frame_id=pose.header.frame_id,
             camera_moved=pose.camera_moved,
+            velocity_cam=None if pose.velocity_cam is None else np.array(pose.velocity_cam),
         )
         return self.core.on_head_pose(sample, t_now_ns, self._coil())
 

@@ -93,3 +93,12 @@ def test_head_pose_figures_are_plausible():
     for field, value in (("fitness", 1.5), ("inlier_rmse_m", 6.0), ("n_points", 10**9)):
         with pytest.raises(ValidationError, match=field):
             HeadPose(header=H, state="LOST", **{field: value})
+
+
+def test_head_pose_velocity_is_six_finite_plausible_numbers():
+    pose = Pose.from_matrix(np.eye(4))
+    ok = HeadPose(header=H, state="TRACKING", T_cam_head=pose, velocity_cam=(0.1, 0, 0, 0.01, 0, 0))
+    assert HeadPose.from_json(ok.to_json()).velocity_cam == ok.velocity_cam
+    for bad in ((25.0, 0, 0, 0, 0, 0), (0, 0, 0, 0, 0, 6.0), (0, 0, 0), (float("nan"),) * 6):
+        with pytest.raises(ValidationError, match="velocity_cam"):
+            HeadPose(header=H, state="TRACKING", T_cam_head=pose, velocity_cam=bad)

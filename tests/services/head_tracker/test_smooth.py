@@ -123,3 +123,40 @@ def test_projective_registration_reports_a_covariance():
     np.testing.assert_allclose(cov, cov.T, rtol=1e-9, atol=1e-18)
     sd = np.sqrt(np.linalg.eigvalsh(cov))
     assert np.all(sd > 0) and np.sqrt(cov[0, 0]) < np.radians(1) and np.sqrt(cov[3, 3]) < 1e-3
+
+
+def test_the_tracker_reports_its_filtered_velocity_with_each_tracked_pose():
+    """A rendered head moving at 30 mm/s along the camera's x and turning at 10 deg/s about the
+    camera's y: after 2 s the TrackResult's velocity_cam turns at the true rate within 2 deg/s,
+    and moves as its poses do (their difference over the last 0.33 s) within 3 mm/s; a
+    tracker without the filter reports none."""
+    from dataclasses import replace
+
+    from tmsbot.services.head_tracker.tracker import TRACKING, TrackerSettings
+
+    V, F = head_mesh()
+    for enabled in (True, False):
+        r = DepthRenderer(Intrinsics(), KinectNoise(), seed=3)
+        r.add_mesh("head", V, F)
+        s = TrackerSettings()
+        s = replace(s, smoothing=replace(s.smoothing, enabled=enabled))
+        tracker = HeadTracker(Intrinsics(), s)
+        w = np.radians(10.0)
+        origins = []
+        for k in range(75):
+            t_s = max(0, k - 10) * PERIOD_NS * 1e-9
+            T = np.eye(4)
+            T[:3, :3] = rotation_from_vector([0.0, w * t_s, 0.0]) @ R_CAM_FACING
+            T[:3, 3] = [0.02 + 0.03 * t_s, -0.03, 1.0]
+            r.set_pose("head", T)
+            res = tracker.update(r.render(np.eye(4), with_truth=False).depth_mm, k * PERIOD_NS)
+            tracker.fuse_pending()
+            origins.append(None if res.T_cam_head is None else res.T_cam_head[:3, 3])
+        assert res.state == TRACKING
+        if not enabled:
+            assert res.velocity_cam is None
+            continue
+        v = res.velocity_cam
+        np.testing.assert_allclose(v[:3], [0.0, w, 0.0], atol=np.radians(2.0))
+        moved = (origins[-1] - origins[-11]) / (10 * PERIOD_NS * 1e-9)
+        np.testing.assert_allclose(v[3:], moved, atol=0.003)

@@ -433,3 +433,18 @@ def test_a_camera_that_moved_holds_the_coil_and_says_to_recheck_the_calibration(
     t += FRAME_NS
     back = c.on_head_pose(sample(t), t, coil_at_target(t))
     assert [g.mode for g in back.goals] == ["track"] and back.events[0].kind == "resume"
+
+
+def test_prediction_takes_the_trackers_filtered_velocity_when_the_pose_carries_one():
+    """Poses of a still head that say (from the tracker's filter) it moves at 30 mm/s along the
+    camera's x: the goal leads by that speed times the horizon; with ``predict_velocity="fit"``
+    the poses' own fit (still) is used and the goal does not lead."""
+    for source, lead_m in (("tracker", 0.03 * 0.050), ("fit", 0.0)):
+        c = tracking(predict=True, downstream_delay_ms=50.0, predict_velocity=source)
+        v = np.array([0.0, 0.0, 0.0, 0.03, 0.0, 0.0])
+        for i in range(6):
+            t = T0_NS + i * FRAME_NS
+            s = HeadSample(t, head_at(), 1, source_stamp_ns=t, velocity_cam=v)
+            out = c.on_head_pose(s, t, None)
+        x_goal = (invert(T_BASE_CAM) @ out.goals[0].T_base_coil @ invert(T_HEAD_TARGET))[0, 3]
+        np.testing.assert_allclose(x_goal, lead_m, atol=1e-9, err_msg=source)
