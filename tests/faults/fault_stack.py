@@ -73,6 +73,8 @@ class Row:
     #: [t0, t1] wall-clock ns of the fault window (gaps are counted in it at the end)
     window_ns: tuple[int, int] = (0, 0)
     dropped_before: int | None = None
+    #: Where the seq gaps were: "key (publisher): missing seqs", one per stream with a gap.
+    gap_streams: list[str] = field(default_factory=list)
 
     def as_json(self) -> dict:
         return asdict(self)
@@ -616,11 +618,14 @@ def window_gaps(recordings: Path, rows: list[Row]) -> None:
         if not t1:
             continue
         gaps = 0
-        for series in per_key.values():
+        row.gap_streams = []
+        for (key, publisher), series in per_key.items():
             seqs = [s for t, s in series if t0 <= t <= t1]
-            for a, b in zip(seqs, seqs[1:], strict=False):
-                if b > a + 1:
-                    gaps += b - a - 1
+            missing = [(a + 1, b - 1) for a, b in zip(seqs, seqs[1:], strict=False) if b > a + 1]
+            if missing:
+                gaps += sum(hi - lo + 1 for lo, hi in missing)
+                where = ", ".join(f"{lo}" if lo == hi else f"{lo}-{hi}" for lo, hi in missing)
+                row.gap_streams.append(f"{key} ({publisher[:8]}): seq {where}")
         row.lost_gaps = gaps
 
 

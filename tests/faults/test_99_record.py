@@ -28,5 +28,8 @@ def test_the_recorder_lost_nothing_in_any_fault(stack, fault_rows):
         if r.lost_dropped is None or r.lost_dropped > 0:
             bad.append(f"{r.fault}: the recorder dropped {r.lost_dropped}")
         if allowed is not None and (r.lost_gaps is None or r.lost_gaps > allowed):
-            bad.append(f"{r.fault}: {r.lost_gaps} seq gaps (allowed {allowed})")
+            bad.append(
+                f"{r.fault}: {r.lost_gaps} seq gaps (allowed {allowed}): "
+                + "; ".join(r.gap_streams)
+            )
     assert not bad, "; ".join(bad)
