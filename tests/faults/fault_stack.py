@@ -73,8 +73,9 @@ class Row:
     #: [t0, t1] wall-clock ns of the fault window (gaps are counted in it at the end)
     window_ns: tuple[int, int] = (0, 0)
     dropped_before: int | None = None
-    #: Where the seq gaps were: "key (publisher): missing seqs", one per stream with a gap.
-    gap_streams: list[str] = field(default_factory=list)
+    #: Where the seq gaps were, one per stream with a gap: {"key", "publisher", "missing"
+    #: (count), "seqs" (the missing ones, as text)}.
+    gap_streams: list[dict] = field(default_factory=list)
 
     def as_json(self) -> dict:
         return asdict(self)
@@ -623,9 +624,12 @@ def window_gaps(recordings: Path, rows: list[Row]) -> None:
             seqs = [s for t, s in series if t0 <= t <= t1]
             missing = [(a + 1, b - 1) for a, b in zip(seqs, seqs[1:], strict=False) if b > a + 1]
             if missing:
-                gaps += sum(hi - lo + 1 for lo, hi in missing)
+                n = sum(hi - lo + 1 for lo, hi in missing)
+                gaps += n
                 where = ", ".join(f"{lo}" if lo == hi else f"{lo}-{hi}" for lo, hi in missing)
-                row.gap_streams.append(f"{key} ({publisher[:8]}): seq {where}")
+                row.gap_streams.append(
+                    {"key": key, "publisher": publisher[:8], "missing": n, "seqs": where}
+                )
         row.lost_gaps = gaps
 
 
