@@ -18,8 +18,6 @@ normal distribution's MAD factor). Pure numpy.
 
 from __future__ import annotations
 
-from collections import deque
-
 import numpy as np
 
 from tmsbot.schemas.geometry import rotation_vector
@@ -49,36 +47,46 @@ class JitterEstimate:
 
     def reset(self) -> None:
         """Forget every pose (a restarted filter, a gap, a lost head)."""
-        self._poses: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=3)
-        self._rot: deque[np.ndarray] = deque(maxlen=self.window)
-        self._trans: deque[np.ndarray] = deque(maxlen=self.window)
+        #: The newest pose (stamp, R, t) and the step into it (dt ns, rotation, translation).
+        self._pose: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._step: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._rot = np.zeros((self.window, 3))
+        self._trans = np.zeros((self.window, 3))
+        self._n = 0  # second differences stored (at most window)
+        self._next = 0  # ring index of the next one
 
     def add(self, R: np.ndarray, t: np.ndarray, stamp_ns: int) -> None:
         """One measured pose: rotation ``R`` (3, 3), translation ``t`` (3,) m, at ``stamp_ns``.
         A stamp not after the previous one restarts the estimate's triple."""
-        if self._poses and int(stamp_ns) <= self._poses[-1][0]:
-            self._poses.clear()
-        self._poses.append((int(stamp_ns), np.asarray(R, float), np.asarray(t, float)))
-        if len(self._poses) < 3:
+        R, t, stamp_ns = np.asarray(R, float), np.asarray(t, float), int(stamp_ns)
+        if self._pose is not None and stamp_ns <= self._pose[0]:
+            self._pose = self._step = None
+        if self._pose is None:
+            self._pose = (stamp_ns, R, t)
             return
-        (s0, R0, t0), (s1, R1, t1), (s2, R2, t2) = self._poses
-        r = (s2 - s1) / (s1 - s0)
+        s1, R1, t1 = self._pose
+        step = (stamp_ns - s1, rotation_vector(R @ R1.T), t - t1)
+        self._pose = (stamp_ns, R, t)
+        previous, self._step = self._step, step
+        if previous is None:
+            return
+        r = step[0] / previous[0]
         # e = z2 - z1 - r (z1 - z0): variance sigma^2 (1 + (1 + r)^2 + r^2) for white z.
         norm = 1.0 / np.sqrt(1.0 + (1.0 + r) ** 2 + r * r)
-        step1 = rotation_vector(R1 @ R0.T)
-        step2 = rotation_vector(R2 @ R1.T)
-        self._rot.append(norm * (step2 - r * step1))
-        self._trans.append(norm * ((t2 - t1) - r * (t1 - t0)))
+        self._rot[self._next] = norm * (step[1] - r * previous[1])
+        self._trans[self._next] = norm * (step[2] - r * previous[2])
+        self._next = (self._next + 1) % self.window
+        self._n = min(self._n + 1, self.window)
 
     @property
     def samples(self) -> int:
         """Second differences in the window."""
-        return len(self._rot)
+        return self._n
 
-    def _sigma(self, values: deque) -> float | None:
-        if len(values) < self.min_samples:
+    def _sigma(self, values: np.ndarray) -> float | None:
+        if self._n < self.min_samples:
             return None
-        return float(np.median(np.abs(np.asarray(values))) / MAD_NORMAL)
+        return float(np.median(np.abs(values[: self._n])) / MAD_NORMAL)
 
     def sigma_rad(self) -> float | None:
         """Per-axis spread of the rotation (rad), or None before ``min_samples``."""
