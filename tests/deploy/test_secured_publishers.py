@@ -35,9 +35,14 @@ def test_a_user_declares_only_its_own_liveliness_token(secured_router):
     observer = secured_router.session("observer")
     camera = secured_router.session("camera")
     try:
+        # history: the tokens already alive when the subscription reaches the router are
+        # reported too. Without it a token the router registered first was never seen (the
+        # camera declares right after this; the set stayed empty for 15 s in clean-clone CI
+        # run h3, 2026-12-24, at load ~2).
         observer.liveliness().declare_subscriber(
             "tmsbot/bench/*/alive/*",
             lambda s: seen.put((str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
+            history=True,
         )
         zid = str(camera.zid())
         forged = camera.liveliness().declare_token(token_key("bench", "sim", zid))
@@ -55,7 +60,8 @@ def test_a_user_declares_only_its_own_liveliness_token(secured_router):
             except queue.Empty:
                 continue
         assert wanted in got
-        assert not any("/sim/" in key for key, _ in got), got
+        # (this session's forged token only: history may report other sessions' tokens)
+        assert not any(key == token_key("bench", "sim", zid) for key, _ in got), got
         forged.undeclare()
         own.undeclare()
     finally:
